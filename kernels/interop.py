@@ -1,0 +1,85 @@
+"""Torch <-> Warp interop: device mapping and zero-copy views.
+
+Every kernel wrapper takes torch tensors (CPU or CUDA) and launches Warp on the matching
+device through views made here; no host copies. ``wp.from_torch`` shares memory with a
+contiguous tensor; ``wp.to_torch`` shares memory back.
+"""
+from __future__ import annotations
+
+import os
+import threading
+
+import torch
+import warp as wp
+
+_init_lock = threading.Lock()
+_initialized = False
+
+
+def init() -> None:
+    """Initialise Warp once (quietly). Honours ``WARP_CACHE_PATH`` for the kernel cache."""
+    global _initialized
+    if _initialized:
+        return
+    with _init_lock:
+        if _initialized:
+            return
+        wp.config.quiet = True
+        cache = os.environ.get("WARP_CACHE_PATH")
+        if cache:
+            wp.config.kernel_cache_dir = cache
+        wp.init()
+        _initialized = True
+
+
+def warp_device(device) -> str:
+    """Torch device (or string) -> Warp device string ("cpu" or "cuda:N")."""
+    init()
+    dev = torch.device(device) if not isinstance(device, torch.device) else device
+    if dev.type == "cpu":
+        return "cpu"
+    if dev.type == "cuda":
+        return f"cuda:{dev.index if dev.index is not None else torch.cuda.current_device()}"
+    raise ValueError(f"unsupported device for Warp kernels: {dev}")
+
+
+def default_device() -> torch.device:
+    """CUDA when torch sees a GPU (and Warp supports it), else CPU."""
+    if torch.cuda.is_available():
+        init()
+        if wp.is_cuda_available():
+            return torch.device("cuda")
+    return torch.device("cpu")
+
+
+def as_tensor(x, device=None, dtype=torch.float32) -> torch.Tensor:
+    """numpy array / tensor -> contiguous tensor of ``dtype`` on ``device``."""
+    if isinstance(x, torch.Tensor):
+        t = x.to(device=device or x.device, dtype=dtype)
+    else:
+        t = torch.as_tensor(x, dtype=dtype, device=device or "cpu")
+    return t.contiguous()
+
+
+def to_warp(t: torch.Tensor, dtype=None) -> "wp.array":
+    """Zero-copy Warp view of a contiguous torch tensor (``dtype`` e.g. ``wp.vec3`` for a
+    (..., 3) float32 tensor)."""
+    init()
+    if not t.is_contiguous():
+        raise ValueError("to_warp needs a contiguous tensor (a copy would break zero-copy)")
+    return wp.from_torch(t, dtype=dtype, requires_grad=False)
+
+
+def to_torch(a: "wp.array") -> torch.Tensor:
+    """Zero-copy torch view of a Warp array."""
+    return wp.to_torch(a, requires_grad=False)
+
+
+def torch_stream_scope(device):
+    """Context manager running Warp launches on torch's current CUDA stream (no-op on CPU)."""
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(dev)))
+    import contextlib
+
+    return contextlib.nullcontext()
