@@ -1,0 +1,186 @@
+"""Training checkpoints: save / load / resume.
+
+A checkpoint is a plain dict saved with ``torch.save`` and read back with
+``torch.load(..., weights_only=True)`` (only tensors, numbers, strings, lists and dicts):
+
+- ``model``: ``state_dict`` of the (unwrapped) model
+- ``optimizer``, ``scheduler``: their ``state_dict`` (or absent)
+- ``step``, ``epoch``: ints (the next step to run is ``step``)
+- ``rng``: torch CPU RNG state (uint8 tensor), CUDA RNG states (list) and numpy's
+  MT19937 state as plain values
+- ``config``: plain dict (model configuration), ``extra``: any JSON-able dict
+
+Writes are atomic: the file is written to a temp file in the same folder and moved into
+place with ``os.replace``, so a crash never leaves a half-written checkpoint.
+"""
+from __future__ import annotations
+
+import os
+import random
+import tempfile
+from pathlib import Path
+from typing import Any, Dict, Optional
+
+import numpy as np
+import torch
+
+__all__ = [
+    "CheckpointError",
+    "atomic_torch_save",
+    "capture_rng_state",
+    "restore_rng_state",
+    "save_checkpoint",
+    "load_checkpoint",
+    "latest_checkpoint",
+    "resume",
+]
+
+LATEST_NAME = "latest.pt"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, unreadable or lacks required entries."""
+
+
+def unwrap(model: torch.nn.Module) -> torch.nn.Module:
+    """The module inside a DistributedDataParallel / DataParallel wrapper (or the model)."""
+    return model.module if hasattr(model, "module") and isinstance(model.module, torch.nn.Module) else model
+
+
+def atomic_torch_save(obj: Any, path) -> Path:
+    """``torch.save(obj)`` to ``path`` via a temp file + ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def capture_rng_state() -> Dict[str, Any]:
+    """torch (CPU + CUDA), numpy and python RNG states as weights_only-loadable values."""
+    np_state = np.random.get_state()
+    py_state = random.getstate()
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "name": str(np_state[0]),
+            "keys": torch.from_numpy(np.asarray(np_state[1], dtype=np.int64)),
+            "pos": int(np_state[2]),
+            "has_gauss": int(np_state[3]),
+            "cached_gaussian": float(np_state[4]),
+        },
+        "python": {"version": int(py_state[0]), "state": list(py_state[1]),
+                   "gauss": py_state[2] if py_state[2] is None else float(py_state[2])},
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def restore_rng_state(state: Dict[str, Any]) -> None:
+    """Inverse of :func:`capture_rng_state` (missing parts are left alone)."""
+    if "torch" in state:
+        torch.set_rng_state(state["torch"].cpu().to(torch.uint8))
+    if "numpy" in state:
+        n = state["numpy"]
+        np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"],
+                             n["has_gauss"], n["cached_gaussian"]))
+    if "python" in state:
+        p = state["python"]
+        random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
+    if "cuda" in state and torch.cuda.is_available():
+        cuda_states = state["cuda"]
+        if len(cuda_states) == torch.cuda.device_count():
+            torch.cuda.set_rng_state_all([s.cpu().to(torch.uint8) for s in cuda_states])
+
+
+def save_checkpoint(path, model: torch.nn.Module, optimizer=None, scheduler=None, *,
+                    step: int = 0, epoch: int = 0, config: Optional[dict] = None,
+                    extra: Optional[dict] = None, scaler=None, also_latest: bool = True) -> Path:
+    """Save a checkpoint dict to ``path`` atomically; return the path.
+
+    With ``also_latest`` a copy named ``latest.pt`` is written beside it (also atomic), so
+    :func:`resume` finds the newest state without listing files."""
+    ckpt: Dict[str, Any] = {
+        "model": unwrap(model).state_dict(),
+        "step": int(step),
+        "epoch": int(epoch),
+        "rng": capture_rng_state(),
+        "config": dict(config) if config is not None else {},
+        "extra": dict(extra) if extra is not None else {},
+    }
+    if optimizer is not None:
+        ckpt["optimizer"] = optimizer.state_dict()
+    if scheduler is not None:
+        ckpt["scheduler"] = scheduler.state_dict()
+    if scaler is not None:
+        ckpt["scaler"] = scaler.state_dict()
+    path = atomic_torch_save(ckpt, path)
+    if also_latest and path.name != LATEST_NAME:
+        atomic_torch_save(ckpt, path.parent / LATEST_NAME)
+    return path
+
+
+def load_checkpoint(path, map_location="cpu") -> Dict[str, Any]:
+    """Read a checkpoint dict with ``torch.load(..., weights_only=True)``."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # corrupt / truncated / not a torch file
+        raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from exc
+    if not isinstance(ckpt, dict) or "model" not in ckpt:
+        raise CheckpointError(f"{path} is not a checkpoint dict with a 'model' entry")
+    return ckpt
+
+
+def latest_checkpoint(folder) -> Optional[Path]:
+    """``folder/latest.pt`` if present, else the ``step_*.pt`` with the highest step."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return None
+    latest = folder / LATEST_NAME
+    if latest.is_file():
+        return latest
+    best, best_step = None, -1
+    for p in folder.glob("step_*.pt"):
+        try:
+            s = int(p.stem.split("_", 1)[1])
+        except ValueError:
+            continue
+        if s > best_step:
+            best, best_step = p, s
+    return best
+
+
+def resume(folder_or_file, model: torch.nn.Module, optimizer=None, scheduler=None, *,
+           scaler=None, map_location="cpu", restore_rng: bool = True,
+           strict: bool = True) -> Optional[Dict[str, Any]]:
+    """Load the newest checkpoint into ``model`` / ``optimizer`` / ``scheduler`` in place.
+
+    Returns the checkpoint dict (with ``step`` / ``epoch``), or None when there is none."""
+    p = Path(folder_or_file)
+    path = p if p.is_file() else latest_checkpoint(p)
+    if path is None:
+        return None
+    ckpt = load_checkpoint(path, map_location=map_location)
+    unwrap(model).load_state_dict(ckpt["model"], strict=strict)
+    if optimizer is not None and "optimizer" in ckpt:
+        optimizer.load_state_dict(ckpt["optimizer"])
+    if scheduler is not None and "scheduler" in ckpt:
+        scheduler.load_state_dict(ckpt["scheduler"])
+    if scaler is not None and "scaler" in ckpt:
+        scaler.load_state_dict(ckpt["scaler"])
+    if restore_rng and "rng" in ckpt:
+        restore_rng_state(ckpt["rng"])
+    return ckpt
