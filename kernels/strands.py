@@ -140,22 +140,30 @@ class Strands:
         """(P-1,) float64 length of every point-to-next-point step (0 across strands)."""
         if self.num_points < 2:
             return np.zeros(0)
-        d = np.linalg.norm(np.diff(self.points.astype(np.float64), axis=0), axis=1)
-        return np.where(self.segment_mask(), d, 0.0)
+        d = np.diff(self.points, axis=0)
+        d = np.sqrt(np.einsum("ij,ij->i", d, d, dtype=np.float64))
+        d[~self.segment_mask()] = 0.0
+        return d
 
     def arc_lengths(self) -> np.ndarray:
         """(P,) float64 arc length from the strand's root to every point."""
+        return self._arc_and_lengths()[0]
+
+    def _arc_and_lengths(self):
+        """(arc_lengths (P,), lengths (S,)) from a single pass over the segments."""
         if self.num_points == 0:
-            return np.zeros(0)
+            return np.zeros(0), np.zeros(self.num_strands)
         g = np.concatenate([[0.0], np.cumsum(self.segment_lengths())])
         starts = np.repeat(self.offsets[:-1], self.counts)
-        return g - g[starts]
+        return g - g[starts], self._lengths_from_cumsum(g)
 
     def lengths(self) -> np.ndarray:
         """Polyline length of every strand (S,) float64 in metres."""
-        g = np.concatenate([[0.0], np.cumsum(self.segment_lengths())])
         if self.num_points == 0:
             return np.zeros(self.num_strands)
+        return self._lengths_from_cumsum(np.concatenate([[0.0], np.cumsum(self.segment_lengths())]))
+
+    def _lengths_from_cumsum(self, g: np.ndarray) -> np.ndarray:
         lo = np.clip(self.offsets[:-1], 0, self.num_points - 1)
         hi = np.clip(self.offsets[1:] - 1, 0, self.num_points - 1)
         out = g[hi] - g[lo]
@@ -278,13 +286,17 @@ class Strands:
         Give exactly one of ``n`` (points per strand, >= 2) or ``step`` (metres; a
         strand of length L gets ``floor(L/step) + 1`` points spaced ``step`` apart from
         the root, the remainder shorter than one step at the tip is dropped).
-        Targets are placed at equal arc length along the input polyline and evaluated on
-        a uniform Catmull-Rom spline through the input points when ``smooth`` (the
-        curve passes through every input point and is C1), else on the polyline.
+        With ``smooth`` the strand is the uniform Catmull-Rom spline through the input
+        points (C1, passes through every input point; end tangents by quadratic
+        extrapolation), sampled 4x per input segment, and targets are placed at equal
+        arc length along that dense curve; without it, along the input polyline.
         Strands with fewer than two points or zero length are kept as their root only.
         """
         if (n is None) == (step is None):
             raise ValueError("give exactly one of n or step")
+        if smooth and self.num_points:
+            # evaluate the spline densely, then place targets at equal arc length on it
+            return self._densified(4).resample(n=n, step=step, smooth=False)
         if n is not None and int(n) < 2:
             raise ValueError(f"n must be >= 2, got {n}")
         if step is not None and not (np.isfinite(step) and step > 0):
@@ -293,7 +305,7 @@ class Strands:
         if S == 0:
             return Strands.empty()
         counts = self.counts
-        L = self.lengths()
+        arc, L = self._arc_and_lengths()
         ok = (counts >= 2) & (L > 0)
         if n is not None:
             new_counts = np.where(ok, int(n), np.minimum(counts, 1))
@@ -315,14 +327,58 @@ class Strands:
         out[single] = self.points[self.offsets[:-1][sid[single]]]
         m = ~single
         if m.any():
-            out[m] = self._evaluate_arc(sid[m], s[m], smooth)
+            out[m] = self._evaluate_arc(sid[m], s[m], arc, L)
         return Strands.from_lengths(out.astype(np.float32), new_counts)
 
-    def _evaluate_arc(self, sid: np.ndarray, s: np.ndarray, smooth: bool) -> np.ndarray:
-        """Positions at arc length ``s`` along strands ``sid`` (both (K,))."""
-        P = self.points.astype(np.float64)
-        arc = self.arc_lengths()
-        L = self.lengths()
+    def _densified(self, factor: int) -> "Strands":
+        """Catmull-Rom spline through each strand sampled ``factor`` times per segment
+        (the input points are kept; strands with < 2 points or zero length unchanged)."""
+        counts = self.counts
+        ok = (counts >= 2) & (self.lengths() > 0)
+        if not ok.any() or factor <= 1:
+            return self
+        P = self.points
+        new_counts = np.where(ok, (counts - 1) * factor + 1, counts).astype(np.int64)
+        new_off = np.concatenate([[0], np.cumsum(new_counts)])
+        sid = self.strand_ids()
+        local = np.arange(self.num_points) - self.offsets[:-1][sid]
+        stride = np.where(ok, factor, 1)[sid]
+        pos = new_off[:-1][sid] + local * stride
+        out = np.empty((int(new_off[-1]), 3), np.float32)
+        out[pos] = P
+        # segments k -> k+1 of smooth strands, with neighbours k-1 and k+2
+        seg = np.nonzero(self.segment_mask() & ok[sid[:-1]])[0]
+        if seg.size:
+            s_id = sid[seg]
+            start, end = self.offsets[:-1][s_id], self.offsets[1:][s_id] - 1  # first/last point
+            three = (end - start) >= 2
+            p1, p2 = P[seg], P[seg + 1]
+            p0 = P[np.maximum(seg - 1, 0)]
+            p3 = P[np.minimum(seg + 2, len(P) - 1)]
+            # phantom end points by quadratic extrapolation (linear for 2-point strands)
+            a0 = seg == start
+            if a0.any():
+                q = np.where(three[a0, None], 3 * p1[a0] - 3 * p2[a0] + p3[a0], 2 * p1[a0] - p2[a0])
+                p0[a0] = q
+            a3 = seg + 1 == end
+            if a3.any():
+                q = np.where(three[a3, None], 3 * p2[a3] - 3 * p1[a3] + p0[a3], 2 * p2[a3] - p1[a3])
+                # p0 of a 3+-point strand's last segment is a real point unless it is also the first
+                p3[a3] = q
+            base = pos[seg]
+            for j in range(1, factor):
+                t = j / factor
+                t2, t3 = t * t, t * t * t
+                w0 = 0.5 * (-t + 2 * t2 - t3)
+                w1 = 0.5 * (2 - 5 * t2 + 3 * t3)
+                w2 = 0.5 * (t + 4 * t2 - 3 * t3)
+                w3 = 0.5 * (t3 - t2)
+                out[base + j] = w0 * p0 + w1 * p1 + w2 * p2 + w3 * p3
+        return Strands(out, new_off)
+
+    def _evaluate_arc(self, sid: np.ndarray, s: np.ndarray, arc: np.ndarray, L: np.ndarray) -> np.ndarray:
+        """Positions at arc length ``s`` along strands ``sid`` (both (K,)) on the polyline,
+        given the per-point arc lengths and per-strand lengths."""
         big = float(L.max()) * 2.0 + 1.0
         pid = self.strand_ids()
         key = arc + pid * big
@@ -332,15 +388,13 @@ class Strands:
         k = np.clip(k, start, last_seg)
         seglen = arc[k + 1] - arc[k]
         t = np.where(seglen > 0, (s - arc[k]) / np.where(seglen > 0, seglen, 1.0), 0.0)
-        t = np.clip(t, 0.0, 1.0)[:, None]
-        p1, p2 = P[k], P[k + 1]
-        if not smooth:
-            return p1 + t * (p2 - p1)
-        p0 = np.where((k > start)[:, None], P[np.maximum(k - 1, 0)], 2 * p1 - p2)
-        p3 = np.where((k < last_seg)[:, None], P[np.minimum(k + 2, len(P) - 1)], 2 * p2 - p1)
-        t2, t3 = t * t, t * t * t
-        return 0.5 * (2 * p1 + (-p0 + p2) * t + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t2
-                      + (-p0 + 3 * p1 - 3 * p2 + p3) * t3)
+        return self._evaluate_segment(sid, k, np.clip(t, 0.0, 1.0))
+
+    def _evaluate_segment(self, sid: np.ndarray, k: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Point at parameter ``t`` in [0, 1] on the polyline segment ``k`` -> ``k+1``."""
+        P = self.points
+        t = np.asarray(t, dtype=np.float32)
+        return P[k] + t[:, None] * (P[k + 1] - P[k])
 
     # ------------------------------------------------------------------ torch
     def to_torch(self, device="cpu"):

@@ -1,0 +1,211 @@
+"""Strand voxelization (Warp): directed orientation, occupancy and density fields.
+
+Method: exact voxel traversal. One thread per strand segment clips the segment to the
+grid box and walks every voxel it crosses (3D DDA, Amanatides-Woo), so no crossed voxel
+is skipped regardless of segment length. Each crossed voxel receives the segment's unit
+world-frame tangent (root->tip) weighted by the segment's length inside that voxel
+(voxel units), accumulated with atomics; a second pass normalises.
+
+Outputs (:class:`VoxelFields`):
+- ``orientation (D,H,W,3) float32``: unit world-frame tangents, zero where empty (and
+  where opposite tangents cancel exactly).
+- ``occupancy (D,H,W) uint8``: 1 where any segment has positive length inside the voxel.
+- ``density (D,H,W) float32`` (on request): total strand length inside the voxel, in
+  voxel units (metres / voxel_size).
+
+Single-point strands (USC-HairSalon "no hair here" markers) have no segment and deposit
+nothing; zero-length segments are ignored.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Optional, Tuple
+
+import numpy as np
+import torch
+import warp as wp
+
+from .field import grid_args, inside_index, world_to_voxel
+from .grid import HairGrid
+from .interop import as_tensor, to_warp, warp_device
+from .strands import Strands
+
+
+class VoxelFields(NamedTuple):
+    orientation: torch.Tensor  # (D,H,W,3) float32
+    occupancy: torch.Tensor  # (D,H,W) uint8
+    density: Optional[torch.Tensor]  # (D,H,W) float32 or None
+
+
+def strand_tensors(strands, device=None) -> Tuple[torch.Tensor, torch.Tensor]:
+    """``Strands`` or ``(points (P,3), offsets (S+1,))`` (tensors or numpy) ->
+    ``(points float32 (P,3), offsets int64 (S+1,))`` contiguous tensors on ``device``
+    (default: the points' device, CPU for numpy). Validates the CSR invariants."""
+    if isinstance(strands, Strands):
+        pts, off = torch.from_numpy(strands.points), torch.from_numpy(strands.offsets)
+    elif isinstance(strands, (tuple, list)) and len(strands) == 2:
+        pts, off = strands
+        pts = pts if isinstance(pts, torch.Tensor) else torch.as_tensor(np.asarray(pts, np.float32))
+        off = off if isinstance(off, torch.Tensor) else torch.as_tensor(np.asarray(off, np.int64))
+    else:
+        raise ValueError("strands must be a Strands or a (points, offsets) pair")
+    dev = torch.device(device) if device is not None else pts.device
+    if pts.dim() != 2 or pts.shape[1] != 3:
+        raise ValueError(f"strand points must be (P, 3), got {tuple(pts.shape)}")
+    if off.dim() != 1 or off.numel() < 1:
+        raise ValueError("strand offsets must be a 1-D array with at least one entry")
+    if off.dtype.is_floating_point:
+        raise ValueError("strand offsets must be integers")
+    pts = as_tensor(pts, device=dev, dtype=torch.float32)
+    off = as_tensor(off, device=dev, dtype=torch.int64)
+    if int(off[0]) != 0 or int(off[-1]) != pts.shape[0]:
+        raise ValueError(f"strand offsets must start at 0 and end at the point count {pts.shape[0]}")
+    if off.numel() > 1 and bool((off[1:] < off[:-1]).any()):
+        raise ValueError("strand offsets must be non-decreasing")
+    if pts.numel() and not bool(torch.isfinite(pts).all()):
+        raise ValueError("strand points contain NaN or infinite coordinates")
+    return pts, off
+
+
+def segment_mask(points: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+    """(P-1,) int32 on the points' device: 1 where points k, k+1 belong to one strand."""
+    P = points.shape[0]
+    m = torch.ones(max(P - 1, 0), dtype=torch.int32, device=points.device)
+    if P > 1 and offsets.numel() > 2:
+        ends = offsets[1:-1] - 1
+        ends = ends[(ends >= 0) & (ends < P - 1)]
+        m[ends] = 0
+    return m
+
+
+_BIG = wp.constant(1.0e30)
+
+
+@wp.func
+def _axis_tmax(i: int, a: float, d: float, inv_d: float):
+    """Parameter t at which the segment leaves voxel slab i along one axis."""
+    out = float(_BIG)
+    if d > 0.0:
+        out = (float(i + 1) - a) * inv_d
+    elif d < 0.0:
+        out = (float(i) - a) * inv_d
+    return out
+
+
+@wp.func
+def _clip_axis(a: float, d: float, hi: float, t: wp.vec2):
+    """Intersect parameter interval t=(t0,t1) with the slab 0 <= a + s d <= hi."""
+    t0 = t[0]
+    t1 = t[1]
+    if d == 0.0:
+        if a < 0.0 or a > hi:
+            t1 = -1.0
+    else:
+        ta = (0.0 - a) / d
+        tb = (hi - a) / d
+        t0 = wp.max(t0, wp.min(ta, tb))
+        t1 = wp.min(t1, wp.max(ta, tb))
+    return wp.vec2(t0, t1)
+
+
+@wp.kernel
+def _deposit_kernel(points: wp.array(dtype=wp.vec3), seg_ok: wp.array(dtype=wp.int32),
+                    origin: wp.vec3, inv_s: float, D: int, H: int, W: int,
+                    acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float)):
+    i = wp.tid()
+    if seg_ok[i] == 0:
+        return
+    p0 = points[i]
+    p1 = points[i + 1]
+    tw = p1 - p0
+    lw = wp.length(tw)
+    if lw == 0.0:
+        return
+    tangent = tw / lw
+    a = world_to_voxel(p0, origin, inv_s, H, D)
+    b = world_to_voxel(p1, origin, inv_s, H, D)
+    d = b - a
+    seg_len = wp.length(d)
+    t = wp.vec2(0.0, 1.0)
+    t = _clip_axis(a[0], d[0], float(W), t)
+    t = _clip_axis(a[1], d[1], float(H), t)
+    t = _clip_axis(a[2], d[2], float(D), t)
+    if t[0] >= t[1]:
+        return
+    t_end = t[1]
+    tc = t[0]
+    # start voxel: the one containing the clipped segment just after its entry point
+    tm = tc + 1.0e-6 * (t_end - tc)
+    ix = wp.clamp(int(wp.floor(a[0] + d[0] * tm)), 0, W - 1)
+    iy = wp.clamp(int(wp.floor(a[1] + d[1] * tm)), 0, H - 1)
+    iz = wp.clamp(int(wp.floor(a[2] + d[2] * tm)), 0, D - 1)
+    inv_x = wp.where(d[0] != 0.0, 1.0 / d[0], 0.0)
+    inv_y = wp.where(d[1] != 0.0, 1.0 / d[1], 0.0)
+    inv_z = wp.where(d[2] != 0.0, 1.0 / d[2], 0.0)
+    sx = wp.where(d[0] > 0.0, 1, -1)
+    sy = wp.where(d[1] > 0.0, 1, -1)
+    sz = wp.where(d[2] > 0.0, 1, -1)
+    for _k in range(W + H + D + 3):
+        tx = _axis_tmax(ix, a[0], d[0], inv_x)
+        ty = _axis_tmax(iy, a[1], d[1], inv_y)
+        tz = _axis_tmax(iz, a[2], d[2], inv_z)
+        tn = wp.min(wp.min(tx, ty), wp.min(tz, t_end))
+        dt = tn - tc
+        if dt > 0.0 and inside_index(ix, iy, iz, D, H, W):
+            wl = dt * seg_len
+            wp.atomic_add(acc, iz, iy, ix, tangent * wl)
+            wp.atomic_add(length, iz, iy, ix, wl)
+        if tn >= t_end:
+            break
+        if tx <= ty and tx <= tz:
+            ix += sx
+        elif ty <= tz:
+            iy += sy
+        else:
+            iz += sz
+        tc = wp.max(tc, tn)
+        if not inside_index(ix, iy, iz, D, H, W):
+            break
+
+
+@wp.kernel
+def _normalize_kernel(acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float),
+                      orientation: wp.array3d(dtype=wp.vec3), occupancy: wp.array3d(dtype=wp.uint8)):
+    z, y, x = wp.tid()
+    L = length[z, y, x]
+    v = acc[z, y, x]
+    n = wp.length(v)
+    o = wp.vec3(0.0, 0.0, 0.0)
+    occ = wp.uint8(0)
+    if L > 0.0:
+        occ = wp.uint8(1)
+        if n > 1.0e-7 * L:
+            o = v / n
+    orientation[z, y, x] = o
+    occupancy[z, y, x] = occ
+
+
+def voxelize(strands, grid: HairGrid, density: bool = False, device=None) -> VoxelFields:
+    """Voxelize strands (world metres, root first) into ``grid``.
+
+    ``strands``: :class:`Strands` or ``(points (P,3), offsets (S+1,))`` tensors (CPU or
+    CUDA). Fields are produced on ``device`` (default: the strands' device).
+    Returns :class:`VoxelFields` (orientation (D,H,W,3), occupancy (D,H,W) uint8,
+    density (D,H,W) float32 in voxel-length units or None)."""
+    pts, off = strand_tensors(strands, device)
+    dev = pts.device
+    wdev = warp_device(dev)
+    D, H, W = grid.shape
+    acc = torch.zeros((D, H, W, 3), dtype=torch.float32, device=dev)
+    length = torch.zeros((D, H, W), dtype=torch.float32, device=dev)
+    seg = segment_mask(pts, off)
+    origin, inv_s, _, _, _ = grid_args(grid)
+    if seg.numel():
+        wp.launch(_deposit_kernel, dim=seg.numel(),
+                  inputs=[to_warp(pts, wp.vec3), to_warp(seg), origin, inv_s, D, H, W],
+                  outputs=[to_warp(acc, wp.vec3), to_warp(length)], device=wdev)
+    orientation = acc  # normalised in place (each thread reads then writes its own voxel)
+    occupancy = torch.empty((D, H, W), dtype=torch.uint8, device=dev)
+    wp.launch(_normalize_kernel, dim=(D, H, W),
+              inputs=[to_warp(acc, wp.vec3), to_warp(length)],
+              outputs=[to_warp(orientation, wp.vec3), to_warp(occupancy, wp.uint8)], device=wdev)
+    return VoxelFields(orientation, occupancy, length if density else None)
