@@ -1,0 +1,146 @@
+"""Cem Yuksel ``.hair`` files (little-endian).
+
+128-byte header: ``char[4] "HAIR"``, ``uint32 hair_count``, ``uint32 point_count``,
+``uint32 arrays`` (bit flags: 1 segments, 2 points, 4 thickness, 8 transparency,
+16 colors), ``uint32 d_segments``, ``float d_thickness``, ``float d_transparency``,
+``float d_color[3]``, ``char info[88]``; then the present arrays in this order:
+``uint16 segments[hair_count]`` (points - 1 per strand), ``float points[3P]``,
+``float thickness[P]``, ``float transparency[P]``, ``float colors[3P]``. Without a
+segments array every strand has ``d_segments`` segments.
+
+Limits: a strand has at most 65,535 segments (uint16) and at least one point, so
+zero-point strands cannot be stored: the writer raises unless ``drop_empty=True``. The
+reader requires a points array and a file size that matches the header exactly.
+The writer always writes the segments and points arrays.
+"""
+from __future__ import annotations
+
+import os
+import struct
+from typing import Dict, Optional, Tuple
+
+import numpy as np
+
+from kernels.strands import Strands
+
+from .atomic import atomic_write
+from .checks import check_writable, make_strands, per_point, read_bytes
+from .errors import StrandFileError
+
+HEADER = struct.Struct("<4sIIIIff3f88s")
+assert HEADER.size == 128
+SEGMENTS, POINTS, THICKNESS, TRANSPARENCY, COLORS = 1, 2, 4, 8, 16
+MAX_SEGMENTS = 65535
+
+
+def parse_hair(data: bytes, path="<bytes>") -> Tuple[Strands, Dict]:
+    """Parse ``.hair`` bytes -> ``(Strands, attrs)``.
+
+    ``attrs``: ``thickness`` (P,) / ``transparency`` (P,) / ``colors`` (P, 3) float32
+    arrays or None when absent, the header defaults ``default_thickness``,
+    ``default_transparency``, ``default_color`` (3,), ``default_segments``, and ``info``
+    (str).
+    """
+    size = len(data)
+    if size == 0:
+        raise StrandFileError(path, "empty file (expected a 128-byte .hair header)")
+    if size < HEADER.size:
+        raise StrandFileError(path, f"truncated: {size} bytes, shorter than the 128-byte header")
+    magic, H, P, flags, d_seg, d_thick, d_transp, c0, c1, c2, info = HEADER.unpack_from(data, 0)
+    if magic != b"HAIR":
+        raise StrandFileError(path, f"wrong magic {magic!r} (expected b'HAIR')")
+    if flags & ~0x1F:
+        raise StrandFileError(path, f"unknown array flags 0x{flags:x}")
+    if not flags & POINTS:
+        raise StrandFileError(path, "file has no points array")
+    expected = HEADER.size + (2 * H if flags & SEGMENTS else 0) + 12 * P
+    expected += 4 * P * (bool(flags & THICKNESS) + bool(flags & TRANSPARENCY)) + (12 * P if flags & COLORS else 0)
+    if expected != size:  # checked before any allocation
+        what = "truncated" if size < expected else "unexpected trailing bytes"
+        raise StrandFileError(path, f"{what}: header (hair_count={H}, point_count={P}, flags=0x{flags:x}) "
+                                    f"implies {expected} bytes, file has {size}")
+    pos = HEADER.size
+    if flags & SEGMENTS:
+        seg = np.frombuffer(data, "<u2", H, pos).astype(np.int64)
+        pos += 2 * H
+    else:
+        if H and d_seg > MAX_SEGMENTS:
+            raise StrandFileError(path, f"default segment count {d_seg} exceeds {MAX_SEGMENTS}")
+        seg = np.full(H, d_seg, np.int64)
+    counts = seg + 1
+    if int(counts.sum()) != P:
+        raise StrandFileError(path, f"segments add up to {int(counts.sum())} points but point_count is {P}")
+
+    def take(n, width):
+        nonlocal pos
+        a = np.frombuffer(data, "<f4", n * width, pos).astype(np.float32)
+        pos += 4 * n * width
+        return a.reshape(n, width) if width > 1 else a
+
+    pts = take(P, 3)
+    attrs = {"thickness": None, "transparency": None, "colors": None}
+    for flag, name, width in ((THICKNESS, "thickness", 1), (TRANSPARENCY, "transparency", 1),
+                              (COLORS, "colors", 3)):
+        if flags & flag:
+            attrs[name] = take(P, width)
+            if not np.isfinite(attrs[name]).all():
+                raise StrandFileError(path, f"{name} array contains NaN or infinite values")
+    attrs.update(default_segments=int(d_seg), default_thickness=float(d_thick),
+                 default_transparency=float(d_transp),
+                 default_color=np.array([c0, c1, c2], np.float32),
+                 info=info.split(b"\0", 1)[0].decode("latin-1"))
+    return make_strands(pts, counts, path), attrs
+
+
+def load_hair_file(path) -> Tuple[Strands, Dict]:
+    """Read a ``.hair`` file -> ``(Strands, attrs)`` (see :func:`parse_hair`)."""
+    return parse_hair(read_bytes(path), os.fspath(path))
+
+
+def load_hair(path) -> Strands:
+    """Read a ``.hair`` file -> Strands (attributes dropped)."""
+    return load_hair_file(path)[0]
+
+
+def encode_hair(strands: Strands, path="<bytes>", thickness=None, transparency=None, colors=None,
+                info: str = "hdhair", default_thickness: float = 1.0,
+                default_transparency: float = 0.0, default_color=(1.0, 1.0, 1.0),
+                drop_empty: bool = False) -> bytes:
+    """``.hair`` bytes. ``thickness``/``transparency`` (P,) and ``colors`` (P, 3) are
+    optional per-point arrays (a scalar / 3-vector broadcasts to every point); the
+    ``default_*`` values go in the header. ``drop_empty`` drops zero-point strands
+    (otherwise they raise); attributes refer to the points, which are unchanged."""
+    if isinstance(strands, Strands) and drop_empty:
+        strands = strands.compact()
+    check_writable(strands, path, allow_empty_strands=False)
+    H, P = strands.num_strands, strands.num_points
+    seg = strands.counts - 1
+    if H and int(seg.max()) > MAX_SEGMENTS:
+        i = int(np.argmax(seg))
+        raise StrandFileError(path, f"strand {i} has {int(seg[i])} segments; .hair stores at most "
+                                    f"{MAX_SEGMENTS} (uint16)")
+    if P >= 2**32 or H >= 2**32:
+        raise StrandFileError(path, "too many strands or points for the uint32 counts of .hair")
+    arrays = [("thickness", THICKNESS, per_point(thickness, strands, "thickness", path)),
+              ("transparency", TRANSPARENCY, per_point(transparency, strands, "transparency", path)),
+              ("colors", COLORS, per_point(colors, strands, "colors", path, width=3))]
+    info_b = str(info).encode("latin-1", "replace")[:87]
+    dc = np.asarray(default_color, np.float32).reshape(3)
+    flags = SEGMENTS | POINTS
+    for _, flag, arr in arrays:
+        if arr is not None:
+            flags |= flag
+    d_seg = int(seg[0]) if H else 0
+    header = HEADER.pack(b"HAIR", H, P, flags, d_seg, float(default_thickness),
+                         float(default_transparency), float(dc[0]), float(dc[1]), float(dc[2]),
+                         info_b.ljust(88, b"\0"))
+    parts = [header, seg.astype("<u2").tobytes(), strands.points.astype("<f4").tobytes()]
+    parts += [arr.astype("<f4").tobytes() for _, _, arr in arrays if arr is not None]
+    return b"".join(parts)
+
+
+def save_hair(strands: Strands, path, **opts) -> None:
+    """Write a ``.hair`` file (atomic); ``opts`` as for :func:`encode_hair`."""
+    payload = encode_hair(strands, path, **opts)
+    with atomic_write(path, "wb") as f:
+        f.write(payload)

@@ -1,0 +1,94 @@
+"""USC-HairSalon ``.data`` strands (little-endian, no header).
+
+Layout: ``int32 S``, then per strand ``int32 n`` followed by ``n * 3 float32`` (x, y, z
+in metres, root first). In the dataset, ``n == 1`` strands mean "no hair at this root":
+they are KEPT as 1-point strands on load so that a load/save round trip is byte-exact
+(use ``strands.filter_by_length(min_points=2)`` to drop them). ``n == 0`` strands are
+read and written as zero-point strands. Trailing bytes after the last strand are an
+error.
+"""
+from __future__ import annotations
+
+import os
+import struct
+
+import numpy as np
+
+from kernels.strands import Strands
+
+from .atomic import atomic_write
+from .checks import check_writable, make_strands, read_bytes
+from .errors import StrandFileError
+
+_I32_MAX = 2**31 - 1
+
+
+def parse_data(data: bytes, path="<bytes>") -> Strands:
+    """Parse the bytes of a ``.data`` file; StrandFileError (naming ``path``) if invalid."""
+    size = len(data)
+    if size == 0:
+        raise StrandFileError(path, "empty file (a .data file starts with an int32 strand count)")
+    if size < 4:
+        raise StrandFileError(path, f"truncated: {size} bytes, too short for the strand count")
+    (S,) = struct.unpack_from("<i", data, 0)
+    if S < 0:
+        raise StrandFileError(path, f"negative strand count {S}")
+    if S > (size - 4) // 4:  # every strand needs at least its 4-byte point count
+        raise StrandFileError(path, f"strand count {S} is larger than a file of {size} bytes can hold")
+    counts = np.empty(S, np.int64)
+    starts = np.empty(S, np.int64)  # byte offset of each strand's first float
+    pos = 4
+    unpack = struct.Struct("<i").unpack_from
+    for i in range(S):
+        if pos + 4 > size:
+            raise StrandFileError(path, f"truncated: file ends before the point count of strand {i} "
+                                        f"(of {S})")
+        (n,) = unpack(data, pos)
+        if n < 0:
+            raise StrandFileError(path, f"negative point count {n} for strand {i}")
+        pos += 4
+        if n > (size - pos) // 12:
+            raise StrandFileError(path, f"truncated: strand {i} claims {n} points but only "
+                                        f"{size - pos} bytes remain")
+        counts[i] = n
+        starts[i] = pos
+        pos += 12 * n
+    if pos != size:
+        raise StrandFileError(path, f"{size - pos} unexpected trailing bytes after strand {S - 1}")
+    # gather the float32 payload without the per-strand count words
+    words = np.frombuffer(data, dtype="<f4")
+    P = int(counts.sum())
+    first = starts // 4
+    idx = np.repeat(first - 3 * np.concatenate([[0], np.cumsum(counts)[:-1]]), 3 * counts) if S else \
+        np.zeros(0, np.int64)
+    idx = idx + np.arange(3 * P)
+    pts = words[idx].astype(np.float32).reshape(P, 3)
+    return make_strands(pts, counts, path)
+
+
+def load_data(path) -> Strands:
+    """Read a USC-HairSalon ``.data`` file -> Strands (1-point strands kept)."""
+    return parse_data(read_bytes(path), os.fspath(path))
+
+
+def encode_data(strands: Strands, path="<bytes>") -> bytes:
+    """The ``.data`` bytes of ``strands`` (checked: finite, counts fit int32)."""
+    check_writable(strands, path)
+    S, P = strands.num_strands, strands.num_points
+    if S > _I32_MAX or (S and int(strands.counts.max()) > _I32_MAX):
+        raise StrandFileError(path, "too many strands or points for the int32 counts of .data")
+    out = np.empty(1 + S + 3 * P, dtype="<i4")
+    out[0] = S
+    head = 1 + np.arange(S, dtype=np.int64) + 3 * strands.offsets[:-1]  # index of each n
+    is_head = np.zeros(out.size, bool)
+    is_head[head] = True
+    out[head] = strands.counts
+    out[1:][~is_head[1:]] = strands.points.astype("<f4").reshape(-1).view("<i4")
+    return out.tobytes()
+
+
+def save_data(strands: Strands, path) -> None:
+    """Write ``strands`` as a USC-HairSalon ``.data`` file (atomic)."""
+    payload = encode_data(strands, path)
+    with atomic_write(path, "wb") as f:
+        f.write(payload)
