@@ -1,0 +1,129 @@
+"""Strand and image metrics (DESIGN.md section 8).
+
+- :func:`strand_fidelity`: strand precision / recall / F1. A point of one set matches the
+  other set when a point of the other set lies within ``d`` metres and their tangents
+  differ by less than ``a`` degrees (undirected by default). Both sets are resampled to a
+  common arc-length step first so that point counts measure length, not sampling.
+- :func:`image_orientation_l1`: the paper's real-image metric: mean L1 distance between the
+  unit 2-D projection of each strand point's growth direction and the unit 2-D direction
+  of the input orientation map at that point's pixel (sign-free: the smaller of the two
+  sign choices), over points whose pixel lies inside the hair mask.
+- :func:`image_angle_error`: HairSale-style mean angle (degrees, in [0, 90]) between the
+  rendered front-most strand direction and the image's 2-D orientation, over pixels inside
+  both the hair mask and the strands' render.
+"""
+from __future__ import annotations
+
+from typing import Dict, Iterable, Optional, Tuple
+
+import numpy as np
+import torch
+
+from kernels.grid import HairGrid
+from kernels.match import match_points
+from kernels.strands import Strands
+
+#: (distance m, angle deg) thresholds of the paper's strand metrics.
+STRAND_THRESHOLDS = ((0.002, 20.0), (0.003, 30.0), (0.004, 40.0))
+
+
+def _points_and_tangents(strands: Strands, step: Optional[float]) -> Tuple[np.ndarray, np.ndarray]:
+    s = strands.resample(step=step, smooth=False) if step else strands
+    s = s.subset(s.counts >= 2)
+    return s.points, s.tangents()
+
+
+def strand_fidelity(pred: Strands, ref: Strands, thresholds: Iterable = STRAND_THRESHOLDS,
+                    step: Optional[float] = 0.002, directed: bool = False,
+                    device="cpu") -> Dict[str, Dict[str, float]]:
+    """Precision (pred points matching ref), recall (ref points matching pred) and F1.
+
+    Args:
+        pred, ref: strand sets in the same frame (metres).
+        thresholds: iterable of ``(distance_m, angle_deg)``.
+        step: common resampling step in metres (None keeps the points as they are).
+        directed: compare tangents with their sign.
+    Returns:
+        ``{"2mm_20deg": {"precision": p, "recall": r, "f1": f}, ...}``.
+    """
+    pp, pt = _points_and_tangents(pred, step)
+    rp, rt = _points_and_tangents(ref, step)
+    to = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)
+    out = {}
+    for d, a in thresholds:
+        if len(pp) == 0 or len(rp) == 0:
+            p = r = 0.0
+        else:
+            p = float(match_points(to(pp), to(pt), to(rp), to(rt), d, a, directed).float().mean())
+            r = float(match_points(to(rp), to(rt), to(pp), to(pt), d, a, directed).float().mean())
+        f = 2 * p * r / (p + r) if p + r > 0 else 0.0
+        out[f"{d * 1000:g}mm_{a:g}deg"] = {"precision": p, "recall": r, "f1": f}
+    return out
+
+
+def _check_map(theta: np.ndarray, mask: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    theta = np.asarray(theta, dtype=np.float64)
+    mask = np.asarray(mask, dtype=bool)
+    if theta.ndim != 2 or theta.shape[0] != theta.shape[1] or mask.shape != theta.shape:
+        raise ValueError(f"orientation map and mask must be equal square 2-D arrays, got {theta.shape} and {mask.shape}")
+    if not np.isfinite(theta[mask]).all():
+        raise ValueError("orientation map has non-finite angles inside the mask")
+    return theta, mask
+
+
+def image_orientation_l1(strands: Strands, theta: np.ndarray, mask: np.ndarray,
+                         grid: HairGrid = HairGrid.default()) -> float:
+    """Mean sign-free L1 distance between projected growth directions and the map.
+
+    Args:
+        strands: world-frame strands.
+        theta: (N, N) undirected angles in [0, pi), CCW from +x as displayed, in the grid's
+            image frame of size N.
+        mask: (N, N) hair mask.
+    Returns:
+        the mean over strand points that project inside the mask with a non-degenerate
+        2-D direction; NaN when there is none.
+    """
+    theta, mask = _check_map(theta, mask)
+    n = theta.shape[0]
+    if strands.num_points == 0:
+        return float("nan")
+    t = strands.tangents().astype(np.float64)
+    uv = t[:, :2]  # (world x, world y) = screen right, screen up
+    norm = np.linalg.norm(uv, axis=1)
+    q = grid.world_to_pixel(strands.points.astype(np.float64), n)
+    ix, iy = np.floor(q[:, 0]).astype(np.int64), np.floor(q[:, 1]).astype(np.int64)
+    ok = (norm > 1e-6) & (ix >= 0) & (ix < n) & (iy >= 0) & (iy < n)
+    ok[ok] &= mask[iy[ok], ix[ok]]
+    if not ok.any():
+        return float("nan")
+    u = uv[ok] / norm[ok, None]
+    th = theta[iy[ok], ix[ok]]
+    m = np.stack([np.cos(th), np.sin(th)], axis=1)
+    l1 = np.minimum(np.abs(u - m).sum(1), np.abs(u + m).sum(1))
+    return float(l1.mean())
+
+
+def angle_between_maps(theta_a: np.ndarray, theta_b: np.ndarray, mask: np.ndarray) -> float:
+    """Mean undirected angle in degrees ([0, 90]) between two angle maps over ``mask``."""
+    d = np.abs(np.asarray(theta_a, np.float64) - np.asarray(theta_b, np.float64)) % np.pi
+    d = np.minimum(d, np.pi - d)
+    mask = np.asarray(mask, bool)
+    return float(np.degrees(d[mask]).mean()) if mask.any() else float("nan")
+
+
+def image_angle_error(strands: Strands, theta: np.ndarray, mask: np.ndarray,
+                      grid: HairGrid = HairGrid.default(), device="cpu") -> float:
+    """HairSale-style angular error (degrees) of the strands' front-view render vs the map."""
+    from kernels.raster import rasterize_strands
+
+    theta, mask = _check_map(theta, mask)
+    n = theta.shape[0]
+    if strands.num_points == 0:
+        return float("nan")
+    p, o = strands.to_torch(device)
+    r = rasterize_strands(p, o, grid, n)
+    d2 = r.dir2d.detach().cpu().numpy().astype(np.float64)
+    rmask = r.mask.detach().cpu().numpy().astype(bool) & mask
+    rtheta = np.arctan2(d2[..., 1], d2[..., 0]) % np.pi
+    return angle_between_maps(rtheta, theta, rmask)
