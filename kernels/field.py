@@ -21,6 +21,8 @@ import warp as wp
 from .grid import HairGrid
 from .interop import as_tensor, to_warp, warp_device
 
+wp.set_module_options({"enable_backward": False})
+
 
 # ----------------------------------------------------------------------------- helpers
 def grid_args(grid: HairGrid) -> Tuple[wp.vec3, float, int, int, int]:

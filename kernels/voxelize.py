@@ -29,6 +29,8 @@ from .grid import HairGrid
 from .interop import as_tensor, to_warp, warp_device
 from .strands import Strands
 
+wp.set_module_options({"enable_backward": False})
+
 
 class VoxelFields(NamedTuple):
     orientation: torch.Tensor  # (D,H,W,3) float32
@@ -36,7 +38,7 @@ class VoxelFields(NamedTuple):
     density: Optional[torch.Tensor]  # (D,H,W) float32 or None
 
 
-def strand_tensors(strands, device=None) -> Tuple[torch.Tensor, torch.Tensor]:
+def strand_tensors(strands, device=None, check_finite: bool = True) -> Tuple[torch.Tensor, torch.Tensor]:
     """``Strands`` or ``(points (P,3), offsets (S+1,))`` (tensors or numpy) ->
     ``(points float32 (P,3), offsets int64 (S+1,))`` contiguous tensors on ``device``
     (default: the points' device, CPU for numpy). Validates the CSR invariants."""
@@ -61,20 +63,39 @@ def strand_tensors(strands, device=None) -> Tuple[torch.Tensor, torch.Tensor]:
         raise ValueError(f"strand offsets must start at 0 and end at the point count {pts.shape[0]}")
     if off.numel() > 1 and bool((off[1:] < off[:-1]).any()):
         raise ValueError("strand offsets must be non-decreasing")
-    if pts.numel() and not bool(torch.isfinite(pts).all()):
+    if check_finite and pts.numel() and not bool(torch.isfinite(pts).all()):
         raise ValueError("strand points contain NaN or infinite coordinates")
     return pts, off
 
 
+@wp.kernel
+def _segment_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(dtype=wp.int64),
+                    seg_ok: wp.array(dtype=wp.int32), bad: wp.array(dtype=wp.int32)):
+    """Per strand: seg_ok[k] = 1 where points k, k+1 are in this strand; flag non-finite."""
+    s = wp.tid()
+    lo = int(offsets[s])
+    hi = int(offsets[s + 1])
+    for k in range(lo, hi):
+        p = points[k]
+        if not (wp.isfinite(p[0]) and wp.isfinite(p[1]) and wp.isfinite(p[2])):
+            bad[0] = 1
+        if k < seg_ok.shape[0]:
+            seg_ok[k] = wp.where(k < hi - 1, 1, 0)
+
+
 def segment_mask(points: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
-    """(P-1,) int32 on the points' device: 1 where points k, k+1 belong to one strand."""
+    """(P-1,) int32 on the points' device: 1 where points k, k+1 belong to one strand.
+    Raises ValueError if any point is NaN/inf."""
     P = points.shape[0]
-    m = torch.ones(max(P - 1, 0), dtype=torch.int32, device=points.device)
-    if P > 1 and offsets.numel() > 2:
-        ends = offsets[1:-1] - 1
-        ends = ends[(ends >= 0) & (ends < P - 1)]
-        m[ends] = 0
-    return m
+    seg = torch.empty(max(P - 1, 0), dtype=torch.int32, device=points.device)
+    bad = torch.zeros(1, dtype=torch.int32, device=points.device)
+    S = offsets.numel() - 1
+    if S > 0 and P > 0:
+        wp.launch(_segment_kernel, dim=S, inputs=[to_warp(points, wp.vec3), to_warp(offsets)],
+                  outputs=[to_warp(seg), to_warp(bad)], device=warp_device(points.device))
+        if int(bad[0]):
+            raise ValueError("strand points contain NaN or infinite coordinates")
+    return seg
 
 
 _BIG = wp.constant(1.0e30)
@@ -191,7 +212,7 @@ def voxelize(strands, grid: HairGrid, density: bool = False, device=None) -> Vox
     CUDA). Fields are produced on ``device`` (default: the strands' device).
     Returns :class:`VoxelFields` (orientation (D,H,W,3), occupancy (D,H,W) uint8,
     density (D,H,W) float32 in voxel-length units or None)."""
-    pts, off = strand_tensors(strands, device)
+    pts, off = strand_tensors(strands, device, check_finite=False)  # checked in segment_mask
     dev = pts.device
     wdev = warp_device(dev)
     D, H, W = grid.shape
