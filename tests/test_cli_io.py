@@ -1,0 +1,103 @@
+"""``hdhair info`` / ``hdhair convert`` through pipeline.cli.main."""
+import json
+
+import numpy as np
+import pytest
+
+from kernels.strands import Strands
+from pipeline import cli
+from pipeline.io.formats import load_strands, save_strands
+
+
+@pytest.fixture(scope="module")
+def hair_file(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    rng = np.random.default_rng(0)
+    inside = [np.array([0.0, 1.6, 0.0]) + np.cumsum(rng.normal(0, 0.002, (n, 3)), axis=0) for n in (10, 20, 30)]
+    s = Strands.from_list(inside + [np.array([[0.05, 1.5, 0.0]]), np.array([[2.0, 0.0, 0.0], [2.0, 0.1, 0.0]])])
+    path = d / "in.data"
+    save_strands(s, path)
+    return path, s
+
+
+def test_info_json(hair_file, capsys):
+    path, s = hair_file
+    assert cli.main(["info", str(path), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["strands"] == 5 and d["points"] == 63 and d["single_point_strands"] == 1
+    L = s.lengths()
+    assert d["length_m"]["max"] == pytest.approx(L.max()) and d["length_m"]["mean"] == pytest.approx(L.mean())
+    assert d["inside_fraction"] == pytest.approx(61 / 63) and d["fits_grid"] is False
+    assert d["points_per_strand"] == {"min": 1.0, "mean": 63 / 5, "max": 30.0}
+
+
+def test_info_text(hair_file, capsys):
+    path, _ = hair_file
+    assert cli.main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "strands: 5  points: 63" in out and "fits: no" in out and "96.83% of points" in out
+
+
+@pytest.mark.parametrize("ext", [".hair", ".ply", ".obj", ".npz", ".usda", ".abc"])
+def test_convert_roundtrip(hair_file, tmp_path, capsys, ext):
+    path, s = hair_file
+    out = tmp_path / f"out{ext}"
+    assert cli.main(["convert", str(path), str(out)]) == 0
+    assert "wrote 5 strands, 63 points" in capsys.readouterr().out
+    back = load_strands(out)
+    assert np.array_equal(back.offsets, s.offsets)
+    np.testing.assert_allclose(back.points, s.points, rtol=2e-7, atol=1e-7)
+
+
+def test_convert_options(hair_file, tmp_path):
+    path, s = hair_file
+    assert cli.main(["convert", str(path), str(tmp_path / "a.data"), "--min-points", "2"]) == 0
+    assert load_strands(tmp_path / "a.data").equals(s.filter_by_length(min_points=2))
+    assert cli.main(["convert", str(path), str(tmp_path / "m.abc"), "--units", "m"]) == 0
+    assert load_strands(tmp_path / "m.abc").equals(s)
+    assert cli.main(["convert", str(path), str(tmp_path / "a.ply"), "--ascii"]) == 0
+    assert (tmp_path / "a.ply").read_bytes().startswith(b"ply\nformat ascii")
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["info", "/nonexistent/x.data"], "file does not exist"),
+    (["info", "FILE.xyz"], "unknown strand file extension"),
+    (["convert", "IN", "OUT.xyz"], "unknown strand file extension"),
+    (["bogus"], "invalid choice"),
+    (["info"], "required"),
+    ([], "COMMAND"),
+])
+def test_errors_exit_2(hair_file, tmp_path, capsys, argv, match):
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert match in err and "Traceback" not in err
+    if argv:
+        assert "hdhair: error: " in err
+
+
+@pytest.mark.parametrize("opt, out, match", [(["--units", "cm"], "o.data", "--units applies only to .abc"),
+                                              (["--ascii"], "o.obj", "--ascii applies only to .ply")])
+def test_convert_option_errors(hair_file, tmp_path, capsys, opt, out, match):
+    assert cli.main(["convert", str(hair_file[0]), str(tmp_path / out)] + opt) == 2
+    assert match in capsys.readouterr().err
+    assert not (tmp_path / out).exists()
+
+
+def test_bad_file_exit_2(tmp_path, capsys):
+    (tmp_path / "bad.hair").write_bytes(b"NOPE" + b"\0" * 124)
+    assert cli.main(["info", str(tmp_path / "bad.hair")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hdhair: error: ") and "bad.hair" in err and "wrong magic" in err
+
+
+def test_parser_is_extensible(capsys):
+    def register_hello(sub):
+        p = sub.add_parser("hello")
+        p.add_argument("--n", type=int, default=1)
+        p.set_defaults(func=lambda a: print("hi" * a.n) or 0)
+
+    parser = cli.build_parser(cli.REGISTRARS + [register_hello])
+    args = parser.parse_args(["hello", "--n", "2"])
+    assert args.func(args) == 0 and capsys.readouterr().out.strip() == "hihi"
+    assert {"info", "convert", "hello"} <= set(parser._subparsers._group_actions[0].choices)
+    assert cli.main(["--help"]) == 0
