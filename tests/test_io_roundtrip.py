@@ -253,3 +253,9 @@ def test_describe_against_numpy():
     assert describe(s.subset([0, 2]), grid)["fits_grid"] is True
     e = describe(Strands.empty(), grid)
     assert e["bbox"] is None and e["inside_fraction"] == 0.0 and not e["fits_grid"]
+
+
+def test_unknown_writer_option_is_an_error(tmp_path, mixed):
+    with pytest.raises(ValueError, match="unexpected keyword"):
+        save_strands(mixed, tmp_path / "x.data", thickness=1.0)
+    assert os.listdir(tmp_path) == []

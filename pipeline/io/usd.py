@@ -15,6 +15,7 @@ local-to-world transform and ``metersPerUnit`` applied (a Z-up stage is rotated 
 from __future__ import annotations
 
 import os
+import re
 from typing import Dict, Tuple
 
 import numpy as np
@@ -75,7 +76,8 @@ def load_usd_file(path) -> Tuple[Strands, Dict]:
     try:
         stage = Usd.Stage.Open(spath, Usd.Stage.LoadAll)
     except Exception as exc:  # pxr raises Tf.ErrorException
-        raise StrandFileError(path, f"not a readable USD file: {str(exc).strip().splitlines()[-1]}") from exc
+        m = re.findall(r"'([^']+)'", str(exc))
+        raise StrandFileError(path, f"not a readable USD file ({m[-1] if m else 'USD error'})") from exc
     if stage is None:
         raise StrandFileError(path, "not a readable USD file")
     mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
