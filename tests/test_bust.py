@@ -139,3 +139,25 @@ def test_asset_equals_fresh_rebuild():
     np.testing.assert_allclose(shipped["vertices"], fresh["vertices"], atol=1e-6)
     np.testing.assert_allclose(shipped["roots"], fresh["roots"], atol=1e-6)
     np.testing.assert_allclose(shipped["root_normals"], fresh["root_normals"], atol=1e-5)
+
+
+def test_bust_depth_map_matches_analytic_ray_march():
+    grid = HairGrid.default()
+    depth, mask = B.bust_depth_map(256)
+    assert depth.shape == (256, 256) and depth.dtype == np.float32 and mask.dtype == bool
+    assert np.all(depth[~mask] == grid.D) and mask.sum() > 10000
+    rng = np.random.default_rng(5)
+    xy = grid.pixel_centers_world(256)
+    iy, ix = rng.integers(0, 256, 200), rng.integers(0, 256, 200)
+    for y, x in zip(iy, ix):
+        o = np.array([xy[y, x, 0], xy[y, x, 1], 0.5])
+        ts = np.linspace(0.0, 0.8, 3201)  # 0.25 mm steps along -z
+        d = B.bust_sdf_reference(o - ts[:, None] * [0, 0, 1])
+        inside = np.nonzero(d <= 0)[0]
+        if bool(mask[y, x]) != (len(inside) > 0):  # only grazing rays may disagree
+            assert abs(d.min()) < 0.0015
+            continue
+        if len(inside):
+            z = 0.5 - ts[inside[0]]
+            vz = grid.world_to_voxel(np.array([0, 0, z]))[2]
+            assert abs(depth[y, x] - vz) < 0.25  # marching-cubes error < 1.4 mm
