@@ -1,0 +1,229 @@
+"""2D hair orientation from a photo: a Gabor filter bank (Paris et al. 2004).
+
+Conventions (docs/ARCHITECTURE.md): ``theta`` is an *undirected* angle in ``[0, pi)``
+measured counter-clockwise from the image's +x axis **as displayed** (rows grow
+downward, so a direction ``(dx, dy_rows)`` has ``theta = atan2(-dy_rows, dx) mod pi``;
+a strand running bottom-left -> top-right has ``theta = pi/4``).
+
+Filter bank (DESIGN.md section 5): ``n_orient`` orientations over ``[0, pi)``, real Gabor
+kernels 17x17 from ``cv2.getGaborKernel`` with sigma 1.8 (across the strand), gamma 0.75
+(so sigma 2.4 along the strand), lambda 4, psi 0, applied after a DoG(0.4, 10) band-pass.
+OpenCV's ``theta_cv`` is the wave *normal* measured in the row-down frame; the strand
+direction it detects is ``theta_cv + 90 deg`` in that frame, which as displayed is
+``theta = (pi/2 - theta_cv) mod pi``. The bank is indexed by the display angle
+``theta_i = i * pi / n_orient`` and each kernel is built with ``theta_cv = pi/2 - theta_i``.
+
+Orientation = argmax over the bank of ``F = |response|``.
+Confidence (Paris 2004, *variance form*): ``V = sum_i d(theta_i, theta_max)^2 F_i / sum_i F_i``
+with ``d`` the undirected angular distance in radians; reported as
+``confidence = clip(1 - V / V_iso, 0, 1)`` with ``V_iso = pi^2 / 12`` the variance of an
+isotropic (flat) response, so 1 means a single clean orientation and 0 means none.
+Refinement (``refine`` passes feeding the confidence back in): the response stack is
+replaced by its confidence-weighted normalised convolution
+``F_i <- G_s * (c F_i) / G_s * c`` (Gaussian ``s = refine_sigma`` px) and theta and
+confidence are recomputed, so reliable pixels vote for their neighbours. (Chai et al.
+2012 instead re-filter the confidence map as a new input image; measured here, that
+breaks on uniform textures: 45-70 deg median error on clean stripes after one pass,
+against 0.5 deg for this form, which also lowers the error under noise.) Passes run
+on the whole image; the mask is applied at the end.
+
+Filtering is one batched FFT convolution in torch (CPU, or CUDA with ``device``).
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import cv2
+import numpy as np
+import torch
+
+GABOR_KSIZE = 17
+GABOR_SIGMA = 1.8
+GABOR_GAMMA = 0.75
+GABOR_LAMBDA = 4.0
+DOG_SIGMAS = (0.4, 10.0)
+_PAD = GABOR_KSIZE // 2
+REFINE_SIGMA = 1.5
+
+
+def _as_gray(image) -> np.ndarray:
+    """(H,W) / (H,W,3|4) uint8 or float [0,1] -> (H,W) float32 gray in [0,1]."""
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        img = img[..., :3]
+        if img.dtype == np.uint8:
+            img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+        else:
+            img = img.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
+    if img.ndim != 2:
+        raise ValueError(f"orientation_map needs an (H,W) or (H,W,3) image, got shape {img.shape}")
+    if img.shape[0] < 2 or img.shape[1] < 2:
+        raise ValueError(f"orientation_map: image too small {img.shape}")
+    if img.dtype == np.uint8:
+        return img.astype(np.float32) / 255.0
+    img = img.astype(np.float32)
+    if not np.all(np.isfinite(img)):
+        raise ValueError("orientation_map: image contains NaN or inf")
+    return img
+
+
+def dog(gray: np.ndarray, sigmas=DOG_SIGMAS) -> np.ndarray:
+    """Difference-of-Gaussians band-pass: ``G_s0 * I - G_s1 * I`` (reflected borders)."""
+    a = cv2.GaussianBlur(gray, (0, 0), sigmas[0], borderType=cv2.BORDER_REFLECT)
+    b = cv2.GaussianBlur(gray, (0, 0), sigmas[1], borderType=cv2.BORDER_REFLECT)
+    return a - b
+
+
+def bank_angles(n_orient: int) -> np.ndarray:
+    """Display angles ``theta_i = i * pi / n`` (n,) float64 of the bank's kernels."""
+    return np.arange(n_orient) * (np.pi / n_orient)
+
+
+@lru_cache(maxsize=8)
+def gabor_bank(n_orient: int = 180) -> np.ndarray:
+    """(n_orient, 17, 17) float32 real Gabor kernels; kernel i detects strands at
+    display angle ``theta_i`` (see module docstring for the OpenCV angle conversion)."""
+    ks = [
+        cv2.getGaborKernel((GABOR_KSIZE, GABOR_KSIZE), GABOR_SIGMA, np.pi / 2 - t,
+                           GABOR_LAMBDA, GABOR_GAMMA, 0.0, ktype=cv2.CV_64F)
+        for t in bank_angles(n_orient)
+    ]
+    return np.stack(ks).astype(np.float32)
+
+
+def _bank_spectrum(n_orient: int, shape, device) -> torch.Tensor:
+    key = (n_orient, tuple(shape), str(device))
+    spec = _SPEC_CACHE.get(key)
+    if spec is None:
+        k = torch.from_numpy(gabor_bank(n_orient)).to(device)
+        full = torch.zeros((n_orient,) + tuple(shape), dtype=torch.float32, device=device)
+        full[:, :GABOR_KSIZE, :GABOR_KSIZE] = k
+        # centre the kernel at (0,0) so the circular convolution is not shifted
+        full = torch.roll(full, shifts=(-_PAD, -_PAD), dims=(1, 2))
+        spec = torch.fft.rfft2(full)
+        if len(_SPEC_CACHE) > 8:
+            _SPEC_CACHE.clear()
+        _SPEC_CACHE[key] = spec
+    return spec
+
+
+_SPEC_CACHE: dict = {}
+
+
+def gabor_responses(gray: np.ndarray, n_orient: int = 180, device=None) -> torch.Tensor:
+    """|Gabor response| (n_orient, H, W) float32 tensor of a DoG-filtered image.
+
+    The kernels are even (point-symmetric), so correlation equals convolution."""
+    dev = torch.device(device) if device is not None else torch.device("cpu")
+    h, w = gray.shape
+    padded = cv2.copyMakeBorder(gray, _PAD, _PAD, _PAD, _PAD, cv2.BORDER_REFLECT)
+    x = torch.from_numpy(np.ascontiguousarray(padded)).to(dev)
+    spec = _bank_spectrum(n_orient, padded.shape, dev)
+    resp = torch.fft.irfft2(torch.fft.rfft2(x)[None] * spec, s=padded.shape)
+    return resp[:, _PAD:_PAD + h, _PAD:_PAD + w].abs_()
+
+
+@lru_cache(maxsize=8)
+def _d2_table(n: int) -> np.ndarray:
+    """(n, n) float32: ``d(theta_i, theta_j)^2`` in rad^2 (undirected distance)."""
+    k = np.arange(n)
+    off = np.abs(k[:, None] - k[None, :])
+    d = np.minimum(off, n - off) * (np.pi / n)
+    return (d * d).astype(np.float32)
+
+
+def _argmax_confidence(F: torch.Tensor):
+    """F (n,H,W) -> (theta (H,W), confidence (H,W)) with the variance-form confidence."""
+    n, h, w = F.shape
+    flat = F.reshape(n, h * w)
+    imax = torch.argmax(flat, dim=0)
+    d2 = torch.from_numpy(_d2_table(n)).to(F.device)
+    weighted = torch.gather(d2 @ flat, 0, imax[None])[0]  # sum_i d(i, imax)^2 F_i
+    var = weighted / flat.sum(dim=0).clamp_min(1e-12)
+    conf = (1.0 - var / (np.pi ** 2 / 12.0)).clamp_(0.0, 1.0)
+    theta = imax.to(torch.float32) * (np.pi / n)
+    return theta.reshape(h, w), conf.reshape(h, w)
+
+
+def _gauss_blur_stack(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Separable Gaussian blur of a (n,H,W) float32 stack, reflected borders."""
+    r = max(1, int(np.ceil(3 * sigma)))
+    g = cv2.getGaussianKernel(2 * r + 1, sigma).astype(np.float32).reshape(1, -1)
+    n, h, w = x.shape
+    if x.device.type == "cpu":  # one tall cv2 image per axis: rows never mix channels
+        a = x.contiguous().numpy().reshape(n * h, w)
+        a = cv2.filter2D(a, -1, g, borderType=cv2.BORDER_REFLECT_101)
+        a = np.ascontiguousarray(a.reshape(n, h, w).transpose(0, 2, 1)).reshape(n * w, h)
+        a = cv2.filter2D(a, -1, g, borderType=cv2.BORDER_REFLECT_101)
+        return torch.from_numpy(np.ascontiguousarray(a.reshape(n, w, h).transpose(0, 2, 1)))
+    k = torch.from_numpy(g).to(x.device)
+    y = torch.nn.functional.pad(x[:, None], (r, r, r, r), mode="reflect")
+    y = torch.nn.functional.conv2d(y, k.view(1, 1, 1, -1))
+    y = torch.nn.functional.conv2d(y, k.view(1, 1, -1, 1))
+    return y[:, 0]
+
+
+def orientation_map(image, mask=None, *, n_orient: int = 180, refine: int = 2, device=None,
+                    refine_sigma: float = REFINE_SIGMA):
+    """Gabor orientation map of a photo.
+
+    Args:
+        image: (H,W) gray or (H,W,3|4) RGB(A); uint8 or float in [0,1].
+        mask: optional (H,W) bool; confidence (and theta) are zero outside it.
+        n_orient: number of bank orientations over [0, pi).
+        refine: refinement passes fed with the previous confidence (0 = single pass).
+        device: torch device for the filtering (default CPU).
+        refine_sigma: Gaussian radius (px) of the confidence-weighted aggregation.
+    Returns:
+        theta (H,W) float32 in [0, pi), counter-clockwise from +x as displayed;
+        confidence (H,W) float32 in [0, 1] (see module docstring).
+    """
+    if int(n_orient) < 4:
+        raise ValueError(f"n_orient must be >= 4, got {n_orient}")
+    if int(refine) < 0:
+        raise ValueError(f"refine must be >= 0, got {refine}")
+    gray = _as_gray(image)
+    if mask is not None:
+        mask = np.asarray(mask).astype(bool)
+        if mask.shape != gray.shape:
+            raise ValueError(f"mask shape {mask.shape} does not match image shape {gray.shape}")
+    F = gabor_responses(dog(gray), int(n_orient), device)
+    theta_t, conf_t = _argmax_confidence(F)
+    for _ in range(int(refine)):
+        wgt = conf_t[None]
+        F = _gauss_blur_stack(F * wgt, refine_sigma) / _gauss_blur_stack(wgt, refine_sigma).clamp_min(1e-6)
+        theta_t, conf_t = _argmax_confidence(F)
+    del F
+    theta = theta_t.cpu().numpy().astype(np.float32)
+    conf = conf_t.cpu().numpy().astype(np.float32)
+    if mask is not None:
+        theta = np.where(mask, theta, 0.0).astype(np.float32)
+        conf = np.where(mask, conf, 0.0).astype(np.float32)
+    return theta, conf
+
+
+def encode_orientation(theta, mask) -> np.ndarray:
+    """Network encoding (H,W,2) float32: ``(cos 2theta, sin 2theta) * mask``."""
+    theta = np.asarray(theta, dtype=np.float32)
+    m = np.asarray(mask).astype(np.float32)
+    if m.shape != theta.shape:
+        raise ValueError(f"mask shape {m.shape} does not match theta shape {theta.shape}")
+    return np.stack([np.cos(2 * theta) * m, np.sin(2 * theta) * m], axis=-1).astype(np.float32)
+
+
+def orientation_to_rgb(theta, confidence=None, mask=None) -> np.ndarray:
+    """Colour picture (H,W,3) uint8 of an undirected orientation map: hue = 2*theta
+    (so theta and theta+pi share a colour), value = confidence (normalised to its max)
+    or 1, black outside ``mask``."""
+    theta = np.asarray(theta, dtype=np.float32)
+    hue = (np.mod(theta, np.pi) / np.pi * 360.0).astype(np.float32)  # float HSV hue in [0,360)
+    if confidence is None:
+        val = np.ones_like(theta)
+    else:
+        c = np.asarray(confidence, dtype=np.float32)
+        val = c / max(float(c.max()), 1e-6)
+    if mask is not None:
+        val = val * np.asarray(mask).astype(np.float32)
+    hsv = np.stack([hue, np.ones_like(theta), np.clip(val, 0, 1)], axis=-1)
+    rgb = cv2.cvtColor(hsv.astype(np.float32), cv2.COLOR_HSV2RGB)
+    return np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
