@@ -1,0 +1,551 @@
+"""Procedural hairstyles on the reference bust: the project's training strands.
+
+``generate(style, seed)`` returns ``kernels.Strands`` in the world frame (metres, +y up,
+face toward +z), root first, every strand with exactly ``points_per_strand`` points at
+equal spacing, every point inside ``HairGrid.default()`` and outside the bust.
+
+Method (DESIGN.md section 7), vectorised over all strands with numpy:
+
+1. Roots: ``n_strands`` evenly spaced scalp points (a farthest-point subset of the
+   bust's 10k shipped roots, or ``bust.scalp_roots(n)`` above 10k).
+2. Regions: parting side (sign of ``x - parting_x``) and a bangs patch behind the front
+   hairline; strands only borrow shape from guides of their own region.
+3. Guides (a few hundred, farthest-point subset of the roots) grown by follow-the-leader
+   with a fixed segment length: the direction starts as the scalp normal blended with a
+   combing field (away from the parting, back/down, bangs forward), is pulled toward
+   the combing field while near the root, and bends toward gravity with curvature
+   ``gravity * (remaining_length / stiffness)^2`` (the weight of the hair below), so
+   short hair stands out and long hair falls over the shoulders and back; every new
+   point is pushed 3 mm + ``volume`` out of the bust and out of a keep-out zone over
+   the eyes and face.
+4. Children: root-relative offsets of the 4 nearest guides, inverse-distance weights.
+5. Curl (helix about the strand, radius ramping up toward the tip), waves, clumping
+   toward a clump-centre strand, frizz noise and a few fly-aways.
+6. Final collision pass, cut (strand length, an optional horizontal bob line, the grid
+   box: strands end inside the box) and resampling to equal spacing.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from kernels.grid import HairGrid
+from kernels.strands import Strands
+from pipeline import bust
+from pipeline import synth_ops as ops
+
+#: bump when the generator's output for a given (style, seed) changes
+GENERATOR_VERSION = 1
+
+STYLES = ("buzz", "short", "bob", "shoulder", "long_straight", "long_wavy", "curly")
+PARTINGS = ("none", "side", "centre")
+
+_MAX_STRANDS = 200_000
+_MAX_POINTS = 10_000
+_BOX_MARGIN = 0.001  # strands end at least 1 mm inside the grid box
+_BASE_OFFSET = 0.003  # guide distance from the skin (m)
+_FINAL_OFFSET = 0.002  # child distance from the skin after the final pass (m)
+_GUIDE_EXTEND = 1.5  # guides grow this much past their own length (children may be longer)
+
+
+@dataclass(frozen=True)
+class StyleParams:
+    """Continuous parameters of one hairstyle (lengths in cm where named ``_cm``, else
+    metres; angles in radians)."""
+
+    style: str = "shoulder"
+    length_min_cm: float = 20.0  # strand length range (stretched length, before box cut)
+    length_max_cm: float = 35.0
+    length_noise: float = 0.3  # amplitude of the smooth spatial length variation (0..1)
+    nape_taper: float = 0.0  # shorter toward the nape / lower scalp (0..1)
+    length_jitter: float = 0.08  # per-strand relative shortening (0..0.5)
+    parting: str = "side"  # 'none' | 'side' | 'centre'
+    parting_x: float = 0.03  # parting line x relative to the head mid-plane (m)
+    comb_side: float = 0.8  # combing away from the parting
+    comb_back: float = 0.3  # combing toward the back (-z)
+    comb_forward: float = 0.0  # combing radially away from the crown whorl (short styles)
+    comb_length: float = 0.06  # how far from the root the combing field acts (m)
+    lift: float = 0.3  # root direction: 0 = along the combing field, 1 = scalp normal
+    bangs: bool = False
+    bangs_length_cm: float = 10.0
+    bangs_width: float = 0.6  # half-width of the bangs patch in scalp azimuth (rad)
+    bangs_sweep: float = 0.0  # sideways sweep of the bangs (-1..1, + toward +x)
+    cut_y: float = 0.0  # bob cut line height at the head centre (m); 0 = no cut line
+    cut_tilt: float = 0.0  # cut line slope dy/dz: > 0 longer at the front
+    curl_radius: float = 0.0  # helix radius at full strength (m)
+    curl_period: float = 0.03  # helix pitch along the strand (m)
+    curl_onset: float = 0.03  # arc length over which the curl ramps in (m)
+    curl_growth: float = 0.5  # relative radius growth from root to tip
+    wave_amplitude: float = 0.0  # planar wave amplitude (m)
+    wave_period: float = 0.08  # planar wave period along the strand (m)
+    clump_strength: float = 0.3  # pull toward the clump centre strand at the tip (0..1)
+    clump_count: int = 300
+    clump_power: float = 1.5  # ramp exponent of the clump pull along the strand
+    frizz: float = 0.001  # smooth noise amplitude at the tip (m)
+    flyaway_fraction: float = 0.01
+    gravity: float = 30.0  # bending toward gravity (1/m at remaining length = stiffness)
+    stiffness: float = 0.1  # bending length (m): longer = stiffer
+    volume: float = 0.006  # extra distance of outer guide layers from the skin (m)
+    asymmetry: float = 0.0  # global sideways combing (-1..1)
+    n_guides: int = 300
+
+    def __post_init__(self):
+        if self.style not in STYLES:
+            raise ValueError(f"StyleParams: unknown style {self.style!r}; choose from {STYLES}")
+        if self.parting not in PARTINGS:
+            raise ValueError(f"StyleParams: parting must be one of {PARTINGS}, got {self.parting!r}")
+        for name in ("length_min_cm", "length_max_cm", "bangs_length_cm", "curl_period",
+                     "wave_period", "stiffness"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"StyleParams: {name} must be a positive number, got {v!r}")
+        if self.length_min_cm > self.length_max_cm:
+            raise ValueError("StyleParams: length_min_cm must not exceed length_max_cm")
+        if self.length_max_cm > 200:
+            raise ValueError(f"StyleParams: length_max_cm {self.length_max_cm} exceeds 200 cm")
+        for name in ("length_noise", "nape_taper", "lift", "clump_strength", "flyaway_fraction",
+                     "comb_side", "comb_back", "comb_forward"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and 0.0 <= v <= 1.0):
+                raise ValueError(f"StyleParams: {name} must be in [0, 1], got {v!r}")
+        for name in ("curl_radius", "wave_amplitude", "frizz", "volume", "gravity",
+                     "comb_length", "curl_onset", "curl_growth", "clump_power", "length_jitter"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"StyleParams: {name} must be a non-negative number, got {v!r}")
+        if self.curl_radius > 0.05 or self.wave_amplitude > 0.05 or self.frizz > 0.02:
+            raise ValueError("StyleParams: curl_radius / wave_amplitude (<= 5 cm) or frizz (<= 2 cm) too large")
+        if self.length_jitter > 0.5:
+            raise ValueError(f"StyleParams: length_jitter must be <= 0.5, got {self.length_jitter}")
+        if not (-1 <= self.asymmetry <= 1 and -1 <= self.bangs_sweep <= 1):
+            raise ValueError("StyleParams: asymmetry and bangs_sweep must be in [-1, 1]")
+        if not (1 <= int(self.n_guides) <= 5000 and 1 <= int(self.clump_count) <= 20000):
+            raise ValueError("StyleParams: n_guides must be in [1, 5000], clump_count in [1, 20000]")
+        if abs(self.parting_x) > 0.07:
+            raise ValueError(f"StyleParams: |parting_x| must be <= 0.07 m, got {self.parting_x}")
+
+
+# ---------------------------------------------------------------------- parameter families
+def sample_params(style: str, rng: np.random.Generator) -> StyleParams:
+    """Draw the continuous parameters of one ``style`` hairstyle from ``rng``."""
+    if style not in STYLES:
+        raise ValueError(f"sample_params: unknown style {style!r}; choose from {STYLES}")
+    u = rng.uniform
+
+    def parting(options=("side", "centre"), p=None):
+        kind = str(rng.choice(options, p=p))
+        if kind == "side":
+            x = float(rng.choice([-1.0, 1.0]) * u(0.02, 0.05))
+        elif kind == "centre":
+            x = float(u(-0.006, 0.006))
+        else:
+            x = 0.0
+        return kind, x
+
+    common = dict(style=style, asymmetry=float(u(-0.25, 0.25)), flyaway_fraction=float(u(0.0, 0.03)))
+    if style == "buzz":
+        lo = u(0.5, 1.2)
+        kind, px = parting(("none",))
+        return StyleParams(length_min_cm=lo, length_max_cm=min(lo + u(0.3, 1.0), 2.0), length_noise=u(0.1, 0.3),
+                           nape_taper=u(0.2, 0.6), parting=kind, parting_x=px, comb_side=0.0,
+                           comb_back=u(0.2, 0.6), comb_forward=u(0.0, 0.6), comb_length=0.05, lift=u(0.3, 0.7),
+                           clump_strength=u(0.0, 0.15), frizz=u(0.0003, 0.001), gravity=u(15, 30),
+                           stiffness=u(0.06, 0.1), volume=u(0.0, 0.002), n_guides=250, **common)
+    if style == "short":
+        lo = u(3.0, 5.5)
+        kind, px = parting(("none", "side"), p=(0.5, 0.5))
+        return StyleParams(length_min_cm=lo, length_max_cm=min(lo + u(2.0, 5.0), 10.0), length_noise=u(0.2, 0.5),
+                           nape_taper=u(0.3, 0.8), parting=kind, parting_x=px, comb_side=u(0.4, 0.9),
+                           comb_back=u(0.3, 0.8), comb_forward=u(0.0, 0.5) if kind == "none" else 0.0,
+                           comb_length=u(0.03, 0.06), lift=u(0.15, 0.5), bangs=bool(rng.random() < 0.25),
+                           bangs_length_cm=u(3.0, 7.0), bangs_width=u(0.4, 0.8), bangs_sweep=u(-0.6, 0.6),
+                           wave_amplitude=u(0.0, 0.004), wave_period=u(0.03, 0.06),
+                           curl_radius=u(0.003, 0.006) if rng.random() < 0.15 else 0.0, curl_period=u(0.015, 0.025),
+                           clump_strength=u(0.2, 0.5), clump_count=int(rng.integers(200, 500)),
+                           frizz=u(0.0005, 0.002), gravity=u(20, 40), stiffness=u(0.06, 0.1),
+                           volume=u(0.002, 0.008), **common)
+    if style == "bob":
+        kind, px = parting()
+        return StyleParams(length_min_cm=u(14.0, 17.0), length_max_cm=u(19.0, 22.0), length_noise=u(0.1, 0.3),
+                           length_jitter=u(0.02, 0.06), parting=kind, parting_x=px, comb_side=u(0.5, 1.0),
+                           comb_back=u(0.0, 0.3), comb_length=u(0.04, 0.08), lift=u(0.1, 0.3),
+                           bangs=bool(rng.random() < 0.5), bangs_length_cm=u(7.0, 12.0), bangs_width=u(0.5, 0.8),
+                           bangs_sweep=u(-0.4, 0.4), cut_y=u(1.57, 1.64), cut_tilt=u(-0.3, 0.5),
+                           wave_amplitude=u(0.0, 0.006) if rng.random() < 0.4 else 0.0, wave_period=u(0.05, 0.1),
+                           clump_strength=u(0.2, 0.5), clump_count=int(rng.integers(200, 400)),
+                           frizz=u(0.0005, 0.0015), gravity=u(30, 60), stiffness=u(0.08, 0.12),
+                           volume=u(0.004, 0.012), **common)
+    if style == "shoulder":
+        kind, px = parting(("side", "centre", "none"), p=(0.45, 0.4, 0.15))
+        return StyleParams(length_min_cm=u(20.0, 25.0), length_max_cm=u(28.0, 35.0), length_noise=u(0.2, 0.4),
+                           parting=kind, parting_x=px, comb_side=u(0.5, 1.0), comb_back=u(0.1, 0.6),
+                           comb_length=u(0.04, 0.08), lift=u(0.1, 0.3), bangs=bool(rng.random() < 0.3),
+                           bangs_length_cm=u(8.0, 14.0), bangs_width=u(0.5, 0.8), bangs_sweep=u(-0.5, 0.5),
+                           wave_amplitude=u(0.0, 0.01) if rng.random() < 0.5 else 0.0, wave_period=u(0.06, 0.12),
+                           clump_strength=u(0.2, 0.6), clump_count=int(rng.integers(150, 400)),
+                           frizz=u(0.0005, 0.002), gravity=u(40, 80), stiffness=u(0.08, 0.12),
+                           volume=u(0.004, 0.012), **common)
+    if style in ("long_straight", "long_wavy"):
+        kind, px = parting(("side", "centre", "none"), p=(0.45, 0.4, 0.15))
+        wavy = style == "long_wavy"
+        return StyleParams(length_min_cm=u(35.0, 45.0), length_max_cm=u(50.0, 70.0), length_noise=u(0.2, 0.4),
+                           parting=kind, parting_x=px, comb_side=u(0.5, 1.0), comb_back=u(0.2, 0.7),
+                           comb_length=u(0.04, 0.08), lift=u(0.05, 0.25), bangs=bool(rng.random() < 0.3),
+                           bangs_length_cm=u(8.0, 16.0), bangs_width=u(0.5, 0.8), bangs_sweep=u(-0.5, 0.5),
+                           wave_amplitude=u(0.01, 0.025) if wavy else u(0.0, 0.002),
+                           wave_period=u(0.06, 0.12) if wavy else u(0.1, 0.2),
+                           clump_strength=u(0.3, 0.7) if wavy else u(0.2, 0.5), clump_count=int(rng.integers(150, 350)),
+                           frizz=u(0.001, 0.003) if wavy else u(0.0005, 0.0015), gravity=u(60, 120),
+                           stiffness=u(0.08, 0.12), volume=u(0.006, 0.016) if wavy else u(0.003, 0.01), **common)
+    # curly
+    kind, px = parting(("none", "side", "centre"), p=(0.5, 0.25, 0.25))
+    return StyleParams(length_min_cm=u(15.0, 25.0), length_max_cm=u(30.0, 50.0), length_noise=u(0.2, 0.4),
+                       parting=kind, parting_x=px, comb_side=u(0.2, 0.6), comb_back=u(0.1, 0.5),
+                       comb_length=u(0.03, 0.05), lift=u(0.3, 0.6), bangs=bool(rng.random() < 0.2),
+                       bangs_length_cm=u(8.0, 14.0), bangs_width=u(0.5, 0.8), bangs_sweep=u(-0.5, 0.5),
+                       curl_radius=u(0.006, 0.018), curl_period=u(0.015, 0.035), curl_onset=u(0.01, 0.04),
+                       curl_growth=u(0.3, 1.0), clump_strength=u(0.4, 0.8), clump_count=int(rng.integers(250, 600)),
+                       clump_power=u(0.5, 1.0), frizz=u(0.001, 0.004), gravity=u(15, 40), stiffness=u(0.1, 0.16),
+                       volume=u(0.01, 0.03), **common)
+
+
+# ---------------------------------------------------------------------- bust geometry
+@dataclass(frozen=True)
+class _Geometry:
+    center: np.ndarray  # head centre (3,)
+    cx: float  # mid-plane x
+    face_top: float  # keep-out zone: below this height ...
+    face_yc: float  # ... an ellipse in (x, y) of centre (cx, face_yc)
+    face_hy: float
+    face_wx: float
+    face_z: float  # ... in front of this z
+    front_hairline_y: float
+    lo: np.ndarray  # grid box shrunk by the margin
+    hi: np.ndarray
+
+
+@functools.lru_cache(maxsize=1)
+def _geometry() -> _Geometry:
+    lm = bust.landmarks()
+    c = bust.head_center()
+    eyes = 0.5 * (lm["eye_image_left"] + lm["eye_image_right"])
+    eye_gap = abs(lm["eye_image_right"][0] - lm["eye_image_left"][0])
+    top = float(eyes[1] + 0.025)
+    bot = float(lm["chin"][1] - 0.015)
+    b = HairGrid.default().bounds
+    return _Geometry(center=c, cx=float(c[0]), face_top=top, face_yc=0.5 * (top + bot) + 0.005,
+                     face_hy=0.5 * (top - bot) + 0.012, face_wx=float(eye_gap), face_z=float(c[2] + 0.01),
+                     front_hairline_y=float(lm["forehead"][1]),
+                     lo=b[0] + _BOX_MARGIN, hi=b[1] - _BOX_MARGIN)
+
+
+def _face_push(p: np.ndarray, side: np.ndarray, geo: _Geometry) -> np.ndarray:
+    """Move points (N, 3) out of the keep-out zone over the face sideways, toward the
+    side ``side`` (N,) (+-1) of their strand, so no strand crosses the face (new array)."""
+    p = np.array(p, np.float32)
+    ry = (p[:, 1] - geo.face_yc) / geo.face_hy
+    hw = geo.face_wx * np.sqrt(np.clip(1.0 - ry * ry, 0.0, 1.0))
+    dx = p[:, 0] - geo.cx
+    m = (p[:, 1] < geo.face_top) & (p[:, 2] > geo.face_z) & (np.abs(dx) < hw)
+    if m.any():
+        p[m, 0] = geo.cx + side[m] * hw[m]
+    return p
+
+
+def _collide(p: np.ndarray, offset, side: np.ndarray, geo: _Geometry) -> np.ndarray:
+    """Push points (N, 3) ``offset`` (m) out of the bust and out of the face zone."""
+    grid = ops.bust_sdf_grid()
+    return grid.push(_face_push(grid.push(p, offset), side, geo), offset)
+
+
+@functools.lru_cache(maxsize=4)
+def _roots(n: int):
+    if n == 10000 or n > 10000:
+        r, nr = bust.scalp_roots(n, 0)
+        return r.astype(np.float64), nr.astype(np.float64)
+    r, nr = bust.scalp_roots(10000, 0)
+    top = int(np.argmax(r[:, 1]))
+    idx = np.sort(ops.farthest_point_sampling(r, n, start=top))
+    return r[idx].astype(np.float64), nr[idx].astype(np.float64)
+
+
+# ---------------------------------------------------------------------- fields on the scalp
+def _smooth_noise(dirs: np.ndarray, rng: np.random.Generator, terms: int = 4, freq: float = 3.0) -> np.ndarray:
+    """A smooth random function of unit directions (N, 3), roughly in [-1, 1]."""
+    k = rng.normal(size=(terms, 3)) * freq
+    ph = rng.uniform(0, 2 * np.pi, terms)
+    return np.cos(dirs @ k.T + ph).sum(axis=1) / np.sqrt(terms / 2.0)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _comb(p: np.ndarray, side: np.ndarray, bang: np.ndarray, prm: StyleParams, geo: _Geometry) -> np.ndarray:
+    """Unit combing directions (N, 3) tangent to the head at points ``p`` for strands on
+    parting side ``side`` (N,) (+-1, 0 without a parting) and the bangs mask (N,)."""
+    q = p - geo.center
+    out = _unit(q)
+    t = np.zeros_like(p)
+    t[:, 1] = -(1.0 - 0.6 * prm.comb_back)
+    t[:, 2] = -prm.comb_back
+    t[:, 0] = 0.5 * prm.asymmetry
+    if prm.parting != "none":
+        # the parting runs from the forehead to the crown; behind it hair just falls
+        front = ops.smoothstep((q[:, 2] + 0.07) / 0.05)
+        t[:, 0] += 1.5 * prm.comb_side * side * front
+    if prm.comb_forward > 0:
+        crown = np.array([0.0, 0.075, -0.06])
+        t += prm.comb_forward * 1.5 * _unit(q - crown)
+    if bang.any():
+        b = np.zeros((int(bang.sum()), 3))
+        b[:, 0] = prm.bangs_sweep
+        b[:, 1] = -0.5
+        b[:, 2] = 1.0
+        t[bang] = b
+    t = t - np.sum(t * out, axis=1, keepdims=True) * out
+    weak = np.linalg.norm(t, axis=1) < 1e-6
+    if weak.any():
+        d = np.array([0.0, -1.0, 0.0]) - out[weak][:, 1:2] * out[weak]
+        t[weak] = d + 1e-3 * out[weak]
+    return _unit(t)
+
+
+# ---------------------------------------------------------------------- guides
+def _grow_guides(roots, normals, length, side, bang, face_side, offset, prm: StyleParams,
+                 geo: _Geometry, n_seg: int) -> np.ndarray:
+    """Follow-the-leader growth of guide strands -> curves (G, n_seg+1, 3) covering
+    ``_GUIDE_EXTEND * length`` (gravity acts on the weight of ``length``)."""
+    G = len(roots)
+    seg = _GUIDE_EXTEND * length / n_seg
+    x = roots.astype(np.float64).copy()
+    comb0 = _comb(x, side, bang, prm, geo)
+    d = _unit(prm.lift * normals + (1.0 - prm.lift) * comb0)
+    down = np.array([0.0, -1.0, 0.0])
+    out = np.empty((G, n_seg + 1, 3))
+    out[:, 0] = x
+    for k in range(n_seg):
+        s = k * seg
+        beta = 0.35 * np.exp(-s / max(prm.comb_length, 1e-4))
+        if beta.max() > 1e-3:
+            d = _unit(d + beta[:, None] * _comb(x, side, bang, prm, geo))
+        rem = np.maximum(length - s, 0.0)
+        kappa = np.minimum(prm.gravity * (rem / prm.stiffness) ** 2, 400.0)
+        cos_t = np.clip(d @ down, -1.0, 1.0)
+        theta = np.arccos(cos_t)
+        a = np.minimum(kappa * seg, theta)
+        gp = down[None, :] - cos_t[:, None] * d
+        gn = np.linalg.norm(gp, axis=1, keepdims=True)
+        gp = np.where(gn > 1e-9, gp / np.maximum(gn, 1e-12), 0.0)
+        d = _unit(np.cos(a)[:, None] * d + np.sin(a)[:, None] * gp)
+        xn = x + seg[:, None] * d
+        for _ in range(2):
+            xn = _collide(xn, offset, face_side, geo).astype(np.float64)
+            xn = x + seg[:, None] * _unit(xn - x)
+        d = _unit(xn - x)
+        x = xn
+        out[:, k + 1] = x
+    return out
+
+
+# ---------------------------------------------------------------------- main entry points
+def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10000,
+                         points_per_strand: int = 100) -> Strands:
+    """Strands (``n_strands`` x ``points_per_strand``, world metres, root first, equal
+    spacing) of the hairstyle ``params``; ``seed`` drives every random choice."""
+    if not isinstance(params, StyleParams):
+        raise TypeError(f"generate_from_params: params must be StyleParams, got {type(params).__name__}")
+    n_strands, pps = int(n_strands), int(points_per_strand)
+    if not 1 <= n_strands <= _MAX_STRANDS:
+        raise ValueError(f"n_strands must be in [1, {_MAX_STRANDS}], got {n_strands}")
+    if not 2 <= pps <= _MAX_POINTS:
+        raise ValueError(f"points_per_strand must be in [2, {_MAX_POINTS}], got {pps}")
+    prm = params
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 7])
+    geo = _geometry()
+    roots, normals = _roots(n_strands)
+    S = len(roots)
+    q = roots - geo.center
+    dirs = _unit(q)
+
+    # regions: parting side, bangs patch
+    if prm.parting == "none":
+        side = np.zeros(S)
+    else:
+        side = np.where(roots[:, 0] >= geo.cx + prm.parting_x, 1.0, -1.0)
+    u_az, _ = bust.scalp_param(roots)
+    bang = np.zeros(S, bool)
+    if prm.bangs:
+        bang = (np.abs(u_az) < prm.bangs_width) & (roots[:, 1] < geo.front_hairline_y + 0.04) & (q[:, 2] > 0.03)
+    label = (side > 0).astype(np.int64) + 2 * bang
+    # the side of the face every strand keeps to
+    face_side = np.where(roots[:, 0] >= geo.cx, 1.0, -1.0)
+    if prm.parting != "none":
+        face_side = side.copy()
+    if prm.bangs and prm.bangs_sweep != 0:
+        face_side[bang] = np.sign(prm.bangs_sweep)
+
+    # lengths (m): smooth spatial variation, nape taper, per-strand jitter
+    t = np.clip(0.5 + 0.5 * prm.length_noise * _smooth_noise(dirs, rng), 0.0, 1.0)
+    length = 0.01 * (prm.length_min_cm + (prm.length_max_cm - prm.length_min_cm) * t)
+    height = np.clip((roots[:, 1] - 1.66) / (1.82 - 1.66), 0.0, 1.0)
+    length *= 1.0 - 0.6 * prm.nape_taper * (1.0 - height)
+    length[bang] = 0.01 * prm.bangs_length_cm * (1.0 + 0.15 * _smooth_noise(dirs[bang], rng)) if bang.any() else 0.0
+    # curls shorten the drape: the centre line of a helix is shorter than the strand
+    helix = np.sqrt(1.0 + (2 * np.pi * prm.curl_radius * (1 + 0.5 * prm.curl_growth) / prm.curl_period) ** 2)
+    drape = length / helix
+
+    # guides
+    G = min(int(prm.n_guides), S)
+    top = int(np.argmax(roots[:, 1]))
+    gidx = ops.farthest_point_sampling(roots, G, start=top)
+    for lab in np.unique(label):  # every region gets at least a few guides
+        have = np.count_nonzero(label[gidx] == lab)
+        if have < 3:
+            cand = np.nonzero(label == lab)[0]
+            extra = cand[ops.farthest_point_sampling(roots[cand], min(3, len(cand)))]
+            gidx = np.unique(np.concatenate([gidx, extra]))
+    g_off = _BASE_OFFSET + prm.volume * np.sqrt(rng.random(len(gidx)))
+    n_seg = 64 if drape.max() > 0.12 else 32
+    guides = _grow_guides(roots[gidx], normals[gidx], drape[gidx], side[gidx], bang[gidx],
+                          face_side[gidx], g_off, prm, geo, n_seg)
+
+    # children: root-relative blend of the nearest guides sampled at the child's own
+    # arc length (guides are grown 1.5x longer than their own length for this)
+    M = int(np.clip(max(pps, 64, int(np.ceil(drape.max() / prm.curl_period * 10)) if prm.curl_radius > 0 else 0),
+                    2, 300))
+    idx, w = ops.nearest_weighted(roots, roots[gidx], 4, label, label[gidx])
+    table = (guides - guides[:, :1]).astype(np.float32).reshape(-1, 3)  # (G*(n_seg+1), 3)
+    seg_g = _GUIDE_EXTEND * drape[gidx] / n_seg
+    tm = np.linspace(0.0, 1.0, M, dtype=np.float32)
+    pos = tm[None, None, :] * (drape[:, None] / seg_g[idx]).astype(np.float32)[:, :, None]  # (S, k, M)
+    pos = np.clip(pos, 0.0, float(n_seg))
+    i0 = np.minimum(pos.astype(np.int64), n_seg - 1)
+    fr = (pos - i0)[..., None]
+    flat_i = idx[:, :, None] * (n_seg + 1) + i0
+    p = table[flat_i] * (1.0 - fr) + table[flat_i + 1] * fr  # (S, k, M, 3)
+    curves = roots.astype(np.float32)[:, None, :] + np.einsum("sk,skmc->smc", w, p)
+    del p, pos, fr, flat_i
+
+    arc = ops.arc_lengths(curves)  # (S, M)
+    total = np.maximum(arc[:, -1], 1e-6)
+    tt = arc / total[:, None]  # 0..1 along the strand
+
+    # clumps: centre strands and per-clump phases
+    C = min(int(prm.clump_count), S)
+    cidx = ops.farthest_point_sampling(roots, C, start=int(rng.integers(S)))
+    cl_of, _ = ops.nearest_weighted(roots, roots[cidx], 1, label, label[cidx])
+    cl_of = cl_of[:, 0]
+    clump_phase = rng.uniform(0, 2 * np.pi, C)
+    clump_rot = rng.uniform(0, 2 * np.pi, C)
+
+    # curl and waves, in a twist-free frame along each strand
+    if prm.curl_radius > 0 or prm.wave_amplitude > 0:
+        _, N, B = ops.transport_frames(curves, normals)
+        rot = (clump_rot[cl_of] + rng.normal(0, 0.3, S))[:, None]
+        if prm.curl_radius > 0:
+            period = prm.curl_period * np.exp(rng.normal(0, 0.08, C))[cl_of][:, None]
+            radius = prm.curl_radius * np.exp(rng.normal(0, 0.15, C))[cl_of][:, None]
+            r = radius * ops.smoothstep(arc / max(prm.curl_onset, 1e-4)) * (1 + prm.curl_growth * tt)
+            phi = 2 * np.pi * arc / period + clump_phase[cl_of][:, None] + rng.normal(0, 0.4, S)[:, None] + rot
+            curves = curves + (r * np.cos(phi))[..., None] * N + (r * np.sin(phi))[..., None] * B
+        if prm.wave_amplitude > 0:
+            per = prm.wave_period * np.exp(rng.normal(0, 0.1, C))[cl_of][:, None]
+            amp = prm.wave_amplitude * np.exp(rng.normal(0, 0.2, C))[cl_of][:, None]
+            a = amp * ops.smoothstep(arc / 0.05)
+            phi = 2 * np.pi * arc / per + clump_phase[cl_of][:, None] + rng.normal(0, 0.3, S)[:, None]
+            lat = np.cos(rot)[..., None] * N + np.sin(rot)[..., None] * B
+            curves = curves + (a * np.sin(phi))[..., None] * lat
+        curves = curves.astype(np.float32)
+
+    # clumping toward the clump centre strand
+    if prm.clump_strength > 0:
+        cs = cidx[cl_of]
+        pull = prm.clump_strength * np.clip(rng.normal(1.0, 0.2, S), 0.3, 1.5)[:, None] * tt ** prm.clump_power
+        curves = curves + pull[..., None].astype(np.float32) * (curves[cs] - curves)
+
+    # frizz: smooth per-strand noise growing toward the tip, stronger on fly-aways
+    if prm.frizz > 0 or prm.flyaway_fraction > 0:
+        amp = np.full(S, prm.frizz)
+        fly = rng.random(S) < prm.flyaway_fraction
+        amp[fly] = amp[fly] * 4.0 + 0.004
+        noise = np.zeros_like(curves)
+        for _ in range(3):
+            freq = rng.uniform(1 / 0.08, 1 / 0.02, S)[:, None]
+            ph = rng.uniform(0, 2 * np.pi, S)[:, None]
+            vec = rng.normal(size=(S, 3)).astype(np.float32) / np.sqrt(3.0)
+            noise += np.sin(2 * np.pi * freq * arc + ph)[..., None].astype(np.float32) * vec[:, None, :]
+        curves = curves + (amp[:, None] * tt ** 1.5)[..., None].astype(np.float32) * noise
+
+    # final collision (roots stay on the scalp), smoothing out the kinks it makes
+    pt_side = np.repeat(face_side, M - 1)
+    for _ in range(2):
+        curves[:, 1:] = _collide(curves[:, 1:].reshape(-1, 3), _FINAL_OFFSET, pt_side, geo).reshape(S, M - 1, 3)
+        sm = curves.copy()
+        sm[:, 1:-1] = 0.5 * curves[:, 1:-1] + 0.25 * (curves[:, :-2] + curves[:, 2:])
+        curves = sm
+    curves[:, 1:] = _collide(curves[:, 1:].reshape(-1, 3), _FINAL_OFFSET, pt_side, geo).reshape(S, M - 1, 3)
+
+    # exact check of the dense curves against the analytic bust where the grid says
+    # "near the skin": a strand is cut before any point still inside
+    # (points and segment midpoints, so no segment jumps through the bust)
+    grid = ops.bust_sdf_grid()
+    inside = np.zeros((S, M), bool)
+    for probe, sl in ((curves, slice(0, M)), (0.5 * (curves[:, 1:] + curves[:, :-1]), slice(1, M))):
+        flat = probe.reshape(-1, 3)
+        d_grid, _ = grid.query(flat)
+        near = np.nonzero(d_grid < 0.004)[0]
+        hit = np.zeros(len(flat), bool)
+        if near.size:
+            hit[near] = bust.bust_sdf(flat[near].astype(np.float64)) < 0.0
+        inside[:, sl] |= hit.reshape(S, -1)
+
+    # cut: own length (jittered), bob line, bust, grid box; then equal-spacing resample
+    arc = ops.arc_lengths(curves)
+    keep = arc[:, -1] * (1.0 - prm.length_jitter * rng.random(S))
+    if prm.cut_y > 0:
+        cut = prm.cut_y - prm.cut_tilt * (curves[..., 2] - geo.center[2])
+        below = (curves[..., 1] < cut) & ~bang[:, None]
+        keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, below))
+    keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, inside))
+    keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, ops.outside_box(curves, geo.lo, geo.hi)))
+    keep = np.maximum(keep, 1e-4)
+    out = ops.resample_curves(curves, keep, pps)
+
+    # resampled points lie on segments between outside points; fix the rare point that
+    # dips into a concave spot (moves well below a millimetre)
+    flat = out[:, 1:].reshape(-1, 3)
+    d_grid, _ = grid.query(flat)
+    near = np.nonzero(d_grid < 0.003)[0]
+    if near.size:
+        bad = near[bust.bust_sdf(flat[near].astype(np.float64)) < 0.0]
+        if bad.size:
+            flat[bad] = bust.push_outside(flat[bad].astype(np.float64), offset=0.0002).astype(np.float32)
+            out[:, 1:] = flat.reshape(S, pps - 1, 3)
+    return Strands(out.reshape(-1, 3), np.arange(S + 1, dtype=np.int64) * pps)
+
+
+def generate(style: Optional[str] = None, seed: int = 0, n_strands: int = 10000,
+             points_per_strand: int = 100, **overrides) -> Strands:
+    """One procedural hairstyle as ``Strands`` (``n_strands`` x ``points_per_strand``).
+
+    ``style`` is one of :data:`STYLES` (``None`` picks one from ``seed``); parameters are
+    drawn by :func:`sample_params` from ``seed`` and any ``StyleParams`` field can be
+    fixed by keyword (``generate("bob", 3, bangs=True)``)."""
+    rng = np.random.default_rng(int(seed) & 0xFFFFFFFF)
+    if style is None:
+        style = STYLES[int(rng.integers(len(STYLES)))]
+    params = sample_params(style, rng)
+    if overrides:
+        names = {f.name for f in dataclasses.fields(StyleParams)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise ValueError(f"generate: unknown StyleParams field(s) {unknown}")
+        if "style" in overrides:
+            raise ValueError("generate: pass the style as the first argument, not as an override")
+        params = dataclasses.replace(params, **overrides)
+    return generate_from_params(params, seed, n_strands, points_per_strand)

@@ -1,0 +1,206 @@
+"""Vectorised numpy helpers of the procedural hair generator (:mod:`pipeline.synth`).
+
+Everything here works on whole strand batches at once: padded curves ``(S, M, 3)``
+(world metres, root first), per-strand scalars ``(S,)``. Nothing here knows about
+hairstyles; :mod:`pipeline.synth` composes these operations.
+"""
+from __future__ import annotations
+
+import functools
+from typing import Tuple
+
+import numpy as np
+
+
+def farthest_point_sampling(x: np.ndarray, n: int, start: int = 0) -> np.ndarray:
+    """Indices (n,) of ``n`` points of ``x`` (M, 3) chosen greedily farthest from the
+    already chosen set, starting at index ``start``; evenly spread subsets."""
+    m = len(x)
+    if not 1 <= n <= m:
+        raise ValueError(f"farthest_point_sampling: n must be in [1, {m}], got {n}")
+    x = np.asarray(x, np.float64)
+    idx = np.empty(n, np.int64)
+    idx[0] = start
+    dist = np.sum((x - x[start]) ** 2, axis=1)
+    for i in range(1, n):
+        j = int(np.argmax(dist))
+        idx[i] = j
+        np.minimum(dist, np.sum((x - x[j]) ** 2, axis=1), out=dist)
+    return idx
+
+
+def nearest_weighted(query: np.ndarray, ref: np.ndarray, k: int,
+                     query_labels: np.ndarray, ref_labels: np.ndarray,
+                     label_penalty: float = 1.0, power: float = 2.0) -> Tuple[np.ndarray, np.ndarray]:
+    """``k`` nearest ``ref`` points of every ``query`` point with inverse-distance weights.
+
+    Pairs with different labels get ``label_penalty`` (m) added to their distance, so a
+    strand only borrows shape from guides of its own region (parting side, bangs)
+    unless none is near. Returns ``(index (Q, k) int64, weights (Q, k) float32)``
+    (weights sum to 1, ``w ~ 1 / (d + 1 mm)^power``)."""
+    k = min(int(k), len(ref))
+    d = np.sqrt(np.maximum(
+        np.sum(query ** 2, 1)[:, None] + np.sum(ref ** 2, 1)[None, :] - 2.0 * query @ ref.T, 0.0))
+    d = d + label_penalty * (query_labels[:, None] != ref_labels[None, :])
+    idx = np.argpartition(d, k - 1, axis=1)[:, :k] if k < d.shape[1] else np.tile(np.arange(k), (len(d), 1))
+    dk = np.take_along_axis(d, idx, axis=1)
+    w = 1.0 / (dk + 1e-3) ** power
+    w /= w.sum(axis=1, keepdims=True)
+    return idx.astype(np.int64), w.astype(np.float32)
+
+
+def arc_lengths(curves: np.ndarray) -> np.ndarray:
+    """Cumulative arc length (S, M) of padded curves (S, M, 3), 0 at the root."""
+    seg = np.linalg.norm(np.diff(curves, axis=1), axis=2)
+    return np.concatenate([np.zeros((len(curves), 1), seg.dtype), np.cumsum(seg, axis=1)], axis=1)
+
+
+def resample_curves(curves: np.ndarray, keep: np.ndarray, n: int) -> np.ndarray:
+    """Cut every curve (S, M, 3) at arc length ``keep`` (S,) and resample the kept part
+    at ``n`` points of equal arc-length spacing (linear interpolation along the
+    polyline) -> (S, n, 3) float32."""
+    S, M, _ = curves.shape
+    arc = arc_lengths(curves.astype(np.float64))
+    keep = np.clip(np.asarray(keep, np.float64), 0.0, arc[:, -1])
+    target = keep[:, None] * (np.arange(n) / max(n - 1, 1))[None, :]  # (S, n)
+    # segment index per target: number of arc entries <= target, minus one
+    big = float(arc[:, -1].max()) + 1.0
+    flat = (arc + np.arange(S)[:, None] * big).ravel()
+    k = np.searchsorted(flat, (target + np.arange(S)[:, None] * big).ravel(), side="right") - 1
+    k = k.reshape(S, n) - np.arange(S)[:, None] * M
+    k = np.clip(k, 0, M - 2)
+    a0 = np.take_along_axis(arc, k, axis=1)
+    a1 = np.take_along_axis(arc, k + 1, axis=1)
+    t = np.where(a1 > a0, (target - a0) / np.where(a1 > a0, a1 - a0, 1.0), 0.0)
+    t = np.clip(t, 0.0, 1.0)[..., None]
+    p0 = np.take_along_axis(curves, k[..., None], axis=1)
+    p1 = np.take_along_axis(curves, (k + 1)[..., None], axis=1)
+    return (p0 + t * (p1 - p0)).astype(np.float32)
+
+
+def first_crossing_arc(curves: np.ndarray, arc: np.ndarray, bad: np.ndarray) -> np.ndarray:
+    """Arc length (S,) of the last good point before the first ``bad`` (S, M) point of
+    every curve (the root counts as good); the full length where no point is bad."""
+    bad = bad.copy()
+    bad[:, 0] = False
+    any_bad = bad.any(axis=1)
+    first = np.argmax(bad, axis=1)
+    out = arc[:, -1].copy()
+    rows = np.nonzero(any_bad)[0]
+    out[rows] = arc[rows, first[rows] - 1]
+    return out
+
+
+def outside_box(curves: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(S, M) bool: points outside the axis-aligned box [lo, hi]."""
+    return np.any((curves < lo) | (curves > hi), axis=2)
+
+
+def transport_frames(curves: np.ndarray, ref: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Parallel-transport frames along padded curves (S, M, 3).
+
+    ``ref`` (S, 3) seeds the first normal (projected off the first tangent). Returns unit
+    ``(T, N, B)`` each (S, M, 3) float32: tangent, normal, binormal, twist-free."""
+    c = curves.astype(np.float32)
+    T = np.empty_like(c)
+    T[:, 1:-1] = c[:, 2:] - c[:, :-2]
+    T[:, 0] = c[:, 1] - c[:, 0]
+    T[:, -1] = c[:, -1] - c[:, -2]
+    T /= np.maximum(np.linalg.norm(T, axis=2, keepdims=True), 1e-12)
+    N = np.empty_like(c)
+    n = ref.astype(np.float32) - np.sum(ref * T[:, 0], axis=1, keepdims=True) * T[:, 0]
+    alt = np.cross(T[:, 0], np.array([1.0, 0.0, 0.0], np.float32))
+    weak = np.linalg.norm(n, axis=1) < 1e-4
+    n[weak] = alt[weak]
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    N[:, 0] = n
+    for j in range(1, c.shape[1]):
+        t = T[:, j]
+        n = n - np.sum(n * t, axis=1, keepdims=True) * t
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        N[:, j] = n
+    B = np.cross(T, N)
+    return T, N, B
+
+
+def smoothstep(x: np.ndarray) -> np.ndarray:
+    """Cubic ramp 0 -> 1 on [0, 1], clamped outside."""
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+class SdfGrid:
+    """The bust SDF sampled once on a regular grid, with trilinear lookups of the
+    distance and its gradient: a fast collider for millions of strand points.
+
+    ``sdf_fn`` maps (N, 3) float points to (N,) signed distances (negative inside).
+    Outside the sampled box (the bust's bounds plus ``margin``) the distance reads as
+    ``margin`` (far) with zero gradient, so keep ``margin`` above every offset used."""
+
+    def __init__(self, sdf_fn, lo, hi, spacing: float = 0.005, margin: float = 0.03):
+        lo = np.asarray(lo, np.float64) - margin
+        hi = np.asarray(hi, np.float64) + margin
+        n = np.ceil((hi - lo) / spacing).astype(int) + 1
+        if np.prod(n) > 20_000_000:
+            raise ValueError(f"SdfGrid: {tuple(n)} samples is too many; raise the spacing")
+        self.lo, self.h, self.n, self.margin = lo, float(spacing), n, float(margin)
+        axes = [lo[i] + spacing * np.arange(n[i]) for i in range(3)]
+        X, Y, Z = np.meshgrid(*axes, indexing="ij")
+        pts = np.stack([X, Y, Z], axis=-1).reshape(-1, 3).astype(np.float32)
+        vol = np.concatenate([np.asarray(sdf_fn(pts[i:i + 500_000]), np.float32)
+                              for i in range(0, len(pts), 500_000)]).reshape(tuple(n))
+        g = np.stack(np.gradient(vol, spacing), axis=-1)
+        self.table = np.concatenate([vol[..., None], g], axis=-1).astype(np.float32)  # (nx,ny,nz,4)
+        self._flat = self.table.reshape(-1, 4)
+        self._strides = np.array([n[1] * n[2], n[2], 1], np.int64)
+
+    def query(self, p: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """-> ``(distance (N,), gradient (N, 3))`` by trilinear interpolation."""
+        p = np.asarray(p, np.float32)
+        v = (p - self.lo.astype(np.float32)) / np.float32(self.h)
+        inside = np.all((v >= 0) & (v < self.n - 1), axis=1)
+        d = np.full(len(p), self.margin, np.float32)
+        g = np.zeros((len(p), 3), np.float32)
+        if not inside.any():
+            return d, g
+        vi = v[inside]
+        i0 = np.floor(vi).astype(np.int64)
+        f = vi - i0
+        base = i0 @ self._strides
+        acc = np.zeros((len(vi), 4), np.float32)
+        for dx in (0, 1):
+            wx = f[:, 0] if dx else 1.0 - f[:, 0]
+            for dy in (0, 1):
+                wy = f[:, 1] if dy else 1.0 - f[:, 1]
+                for dz in (0, 1):
+                    wz = f[:, 2] if dz else 1.0 - f[:, 2]
+                    off = dx * self._strides[0] + dy * self._strides[1] + dz
+                    acc += (wx * wy * wz)[:, None] * self._flat[base + off]
+        d[inside] = acc[:, 0]
+        g[inside] = acc[:, 1:]
+        return d, g
+
+    def push(self, p: np.ndarray, offset, iters: int = 6) -> np.ndarray:
+        """Points (N, 3) closer than ``offset`` (scalar or (N,), metres) to the bust moved
+        out along the gradient to distance ``offset``; others unchanged (new array)."""
+        p = np.array(p, np.float32)
+        off = np.broadcast_to(np.asarray(offset, np.float32), (len(p),))
+        idx = np.arange(len(p))
+        for _ in range(iters):
+            d, g = self.query(p[idx])
+            bad = d < off[idx] - 1e-5
+            if not bad.any():
+                break
+            idx, d, g = idx[bad], d[bad], g[bad]
+            gn = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+            p[idx] += (off[idx] - d)[:, None] * gn
+        return p
+
+
+@functools.lru_cache(maxsize=2)
+def bust_sdf_grid(spacing: float = 0.005) -> SdfGrid:
+    """The reference bust's :class:`SdfGrid` (built once per process, ~1 s)."""
+    from pipeline import bust
+
+    v = np.asarray(bust.reference_bust().vertices)
+    return SdfGrid(bust.bust_sdf, v.min(axis=0), v.max(axis=0), spacing=spacing)
