@@ -36,7 +36,16 @@ ASSET_PATH = Path(__file__).resolve().parent / "assets" / "bust.npz"
 BUST_VERSION = 1
 
 # ---------------------------------------------------------------- shape parameters (m)
-CX = -0.007  # mid-plane x of the bust (grid centre)
+def _grid_mid_x() -> float:
+    from kernels.grid import HairGrid
+
+    g = HairGrid.default()
+    return float(g.origin[0] + 0.5 * g.extent[0])
+
+
+#: mid-plane x of the bust: exactly the default grid's centre x (~ -0.00704 m), so a
+#: horizontal flip about it mirrors voxel and pixel maps exactly
+CX = _grid_mid_x()
 HEAD_CENTER = (CX, 1.725, -0.01)
 CRANIUM_RADII = (0.075, 0.095, 0.100)  # 15 cm wide, 20 cm deep, top at y = 1.82
 FACE_CENTER = (CX, 1.662, 0.022)
