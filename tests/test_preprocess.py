@@ -1,0 +1,177 @@
+"""Photo -> network inputs on the astronaut: face, alignment, auto mask, maps, bad inputs."""
+import os
+
+import cv2
+import numpy as np
+import pytest
+import skimage.data
+
+from pipeline.bust import bust_depth_map
+from pipeline.debug_sheet import debug_sheet
+from pipeline.face import NoFaceError, alignment_transform, bust_eye_pixels, detect_faces
+from pipeline.hairmask import auto_hair_mask
+from pipeline.orientation import encode_orientation
+from pipeline.preprocess import (FaceNotFoundError, ImageError, ImageSizeError, MaskError, PreprocessError,
+                                 _warp, preprocess)
+
+
+@pytest.fixture(scope="module")
+def photo():
+    return skimage.data.astronaut()
+
+
+@pytest.fixture(scope="module")
+def inputs(photo):
+    return preprocess(photo, fine_size=512)
+
+
+def test_face_found_and_eyes_on_bust_eyes(photo, inputs):
+    faces = detect_faces(photo)
+    assert faces and inputs.face is not None
+    f = inputs.face
+    assert 150 < f.x + f.w / 2 < 300 and 80 < f.y + f.h / 2 < 160  # her face in the 512 photo
+    assert len(f.eyes) == 2
+    frame_eyes = inputs.to_frame(np.asarray(f.eyes))
+    np.testing.assert_allclose(frame_eyes, bust_eye_pixels(256), atol=1.0)
+    # independent check: mark the detected eye pixels in the photo and find them after warping
+    marked = np.zeros(photo.shape[:2], np.float32)
+    for ex, ey in f.eyes:
+        marked[int(ey) - 1:int(ey) + 2, int(ex) - 1:int(ex) + 2] = 1.0
+    warped = _warp(marked, inputs.transform, 256)
+    for (bx, by) in bust_eye_pixels(256):
+        y0, x0 = int(by) - 4, int(bx) - 4
+        win = warped[y0:y0 + 9, x0:x0 + 9]
+        yy, xx = np.mgrid[y0:y0 + 9, x0:x0 + 9] + 0.5
+        c = np.array([(xx * win).sum(), (yy * win).sum()]) / win.sum()
+        assert np.hypot(c[0] - bx, c[1] - by) < 2.0
+
+
+def test_box_fallback_alignment_close_to_eye_alignment(inputs):
+    f = inputs.face
+    from dataclasses import replace
+
+    boxed = replace(f, eyes=[])
+    Mb = alignment_transform(boxed, 256)
+    eyes = np.asarray(f.eyes)
+    err = np.hypot(*(eyes @ Mb[:, :2].T + Mb[:, 2] - bust_eye_pixels(256)).T)
+    assert err.max() < 3.0
+
+
+def test_auto_mask_covers_hair(photo, inputs):
+    f = inputs.face
+    m = auto_hair_mask(photo, f)
+    assert m.shape == photo.shape[:2] and m.dtype == bool
+    top = m[int(f.y - 0.4 * f.h):int(f.y - 0.1 * f.h), int(f.x + 0.25 * f.w):int(f.x + 0.75 * f.w)]
+    assert top.mean() > 0.9
+    cx, cy = int(f.x + f.w / 2), int(f.y + 0.6 * f.h)
+    assert not m[cy - 8:cy + 8, cx - 8:cx + 8].any()  # face centre
+    for r, c in [(0, 0), (0, -1), (-1, 0), (-1, -1)]:
+        assert not m[r, c]
+    assert 0.01 < m.mean() < 0.1  # a head of short hair, not the whole photo
+    # the aligned mask is the warped photo mask
+    np.testing.assert_array_equal(inputs.mask_256, _warp(m.astype(np.float32), inputs.transform, 256) > 0.5)
+
+
+def test_fields(inputs, photo):
+    r = inputs
+    assert r.image_256.shape == (256, 256, 3) and r.image_256.dtype == np.uint8
+    assert r.image_fine.shape == (512, 512, 3) and r.mask_fine.shape == (512, 512)
+    assert r.mask_256.dtype == bool and r.mask_256.any()
+    assert r.theta_256.dtype == np.float32 and r.theta_256.min() >= 0 and r.theta_256.max() < np.pi
+    assert np.all(r.confidence_256[~r.mask_256] == 0)
+    np.testing.assert_allclose(r.orientation_256, encode_orientation(r.theta_256, r.mask_256))
+    lum = r.luminance_fine
+    assert lum.shape == (512, 512) and lum.dtype == np.float32
+    assert np.all(lum[~r.mask_fine] == 0) and 0 <= lum.min() and lum.max() <= 1
+    # luminance reference: plain-numpy sRGB -> CIE L*, stretched over the 1..99th percentiles
+    c = r.image_fine.astype(np.float64) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    Y = lin @ np.array([0.2126, 0.7152, 0.0722])
+    L = np.where(Y > 0.008856, 116 * np.cbrt(Y) - 16, 903.3 * Y) / 100
+    lo, hi = np.percentile(L[r.mask_fine], [1, 99])
+    ref = np.where(r.mask_fine, np.clip((L - lo) / (hi - lo), 0, 1), 0)
+    assert np.abs(ref - lum).mean() < 0.01
+    d, bm = bust_depth_map(256)
+    np.testing.assert_array_equal(r.bust_depth_256, d)
+    np.testing.assert_array_equal(r.bust_mask_256, bm)
+    assert r.photo.shape == photo.shape
+    xy = np.array([[10.0, 20.0], [300.5, 100.25]])
+    np.testing.assert_allclose(r.to_photo(r.to_frame(xy)), xy, atol=1e-9)
+    # the photo pixel under a frame pixel centre has the frame pixel's colour
+    q = np.array([128.5, 90.5])
+    px, py = r.to_photo(q)
+    assert np.abs(r.image_256[90, 128].astype(int) - photo[int(py), int(px)].astype(int)).max() < 40
+
+
+def test_user_mask_wins_and_transform(photo, inputs):
+    user = np.zeros(photo.shape[:2], np.uint8)
+    user[20:120, 150:300] = 255
+    r = preprocess(photo, user, transform=inputs.transform, fine_size=256)
+    assert r.face is None  # no detection needed with a transform and a mask
+    corners = r.to_frame(np.array([[150.0, 20.0], [300.0, 120.0]]))
+    (x0, y0), (x1, y1) = corners
+    inside = r.mask_256[int(y0) + 2:int(y1) - 2, int(x0) + 2:int(x1) - 2]
+    assert inside.all()
+    assert r.mask_256.sum() == pytest.approx((x1 - x0) * (y1 - y0), rel=0.1)
+    assert r.image_fine.shape == (256, 256, 3)
+
+
+def test_aligned_input_gray_and_pil(photo, inputs):
+    frame = cv2.resize(inputs.image_256, (512, 512), interpolation=cv2.INTER_LINEAR)
+    mask = cv2.resize(inputs.mask_256.astype(np.uint8), (512, 512), interpolation=cv2.INTER_NEAREST)
+    gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+    r = preprocess(gray, mask, aligned=True, fine_size=256)
+    np.testing.assert_allclose(r.transform, [[0.5, 0, 0], [0, 0.5, 0]])
+    assert (r.mask_256 == inputs.mask_256).mean() > 0.99
+    assert r.image_256.shape == (256, 256, 3)
+    PIL = pytest.importorskip("PIL.Image")
+    r2 = preprocess(PIL.fromarray(frame), mask.astype(bool), aligned=True, fine_size=256)
+    assert (r2.mask_256 == inputs.mask_256).mean() > 0.99
+
+
+def test_debug_sheet(inputs, tmp_path):
+    p = debug_sheet(inputs, tmp_path / "sheet.png")
+    img = cv2.imread(str(p))
+    assert img.shape == (512, 768, 3)
+    assert not [f for f in os.listdir(tmp_path) if f.startswith(".debug_sheet_")]
+
+
+# ---------------------------------------------------------------- bad inputs
+def test_bad_inputs(photo, tmp_path):
+    with pytest.raises(ImageError, match="not an image"):
+        preprocess([1, 2, 3])
+    with pytest.raises(ImageError, match="not found"):
+        preprocess(tmp_path / "missing.png")
+    junk = tmp_path / "junk.png"
+    junk.write_bytes(b"this is not a png")
+    with pytest.raises(ImageError, match="not a readable image"):
+        preprocess(junk)
+    with pytest.raises(ImageSizeError, match="empty"):
+        preprocess(np.zeros((0, 10, 3), np.uint8))
+    with pytest.raises(ImageSizeError, match="too small"):
+        preprocess(np.zeros((32, 48, 3), np.uint8))
+    nan = photo.astype(np.float32) / 255
+    nan[5, 5, 0] = np.nan
+    with pytest.raises(ImageError, match="NaN"):
+        preprocess(nan)
+    with pytest.raises(ImageError, match=r"\[0, 1\]"):
+        preprocess(photo.astype(np.float32))
+    with pytest.raises(ImageError, match="shape"):
+        preprocess(np.zeros((100, 100, 5), np.uint8))
+    with pytest.raises(MaskError, match="does not match"):
+        preprocess(photo, np.ones((100, 100), bool))
+    with pytest.raises(MaskError, match="empty"):
+        preprocess(photo, np.zeros(photo.shape[:2], bool))
+    with pytest.raises(ImageError, match="square"):
+        preprocess(photo[:, :400], aligned=True)
+    with pytest.raises(PreprocessError, match="2x3"):
+        preprocess(photo, np.ones(photo.shape[:2], bool), transform=np.eye(2))
+
+
+def test_no_face(photo):
+    noise = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
+    with pytest.raises(FaceNotFoundError, match="no face") as e:
+        preprocess(noise)
+    assert isinstance(e.value, NoFaceError) and isinstance(e.value, PreprocessError)
+    with pytest.raises(FaceNotFoundError, match="face_index 3"):
+        preprocess(photo, face_index=3)
