@@ -24,8 +24,9 @@ replaced by its confidence-weighted normalised convolution
 confidence are recomputed, so reliable pixels vote for their neighbours. (Chai et al.
 2012 instead re-filter the confidence map as a new input image; measured here, that
 breaks on uniform textures: 45-70 deg median error on clean stripes after one pass,
-against 0.5 deg for this form, which also lowers the error under noise.) Passes run
-on the whole image; the mask is applied at the end.
+against 0.5 deg for this form, which also lowers the error under noise.) With a mask,
+the DoG runs on the whole image and the bank and refinement on the mask's bounding box
+plus the filters' reach, which gives the same values inside the mask.
 
 Filtering is one batched FFT convolution in torch (CPU, or CUDA with ``device``).
 """
@@ -187,18 +188,32 @@ def orientation_map(image, mask=None, *, n_orient: int = 180, refine: int = 2, d
         mask = np.asarray(mask).astype(bool)
         if mask.shape != gray.shape:
             raise ValueError(f"mask shape {mask.shape} does not match image shape {gray.shape}")
-    F = gabor_responses(dog(gray), int(n_orient), device)
+    band = dog(gray)
+    h, w = gray.shape
+    y0, y1, x0, x1 = 0, h, 0, w
+    if mask is not None:
+        if not mask.any():
+            z = np.zeros(gray.shape, np.float32)
+            return z, z.copy()
+        # only the mask's neighbourhood influences values inside the mask: crop to it
+        margin = _PAD + int(refine) * (int(np.ceil(3 * refine_sigma)) + 1) + 1
+        ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
+        y0, y1 = max(0, ys[0] - margin), min(h, ys[-1] + 1 + margin)
+        x0, x1 = max(0, xs[0] - margin), min(w, xs[-1] + 1 + margin)
+    F = gabor_responses(np.ascontiguousarray(band[y0:y1, x0:x1]), int(n_orient), device)
     theta_t, conf_t = _argmax_confidence(F)
     for _ in range(int(refine)):
         wgt = conf_t[None]
         F = _gauss_blur_stack(F * wgt, refine_sigma) / _gauss_blur_stack(wgt, refine_sigma).clamp_min(1e-6)
         theta_t, conf_t = _argmax_confidence(F)
     del F
-    theta = theta_t.cpu().numpy().astype(np.float32)
-    conf = conf_t.cpu().numpy().astype(np.float32)
+    theta = np.zeros(gray.shape, np.float32)
+    conf = np.zeros(gray.shape, np.float32)
+    theta[y0:y1, x0:x1] = theta_t.cpu().numpy()
+    conf[y0:y1, x0:x1] = conf_t.cpu().numpy()
     if mask is not None:
-        theta = np.where(mask, theta, 0.0).astype(np.float32)
-        conf = np.where(mask, conf, 0.0).astype(np.float32)
+        theta[~mask] = 0.0
+        conf[~mask] = 0.0
     return theta, conf
 
 

@@ -122,11 +122,18 @@ def test_single_pass_matches_numpy_reference(device):
 
 
 def test_mask_zeroes_confidence_and_theta():
-    img = stripes(0.5)
-    mask = np.zeros((64, 64), bool)
-    mask[10:40, 5:50] = True
+    img = stripes(0.5, n=112)
+    mask = np.zeros((112, 112), bool)
+    mask[45:70, 40:75] = True  # the crop around it is well inside the image
     theta, conf = orientation_map(img, mask)
     assert np.all(conf[~mask] == 0) and np.all(theta[~mask] == 0)
+    # the masked run works on a crop around the mask: same values inside the mask
+    rng = np.random.default_rng(5)
+    noisy = np.clip(img + rng.normal(0, 0.3, img.shape), 0, 1).astype(np.float32)
+    t_full, c_full = orientation_map(noisy)
+    t_m, c_m = orientation_map(noisy, mask)
+    np.testing.assert_array_equal(t_m[mask], t_full[mask])
+    np.testing.assert_allclose(c_m[mask], c_full[mask], atol=1e-5)
     assert conf[mask].mean() > 0.3
     with pytest.raises(ValueError, match="mask shape"):
         orientation_map(img, mask[:10])
