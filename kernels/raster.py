@@ -228,11 +228,14 @@ def rasterize_strands(points, offsets, grid: HairGrid, size: int, *, width_px: f
                       k_diffuse: float = 0.55, k_specular: float = 0.35,
                       shininess: float = 60.0, albedo_var: float = 0.25,
                       ao_strength: float = 0.6, ao_depth: float = 3.0,
-                      ao_radius_vox: float = 2.0, seed: int = 0, device=None) -> StrandRender:
+                      ao_radius_vox: float = 2.0, seed: int = 0, occluder_depth=None,
+                      device=None) -> StrandRender:
     """Render strands (world ``points (P,3)``, CSR ``offsets (S+1,)``; numpy or torch) into
     an ``size x size`` front view of ``grid``. ``width_px``: splat diameter in pixels;
     ``ao_depth`` (voxels): depth below the local front-most hair giving full occlusion;
-    ``ao_radius_vox``: half-width of that local window in voxels. Returns
+    ``ao_radius_vox``: half-width of that local window in voxels. ``occluder_depth``
+    (N,N) vz (e.g. the bust depth): hair behind it is hidden (the z-buffer starts from
+    it). Returns
     :class:`StrandRender` on ``device`` (default: the points' device, else CPU)."""
     size = _check_size(grid, size)
     if not (np.isfinite(width_px) and 0 < width_px <= 64):
@@ -260,7 +263,13 @@ def rasterize_strands(points, offsets, grid: HairGrid, size: int, *, width_px: f
         pts = torch.zeros((1, 3), dtype=torch.float32, device=pts.device)
     pix = grid.world_to_pixel(pts, N).to(torch.float32).contiguous()
 
-    depth = torch.full((N, N), float(grid.D), dtype=torch.float32, device=pts.device)
+    if occluder_depth is None:
+        depth = torch.full((N, N), float(grid.D), dtype=torch.float32, device=pts.device)
+    else:
+        depth = as_tensor(occluder_depth, device=pts.device, dtype=torch.float32).clone()
+        if depth.shape != (N, N):
+            raise ValueError(f"occluder_depth must be ({N}, {N}), got {tuple(depth.shape)}")
+        depth = torch.nan_to_num(depth, nan=float(grid.D)).clamp_max(float(grid.D)).contiguous()
     seg = torch.full((N, N), 2147483647, dtype=torch.int32, device=pts.device)
     strand_id = torch.empty((N, N), dtype=torch.int32, device=pts.device)
     dir2d = torch.zeros((N, N, 2), dtype=torch.float32, device=pts.device)
@@ -275,6 +284,8 @@ def rasterize_strands(points, offsets, grid: HairGrid, size: int, *, width_px: f
     wp.launch(_attribute_pass, dim=(N, N), inputs=[to_warp(pts, wp.vec3), w_sid, N, w_seg],
               outputs=[to_warp(strand_id), to_warp(dir2d, wp.vec2), to_warp(tangent, wp.vec3)],
               device=dev)
+    if occluder_depth is not None:  # pixels the occluder won show no hair
+        depth.masked_fill_(strand_id < 0, float(grid.D))
     R = max(int(round(ao_radius_vox * grid.pixels_per_voxel(N))), 0)
     tmp = torch.empty_like(depth)
     local_min = torch.empty_like(depth)

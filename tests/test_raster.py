@@ -142,6 +142,22 @@ def test_front_most_strand_wins_and_ties(device):
     np.testing.assert_allclose(d2[cy - 10, cx], [0, -1], atol=1e-6)
 
 
+def test_occluder_hides_hair_behind(device):
+    a = _line([-0.1, 1.6, 0.05], [0.1, 1.6, 0.05])  # in front of the occluder
+    b = _line([-0.1, 1.5, -0.05], [0.1, 1.5, -0.05])  # behind it
+    occ = np.full((256, 256), float(G.D), np.float32)
+    occ[:, 100:160] = G.world_to_voxel(np.array([0, 0, 0.0]))[2]
+    R0 = rasterize_strands(*_strands([a, b]), G, 256, device=device)
+    R = rasterize_strands(*_strands([a, b]), G, 256, occluder_depth=occ, device=device)
+    sid0, sid = R0.strand_id.cpu().numpy(), R.strand_id.cpu().numpy()
+    np.testing.assert_array_equal(sid[sid0 == 0], 0)
+    hidden = (sid0 == 1) & (np.arange(256)[None, :] >= 100) & (np.arange(256)[None, :] < 160)
+    assert hidden.sum() > 50 and np.all(sid[hidden] == -1)
+    assert np.all(R.depth.cpu().numpy()[hidden] == G.D) and not R.mask.cpu().numpy()[hidden].any()
+    keep = (sid0 == 1) & ~hidden
+    np.testing.assert_array_equal(sid[keep], 1)
+
+
 def test_luminance_kajiya_kay_and_ao(device):
     light = np.array([0.3, 0.5, 1.0])
     L = light / np.linalg.norm(light)

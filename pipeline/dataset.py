@@ -1,0 +1,378 @@
+"""Training samples: strands -> augmentation -> fields, 2-D maps, query points -> ``.npz``.
+
+One sample (keys and dtypes: the sample-file table in ``docs/ARCHITECTURE.md``):
+strands (procedural :func:`pipeline.synth.generate` or a user's strand files) ->
+augmentation (horizontal flip about the bust mid-plane ``x = head_center x``, negating
+the x of every vector; scale 0.95-1.05 about the head centre; rotation +-5 deg about the
+vertical axis through it; then points that ended up inside the bust are pushed 0.5 mm
+out) -> :func:`kernels.voxelize.voxelize` + :func:`kernels.fill.fill_holes` -> strand
+renders at 256 and 512 (:func:`kernels.raster.rasterize_strands`, hair behind the bust
+hidden by starting the z-buffer from the bust depth) -> undirected Gabor
+orientation of the shaded 256 render (:func:`pipeline.orientation.orientation_map`) ->
+query points (:func:`kernels.sampling.sample_points` on the filled fields).
+
+Determinism: sample ``k`` of a dataset with seed ``s`` uses :func:`sample_seed(s, k)`;
+the same seed gives a bit-identical file content (meta holds no timings).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+
+from kernels.grid import HairGrid
+from kernels.strands import Strands
+
+DATASET_VERSION = 1
+#: default query-point counts and the Gaussian offset (metres) of near-strand points
+N_NEAR = 40000
+N_UNIFORM = 10000
+SIGMA = 0.005
+FLIP_PROB = 0.5
+SCALE_RANGE = (0.95, 1.05)
+ROTATION_DEG = 5.0
+#: strand file extensions ``--from-data`` picks up
+STRAND_EXTS = (".data", ".hair", ".npz", ".ply", ".obj", ".abc", ".usd", ".usda", ".usdc")
+
+SAMPLE_KEYS = ("occupancy", "orientation", "mask_256", "dir2d_256", "gabor_theta_256",
+               "gabor_conf_256", "depth_256", "bust_depth_256", "luminance_512", "mask_512",
+               "points", "points_occ", "points_ori", "strands_points", "strands_offsets", "meta")
+
+
+def sample_seed(seed: int, k: int) -> int:
+    """Seed of sample ``k`` in a dataset with ``seed``: a 31-bit hash of (seed, k)."""
+    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(k)]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+# ----------------------------------------------------------------------------- augmentation
+def draw_augmentation(seed: int) -> Dict:
+    """Random augmentation parameters for ``seed``: ``{"flip", "scale", "rotation_deg"}``."""
+    rng = np.random.default_rng([int(seed), 0xA06])
+    return {"flip": bool(rng.random() < FLIP_PROB),
+            "scale": float(rng.uniform(*SCALE_RANGE)),
+            "rotation_deg": float(rng.uniform(-ROTATION_DEG, ROTATION_DEG))}
+
+
+def _check_aug(aug: Dict) -> Dict:
+    out = {"flip": bool(aug.get("flip", False)), "scale": float(aug.get("scale", 1.0)),
+           "rotation_deg": float(aug.get("rotation_deg", 0.0))}
+    if not (np.isfinite(out["scale"]) and 0.5 <= out["scale"] <= 2.0):
+        raise ValueError(f"augmentation scale must be in [0.5, 2], got {out['scale']}")
+    if not (np.isfinite(out["rotation_deg"]) and abs(out["rotation_deg"]) <= 45):
+        raise ValueError(f"augmentation rotation_deg must be in [-45, 45], got {out['rotation_deg']}")
+    unknown = set(aug) - {"flip", "scale", "rotation_deg", "center"}
+    if unknown:
+        raise ValueError(f"unknown augmentation keys {sorted(unknown)}")
+    return out
+
+
+def apply_augmentation(strands: Strands, aug: Dict) -> Strands:
+    """Flip about ``x = head_center x`` (if ``aug["flip"]``), then scale and rotate about
+    the vertical axis through :func:`pipeline.bust.head_center` (rotation ``+`` turns +z
+    toward +x); points inside the bust are pushed out to 0.5 mm."""
+    from pipeline.bust import bust_sdf, head_center, push_outside
+
+    aug = _check_aug(aug)
+    c = head_center()
+    s = strands.flipped_x(float(c[0])) if aug["flip"] else strands
+    if aug["scale"] != 1.0 or aug["rotation_deg"] != 0.0:
+        a = np.deg2rad(aug["rotation_deg"])
+        R = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+        s = s.similarity(scale=aug["scale"], rotation=R, center=c)
+        if s.num_points:
+            inside = bust_sdf(s.points) < 0.0
+            if inside.any():
+                p = s.points.copy()
+                p[inside] = push_outside(p[inside], offset=0.0005)
+                s = s.with_points(p)
+    return s
+
+
+# ----------------------------------------------------------------------------- one sample
+def _clean(strands: Strands) -> Strands:
+    if not isinstance(strands, Strands):
+        raise TypeError(f"build_sample needs kernels.Strands, got {type(strands).__name__}")
+    strands.check_finite("build_sample strands")
+    s = strands.filter_by_length(min_points=2)
+    if s.num_strands == 0:
+        raise ValueError("build_sample: no strand with at least 2 points")
+    return s
+
+
+def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int = 0,
+                 augment: Union[bool, Dict] = True, n_near: int = N_NEAR,
+                 n_uniform: int = N_UNIFORM, sigma: float = SIGMA, style: Optional[str] = None,
+                 source: Optional[str] = None, extra_meta: Optional[Dict] = None,
+                 n_orient: int = 180, device=None,
+                 timings: Optional[Dict] = None) -> Dict[str, np.ndarray]:
+    """Build one training sample (numpy arrays; keys :data:`SAMPLE_KEYS`).
+
+    ``augment``: True (random from ``seed``), False (none) or an explicit dict
+    ``{"flip": bool, "scale": float, "rotation_deg": float}``. ``sigma`` in metres.
+    ``n_orient``: Gabor bank size for the undirected map. ``timings`` (optional dict)
+    receives seconds per stage."""
+    from kernels.fill import fill_holes
+    from kernels.raster import rasterize_strands
+    from kernels.sampling import sample_points
+    from kernels.voxelize import voxelize
+    from pipeline.bust import BUST_VERSION, bust_depth_map, head_center
+    from pipeline.orientation import orientation_map
+
+    grid = HairGrid.default() if grid is None else grid
+    dev = torch.device("cpu") if device is None else torch.device(device)
+    tm = timings if timings is not None else {}
+    t0 = time.perf_counter()
+
+    def lap(name):
+        nonlocal t0
+        t = time.perf_counter()
+        tm[name] = tm.get(name, 0.0) + t - t0
+        t0 = t
+
+    strands = _clean(strands)
+    if augment is True:
+        aug = draw_augmentation(seed)
+    elif augment is False or augment is None:
+        aug = {"flip": False, "scale": 1.0, "rotation_deg": 0.0}
+    else:
+        aug = _check_aug(augment)
+    strands = apply_augmentation(strands, aug)
+    lap("augment")
+    pts, off = strands.to_torch(dev)
+    vf = voxelize((pts, off), grid)
+    ori, occ = fill_holes(vf.orientation, vf.occupancy)
+    lap("voxelize_fill")
+    bust_depth, _ = bust_depth_map(256, grid)
+    bust_depth_512, _ = bust_depth_map(512, grid)
+    # hair hidden behind the bust is not seen, as in a photo
+    r256 = rasterize_strands(pts, off, grid, 256, seed=seed, occluder_depth=bust_depth)
+    r512 = rasterize_strands(pts, off, grid, 512, seed=seed, occluder_depth=bust_depth_512)
+    lap("raster")
+    lum256 = r256.luminance.cpu().numpy()
+    mask256 = r256.mask.cpu().numpy()
+    theta, conf = orientation_map(lum256, mask256, n_orient=n_orient)
+    lap("gabor")
+    sp = sample_points((pts, off), grid, n_near, n_uniform, sigma, seed, orientation=ori, occupancy=occ)
+    lap("sample_points")
+    c = head_center()
+    meta = {"style": style, "seed": int(seed), "source": source,
+            "dataset_version": DATASET_VERSION, "bust_version": BUST_VERSION,
+            "augmentation": {**aug, "center": [float(x) for x in c]},
+            "n_near": int(n_near), "n_uniform": int(n_uniform), "sigma": float(sigma),
+            "n_orient": int(n_orient),
+            "grid_scale": grid.scale, "num_strands": strands.num_strands,
+            "orientation_encoding": "dir2d: directed unit (world x, world y); gabor_theta: "
+                                    "undirected angle in [0, pi) CCW from +x as displayed"}
+    if extra_meta:
+        meta.update(extra_meta)
+    f16 = np.float16
+    sample = {
+        "occupancy": occ.cpu().numpy().astype(np.uint8),
+        "orientation": ori.cpu().numpy().astype(f16),
+        "mask_256": mask256.astype(np.uint8),
+        "dir2d_256": r256.dir2d.cpu().numpy().astype(f16),
+        "gabor_theta_256": theta.astype(f16),
+        "gabor_conf_256": conf.astype(f16),
+        "depth_256": r256.depth.cpu().numpy().astype(f16),
+        "bust_depth_256": bust_depth.astype(f16),
+        "luminance_512": r512.luminance.cpu().numpy().astype(f16),
+        "mask_512": r512.mask.cpu().numpy().astype(np.uint8),
+        "points": sp.points.cpu().numpy().astype(np.float32),
+        "points_occ": sp.occupancy.cpu().numpy().astype(np.uint8),
+        "points_ori": sp.orientation.cpu().numpy().astype(f16),
+        "strands_points": strands.points.astype(np.float32),
+        "strands_offsets": strands.offsets.astype(np.int64),
+        "meta": np.array(json.dumps(meta, sort_keys=True)),
+    }
+    lap("pack")
+    return sample
+
+
+# ----------------------------------------------------------------------------- files
+def write_sample(path, sample: Dict[str, np.ndarray]) -> Path:
+    """Write a sample as a compressed ``.npz`` atomically (temp file + ``os.replace``)."""
+    path = Path(path)
+    missing = [k for k in SAMPLE_KEYS if k not in sample]
+    if missing:
+        raise ValueError(f"write_sample {path}: missing keys {missing}")
+    if not path.parent.is_dir():
+        raise ValueError(f"write_sample {path}: directory {path.parent} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp.npz", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, **{k: sample[k] for k in SAMPLE_KEYS})
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_sample(path) -> Dict[str, np.ndarray]:
+    """Read a sample file -> dict of numpy arrays (``meta`` as a 0-d str array).
+    Raises ValueError naming the file when it is unreadable or lacks keys."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception as e:  # zipfile / format errors of a truncated file
+        raise ValueError(f"{path}: not a readable sample file ({e})") from e
+    missing = [k for k in SAMPLE_KEYS if k not in data]
+    if missing:
+        raise ValueError(f"{path}: missing keys {missing}")
+    return data
+
+
+def sample_meta(sample: Dict[str, np.ndarray]) -> Dict:
+    return json.loads(str(sample["meta"]))
+
+
+def sample_path(out_dir, k: int) -> Path:
+    return Path(out_dir) / f"sample_{int(k):06d}.npz"
+
+
+def _strand_files(from_data) -> List[Path]:
+    d = Path(from_data)
+    if not d.is_dir():
+        raise ValueError(f"--from-data {d}: not a directory")
+    files = sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in STRAND_EXTS)
+    if not files:
+        raise ValueError(f"--from-data {d}: no strand files ({', '.join(STRAND_EXTS)})")
+    return files
+
+
+def _parse_shard(shard) -> Tuple[int, int]:
+    if isinstance(shard, str):
+        try:
+            i, n = (int(x) for x in shard.split("/"))
+        except ValueError:
+            raise ValueError(f"shard must look like I/N, got {shard!r}") from None
+    else:
+        i, n = (int(x) for x in shard)
+    if n < 1 or not 0 <= i < n:
+        raise ValueError(f"shard index must satisfy 0 <= I < N, got {i}/{n}")
+    return i, n
+
+
+def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=None,
+                  progress: bool = True, n_strands: int = 10000,
+                  styles: Optional[Sequence[str]] = None, **sample_kw) -> List[Path]:
+    """Write samples ``k in range(count)`` with ``k % N == I`` for ``shard=(I, N)`` into
+    ``out_dir`` as ``sample_XXXXXX.npz``. Resumable: an existing file that loads is kept.
+
+    Strands: sample ``k`` is ``pipeline.synth.generate(styles[k % len(styles)],
+    sample_seed(seed, k), n_strands)`` (styles default ``synth.STYLES``), or with
+    ``from_data`` the ``k % F``-th strand file of that directory (sorted).
+    Returns the paths of this shard's samples."""
+    count = int(count)
+    if count < 0 or count > 10_000_000:
+        raise ValueError(f"count must be in [0, 1e7], got {count}")
+    i, n = _parse_shard(shard)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = _strand_files(from_data) if from_data is not None else None
+    if files is None:
+        from pipeline import synth
+
+        styles = tuple(styles) if styles else tuple(synth.STYLES)
+    ks = list(range(i, count, n))
+    it: Iterable[int] = ks
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(ks, desc=f"synth {i}/{n}", unit="sample")
+        it = bar
+    paths = []
+    for k in it:
+        p = sample_path(out, k)
+        paths.append(p)
+        if p.exists():
+            try:
+                load_sample(p)
+                continue
+            except ValueError:
+                pass  # damaged: rebuild
+        sk = sample_seed(seed, k)
+        if files is None:
+            style = styles[k % len(styles)]
+            strands = synth.generate(style, seed=sk, n_strands=n_strands)
+            extra = {"generator_version": getattr(synth, "GENERATOR_VERSION", None),
+                     "n_strands": int(n_strands), "dataset_seed": int(seed), "index": k}
+            source = "synth"
+        else:
+            from pipeline.io.formats import load_strands
+
+            f = files[k % len(files)]
+            strands = load_strands(f)
+            style, source = f.stem, str(f.name)
+            extra = {"dataset_seed": int(seed), "index": k}
+        write_sample(p, build_sample(strands, seed=sk, style=style, source=source,
+                                     extra_meta=extra, **sample_kw))
+    if bar is not None:
+        bar.close()
+    return paths
+
+
+# ----------------------------------------------------------------------------- torch
+class HairDataset(torch.utils.data.Dataset):
+    """Samples of a directory as dicts of float32 tensors (masks and occupancy 0/1,
+    angles in radians). ``keys``: which sample keys to load (default: every fixed-shape
+    key, i.e. all but ``meta`` and the ragged ``strands_*``)."""
+
+    DEFAULT_KEYS = tuple(k for k in SAMPLE_KEYS if k not in ("meta", "strands_points", "strands_offsets"))
+
+    def __init__(self, root, keys: Optional[Sequence[str]] = None):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise ValueError(f"HairDataset: {self.root} is not a directory")
+        self.files = sorted(self.root.glob("sample_*.npz"))
+        self.keys = tuple(keys) if keys is not None else self.DEFAULT_KEYS
+        bad = [k for k in self.keys if k not in SAMPLE_KEYS or k == "meta"]
+        if bad:
+            raise ValueError(f"HairDataset: unknown or non-array keys {bad}")
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __getitem__(self, idx: int) -> Dict[str, torch.Tensor]:
+        path = self.files[idx]
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return {k: torch.from_numpy(np.asarray(z[k]).astype(np.float32)) for k in self.keys}
+        except KeyError as e:
+            raise ValueError(f"{path}: missing key {e}") from None
+
+
+# ----------------------------------------------------------------------------- CLI
+def _cmd_synth(args) -> int:
+    paths = build_dataset(args.out, args.count, seed=args.seed, shard=args.shard,
+                          from_data=args.from_data, progress=not args.quiet,
+                          n_strands=args.n_strands)
+    print(f"{len(paths)} samples in {args.out} (shard {args.shard})")
+    return 0
+
+
+def register_synth(subparsers) -> None:
+    """Add ``hdhair synth --count N --out DIR --seed S [--shard I/N] [--from-data DIR]
+    [--n-strands K]`` to an argparse subparsers object."""
+    p = subparsers.add_parser("synth", help="build synthetic training samples",
+                              description="Generate procedural hairstyles (or read strand files) "
+                                          "and write training samples (resumable, sharded).")
+    p.add_argument("--count", type=int, required=True, help="total samples in the dataset")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
+    p.add_argument("--shard", default="0/1", help="I/N: build samples k with k %% N == I")
+    p.add_argument("--from-data", dest="from_data", default=None,
+                   help="directory of strand files (.data ...) to use instead of the generator")
+    p.add_argument("--n-strands", dest="n_strands", type=int, default=10000,
+                   help="strands per generated style (default 10000)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_synth)
