@@ -416,7 +416,8 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
 
     # children: root-relative blend of the nearest guides sampled at the child's own
     # arc length (guides are grown 1.5x longer than their own length for this)
-    M = int(np.clip(max(pps, 64, int(np.ceil(drape.max() / prm.curl_period * 10)) if prm.curl_radius > 0 else 0),
+    M_base = 32 if drape.max() < 0.06 else max(64, min(pps, 128))
+    M = int(np.clip(max(M_base, int(np.ceil(drape.max() / prm.curl_period * 10)) if prm.curl_radius > 0 else 0),
                     2, 300))
     idx, w = ops.nearest_weighted(roots, roots[gidx], 4, label, label[gidx])
     table = (guides - guides[:, :1]).astype(np.float32).reshape(-1, 3)  # (G*(n_seg+1), 3)
@@ -483,7 +484,7 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
 
     # final collision (roots stay on the scalp), smoothing out the kinks it makes
     pt_side = np.repeat(face_side, M - 1)
-    for _ in range(2):
+    for _ in range(1):
         curves[:, 1:] = _collide(curves[:, 1:].reshape(-1, 3), _FINAL_OFFSET, pt_side, geo).reshape(S, M - 1, 3)
         sm = curves.copy()
         sm[:, 1:-1] = 0.5 * curves[:, 1:-1] + 0.25 * (curves[:, :-2] + curves[:, 2:])
@@ -497,7 +498,7 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
     inside = np.zeros((S, M), bool)
     for probe, sl in ((curves, slice(0, M)), (0.5 * (curves[:, 1:] + curves[:, :-1]), slice(1, M))):
         flat = probe.reshape(-1, 3)
-        d_grid, _ = grid.query(flat)
+        d_grid, _ = grid.query(flat, cutoff=0.004)
         near = np.nonzero(d_grid < 0.004)[0]
         hit = np.zeros(len(flat), bool)
         if near.size:
@@ -519,7 +520,7 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
     # resampled points lie on segments between outside points; fix the rare point that
     # dips into a concave spot (moves well below a millimetre)
     flat = out[:, 1:].reshape(-1, 3)
-    d_grid, _ = grid.query(flat)
+    d_grid, _ = grid.query(flat, cutoff=0.003)
     near = np.nonzero(d_grid < 0.003)[0]
     if near.size:
         bad = near[bust.bust_sdf(flat[near].astype(np.float64)) < 0.0]

@@ -154,16 +154,25 @@ class SdfGrid:
         self._flat = self.table.reshape(-1, 4)
         self._strides = np.array([n[1] * n[2], n[2], 1], np.int64)
 
-    def query(self, p: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        """-> ``(distance (N,), gradient (N, 3))`` by trilinear interpolation."""
+    def query(self, p: np.ndarray, cutoff: float = np.inf) -> Tuple[np.ndarray, np.ndarray]:
+        """-> ``(distance (N,), gradient (N, 3))`` by trilinear interpolation.
+
+        With a finite ``cutoff`` (m) only points that may lie closer than ``cutoff`` are
+        interpolated (a nearest-sample Lipschitz test); the others get the nearest
+        sample's distance (> ``cutoff``) and a zero gradient."""
         p = np.asarray(p, np.float32)
         v = (p - self.lo.astype(np.float32)) / np.float32(self.h)
-        inside = np.all((v >= 0) & (v < self.n - 1), axis=1)
         d = np.full(len(p), self.margin, np.float32)
         g = np.zeros((len(p), 3), np.float32)
-        if not inside.any():
+        sel = np.nonzero(np.all((v >= 0) & (v < self.n - 1), axis=1))[0]
+        if sel.size and np.isfinite(cutoff):
+            near = np.rint(v[sel]).astype(np.int64) @ self._strides
+            dn = self._flat[near, 0]
+            d[sel] = dn
+            sel = sel[dn < cutoff + 0.87 * self.h]
+        if not sel.size:
             return d, g
-        vi = v[inside]
+        vi = v[sel]
         i0 = np.floor(vi).astype(np.int64)
         f = vi - i0
         base = i0 @ self._strides
@@ -171,13 +180,13 @@ class SdfGrid:
         for dx in (0, 1):
             wx = f[:, 0] if dx else 1.0 - f[:, 0]
             for dy in (0, 1):
-                wy = f[:, 1] if dy else 1.0 - f[:, 1]
+                wxy = wx * (f[:, 1] if dy else 1.0 - f[:, 1])
                 for dz in (0, 1):
-                    wz = f[:, 2] if dz else 1.0 - f[:, 2]
+                    w = wxy * (f[:, 2] if dz else 1.0 - f[:, 2])
                     off = dx * self._strides[0] + dy * self._strides[1] + dz
-                    acc += (wx * wy * wz)[:, None] * self._flat[base + off]
-        d[inside] = acc[:, 0]
-        g[inside] = acc[:, 1:]
+                    acc += w[:, None] * self._flat[base + off]
+        d[sel] = acc[:, 0]
+        g[sel] = acc[:, 1:]
         return d, g
 
     def push(self, p: np.ndarray, offset, iters: int = 6) -> np.ndarray:
@@ -185,9 +194,10 @@ class SdfGrid:
         out along the gradient to distance ``offset``; others unchanged (new array)."""
         p = np.array(p, np.float32)
         off = np.broadcast_to(np.asarray(offset, np.float32), (len(p),))
+        cutoff = float(off.max()) if len(off) else 0.0
         idx = np.arange(len(p))
         for _ in range(iters):
-            d, g = self.query(p[idx])
+            d, g = self.query(p[idx], cutoff=cutoff)
             bad = d < off[idx] - 1e-5
             if not bad.any():
                 break
