@@ -207,6 +207,7 @@ def write_sample(path, sample: Dict[str, np.ndarray]) -> Path:
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez_compressed(f, **{k: sample[k] for k in SAMPLE_KEYS})
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
