@@ -83,8 +83,28 @@ def register_io(subparsers) -> None:
     c.set_defaults(func=_cmd_convert)
 
 
-#: Functions that register subcommands; other modules append theirs.
-REGISTRARS: List[Callable] = [register_io]
+def register_run(subparsers) -> None:
+    from pipeline.run_cli import register_run as _register
+
+    _register(subparsers)
+
+
+def register_synth(subparsers) -> None:
+    from pipeline.dataset import register_synth as _register
+
+    _register(subparsers)
+
+
+def register_train(subparsers) -> None:
+    from pipeline.growing_cli import register as _register_growing
+    from pipeline.train_cli import register as _register
+
+    _register(subparsers)
+    _register_growing(subparsers)
+
+
+#: Functions that register subcommands, in help order.
+REGISTRARS: List[Callable] = [register_run, register_io, register_synth, register_train]
 
 
 class _Parser(argparse.ArgumentParser):

@@ -1,0 +1,296 @@
+"""The main job: one portrait photo in, a 3-D strand model, a report and previews out.
+
+``run(image, ...)`` chains the stages
+
+    preprocess (align, mask, Gabor orientation, luminance, bust depth)
+    -> IRHairNet (occupancy + 3-D orientation fields at x1/x2/x4 resolution)
+    -> strands: GrowingNet ("net") or the Warp tracer ("trace"), seeded in the occupied volume
+    -> occupancy pruning, roots oriented toward the scalp
+    -> metrics, exports, previews
+
+and returns a :class:`RunResult`. Every output file is written into a temporary folder
+inside ``out_dir`` and moved into place only when the whole run succeeded, so a failed
+run leaves nothing half-written.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, Optional, Sequence
+
+import numpy as np
+import torch
+
+from kernels.grid import HairGrid
+from kernels.strands import Strands
+
+#: Folder of the shipped weights.
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
+#: Default example portrait (skimage.data.astronaut()).
+EXAMPLE_IMAGE = Path(__file__).resolve().parent / "assets" / "example_portrait.png"
+#: Formats written by default; "usd" and "abc" need the optional extras.
+DEFAULT_FORMATS = ("data", "hair", "ply", "npz")
+KNOWN_FORMATS = ("data", "hair", "ply", "obj", "npz", "usda", "usdc", "usd", "abc")
+GROWERS = ("net", "trace")
+
+
+class RunError(ValueError):
+    """A run cannot proceed (bad parameter, missing weights, empty prediction)."""
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced.
+
+    Attributes:
+        strands: world-frame strands (metres, root first), pruned by occupancy.
+        occupancy: (D, H, W) uint8 predicted occupancy at the run's resolution.
+        orientation: (D, H, W, 3) float32 world-frame unit orientation field.
+        inputs: the preprocessing result (:class:`pipeline.preprocess.HairInputs`).
+        grid: the :class:`HairGrid` of the fields.
+        timings: seconds per stage.
+        report: the JSON report (also written as ``report.json``).
+        files: output name -> path of every file written.
+    """
+
+    strands: Strands
+    occupancy: torch.Tensor
+    orientation: torch.Tensor
+    inputs: object
+    grid: HairGrid
+    timings: Dict[str, float] = field(default_factory=dict)
+    report: Dict = field(default_factory=dict)
+    files: Dict[str, Path] = field(default_factory=dict)
+
+
+class _Timer:
+    def __init__(self, progress):
+        self.timings: Dict[str, float] = {}
+        self.progress = progress
+
+    @contextmanager
+    def stage(self, name: str):
+        if self.progress:
+            self.progress(name)
+        t0 = time.perf_counter()
+        yield
+        self.timings[name] = time.perf_counter() - t0
+
+
+def _resolve_device(device) -> torch.device:
+    if device is None:
+        from kernels.interop import default_device
+
+        return default_device()
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise RunError("device 'cuda' requested but torch sees no CUDA GPU")
+    if dev.type not in ("cpu", "cuda"):
+        raise RunError(f"unsupported device {device!r}: use 'cpu' or 'cuda'")
+    return dev
+
+
+def _check_params(grower, n_strands, resolution, formats):
+    if grower not in GROWERS:
+        raise RunError(f"grower must be one of {GROWERS}, got {grower!r}")
+    if not (isinstance(n_strands, (int, np.integer)) and 1 <= n_strands <= 1_000_000):
+        raise RunError(f"n_strands must be an integer in [1, 1000000], got {n_strands!r}")
+    if resolution not in (1, 2, 4):
+        raise RunError(f"resolution must be 1, 2 or 4, got {resolution!r}")
+    fmts = []
+    for f in formats:
+        f = str(f).lower().lstrip(".")
+        if f not in KNOWN_FORMATS:
+            raise RunError(f"unknown output format {f!r}; known: {', '.join(KNOWN_FORMATS)}")
+        fmts.append(f)
+    return fmts
+
+
+def _weights_path(weights, name: str) -> Path:
+    base = Path(weights) if weights is not None else WEIGHTS_DIR
+    p = base / name if base.is_dir() else base
+    if not p.is_file():
+        raise RunError(f"weights file not found: {p} (ship weights under {WEIGHTS_DIR} or pass weights=DIR)")
+    return p
+
+
+def orient_roots(strands: Strands) -> Strands:
+    """Reverse strands whose tip lies closer to the bust surface than their root, so every
+    strand starts at the end nearest the scalp."""
+    from pipeline.bust import bust_sdf
+
+    if strands.num_strands == 0:
+        return strands
+    nz = strands.counts > 0
+    first = strands.points[strands.offsets[:-1][nz]]
+    last = strands.points[strands.offsets[1:][nz] - 1]
+    flip = np.zeros(strands.num_strands, bool)
+    flip[nz] = np.asarray(bust_sdf(last)) < np.asarray(bust_sdf(first))
+    if not flip.any():
+        return strands
+    pts = strands.points.copy()
+    for i in np.nonzero(flip)[0]:
+        a, b = strands.offsets[i], strands.offsets[i + 1]
+        pts[a:b] = pts[a:b][::-1]
+    return strands.with_points(pts)
+
+
+def predict(inputs, grid: HairGrid, device, weights=None, progress=None):
+    """IRHairNet fields for preprocessed inputs -> (occupancy uint8 (D,H,W), orientation (D,H,W,3))."""
+    from nets.irhairnet import direction_from_theta, encode_inputs, load_irhairnet, predict_fields
+
+    model = load_irhairnet(_weights_path(weights, "irhairnet.pt"), device)
+    enc = encode_inputs(direction_from_theta(inputs.theta_256), inputs.bust_depth_256,
+                        mask=inputs.mask_256, luminance=inputs.luminance_fine)
+    enc = {k: v.to(device) for k, v in enc.items()}
+    occ_prob, ori = predict_fields(model, enc, grid, device=device)
+    occ = (occ_prob > 0.5).to(torch.uint8).contiguous()
+    return occ, ori.contiguous()
+
+
+def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int, seed: int,
+         device, weights=None) -> Strands:
+    """Seeds in the occupied volume -> strands by GrowingNet or the Warp tracer, pruned."""
+    from kernels.prune import prune_strands
+    from kernels.sampling import random_occupied_seeds
+
+    if int(occupancy.sum()) == 0:
+        raise RunError("the predicted occupancy is empty: no hair volume to grow strands in")
+    seeds = random_occupied_seeds(occupancy, grid, n_strands, seed)
+    if grower == "net":
+        from nets.growingnet import load_growingnet
+
+        net = load_growingnet(_weights_path(weights, "growingnet.pt"), device)
+        strands = net.grow(orientation, occupancy, seeds, grid)
+    else:
+        from kernels.trace import trace_strands
+
+        strands = trace_strands(orientation, occupancy, seeds, grid)
+    strands = prune_strands(strands, occupancy, grid, min_points=3)
+    return orient_roots(strands)
+
+
+def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
+        formats: Sequence[str] = DEFAULT_FORMATS, device=None, seed: int = 0,
+        n_strands: int = 10000, resolution: int = 1, weights=None, previews: bool = True,
+        progress=None, **preprocess_opts) -> RunResult:
+    """Portrait photo -> strands, fields, report and previews.
+
+    Args:
+        image: path, numpy array (RGB/RGBA/gray, uint8 or float) or PIL image; None uses
+            the shipped example portrait.
+        mask: optional user hair mask (path or array in the photo's pixels).
+        grower: "net" (GrowingNet) or "trace" (the Warp tracer baseline).
+        out_dir: folder for the outputs; None writes nothing.
+        formats: strand formats to write (data, hair, ply, obj, npz, usda/usdc/usd, abc).
+        device: "cpu", "cuda" or None (CUDA when available).
+        seed: seeds strand sampling.
+        n_strands: number of seeds.
+        resolution: field resolution multiplier 1, 2 or 4.
+        weights: folder (or file) of weights; None uses the shipped ``weights/``.
+        previews: write preview PNGs.
+        progress: optional callable(stage_name) told when each stage starts.
+        **preprocess_opts: passed to :func:`pipeline.preprocess.preprocess`.
+    """
+    from pipeline.preprocess import preprocess
+
+    fmts = _check_params(grower, n_strands, resolution, formats)
+    dev = _resolve_device(device)
+    grid = HairGrid(resolution)
+    timer = _Timer(progress)
+    if image is None:
+        image = EXAMPLE_IMAGE
+    with timer.stage("preprocess"):
+        inputs = preprocess(image, mask=mask, **preprocess_opts)
+    with timer.stage("irhairnet"):
+        occ, ori = predict(inputs, grid, dev, weights)
+    with timer.stage(f"grow_{grower}"):
+        strands = grow(ori, occ, grid, grower=grower, n_strands=int(n_strands), seed=seed,
+                       device=dev, weights=weights)
+    if strands.num_strands == 0:
+        raise RunError("no strand survived pruning: the predicted hair volume is too thin")
+    with timer.stage("metrics"):
+        report = make_report(strands, inputs, occ, grid, grower, dev, seed)
+    result = RunResult(strands, occ, ori, inputs, grid, timer.timings, report)
+    if out_dir is not None:
+        with timer.stage("write"):
+            result.files = write_outputs(result, Path(out_dir), fmts, previews)
+    report["timings_s"] = dict(timer.timings)
+    if out_dir is not None:
+        _write_json(Path(out_dir) / "report.json", report)
+        result.files["report"] = Path(out_dir) / "report.json"
+    return result
+
+
+def make_report(strands: Strands, inputs, occupancy, grid: HairGrid, grower: str, device, seed: int) -> Dict:
+    """Counts, lengths and the paper's real-image metrics for a run."""
+    from pipeline.metrics import image_angle_error, image_orientation_l1
+
+    L = strands.lengths()
+    rep = {
+        "grower": grower,
+        "device": str(device),
+        "seed": int(seed),
+        "grid": {"scale": grid.scale, "shape_dhw": list(grid.shape), "voxel_size_m": grid.voxel_size},
+        "num_strands": strands.num_strands,
+        "num_points": strands.num_points,
+        "points_per_strand_mean": float(strands.counts.mean()),
+        "strand_length_m": {"mean": float(L.mean()), "median": float(np.median(L)), "max": float(L.max())},
+        "occupied_voxels": int(occupancy.sum()),
+        "all_points_in_grid": bool(grid.contains_world(strands.points).all()),
+        "metrics": {
+            "orientation_l1": image_orientation_l1(strands, inputs.theta_256, inputs.mask_256),
+            "angle_error_deg": image_angle_error(strands, inputs.theta_256, inputs.mask_256),
+        },
+        "face_found": inputs.face is not None,
+    }
+    return rep
+
+
+def _write_json(path: Path, obj) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=2)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_outputs(result: RunResult, out_dir: Path, formats: Sequence[str], previews: bool) -> Dict[str, Path]:
+    """Write strands in every format, the fields and the previews; all-or-nothing."""
+    from pipeline.io.formats import save_strands
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(dir=out_dir, prefix=".partial-"))
+    written = {}
+    try:
+        for f in formats:
+            p = stage / f"strands.{f}"
+            save_strands(result.strands, p)
+            written[f"strands.{f}"] = p
+        p = stage / "fields.npz"
+        np.savez_compressed(p, occupancy=result.occupancy.cpu().numpy(),
+                            orientation=result.orientation.cpu().numpy().astype(np.float16))
+        written["fields.npz"] = p
+        if previews:
+            from pipeline.preview import write_previews
+
+            for name, p in write_previews(result, stage).items():
+                written[name] = p
+        final = {}
+        for name, p in written.items():
+            dst = out_dir / p.name
+            os.replace(p, dst)
+            final[name] = dst
+        return final
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)

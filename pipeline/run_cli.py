@@ -1,0 +1,61 @@
+"""``hdhair run``: the main job on the command line."""
+from __future__ import annotations
+
+import sys
+import time
+
+
+def _cmd_run(args) -> int:
+    from pipeline.run import EXAMPLE_IMAGE, run
+
+    image = args.image or str(EXAMPLE_IMAGE)
+    stages = ["preprocess", "irhairnet", f"grow_{args.grower}", "metrics", "write"]
+    t0 = [time.perf_counter()]
+    seen = []
+
+    def progress(name):
+        now = time.perf_counter()
+        if seen:
+            print(f"      done in {now - t0[0]:.2f} s", file=sys.stderr, flush=True)
+        t0[0] = now
+        seen.append(name)
+        k = stages.index(name) + 1 if name in stages else len(seen)
+        print(f"[{k}/{len(stages)}] {name} ...", file=sys.stderr, flush=True)
+
+    formats = [f for f in args.format.split(",") if f]
+    res = run(image, mask=args.mask, grower=args.grower, out_dir=args.out, formats=formats,
+              device=args.device, seed=args.seed, n_strands=args.strands, resolution=args.resolution,
+              weights=args.weights, previews=not args.no_previews, progress=progress,
+              aligned=args.aligned)
+    print(f"      done in {time.perf_counter() - t0[0]:.2f} s", file=sys.stderr, flush=True)
+    m = res.report["metrics"]
+    print(f"{res.strands.num_strands} strands, {res.strands.num_points} points "
+          f"(orientation L1 {m['orientation_l1']:.4f}, angle error {m['angle_error_deg']:.1f} deg)")
+    for name, path in sorted(res.files.items()):
+        print(f"  {path}")
+    return 0
+
+
+def register_run(subparsers) -> None:
+    """``hdhair run [IMAGE] [-o OUT] [--mask M] [--grower net|trace] [--format ...] [--device ...]``."""
+    p = subparsers.add_parser(
+        "run", help="portrait photo -> 3-D hair strands, report and previews",
+        description="Reconstruct 3-D hair strands from one portrait photo. Without IMAGE the shipped "
+                    "example portrait is used.")
+    p.add_argument("image", nargs="?", help="portrait photo (default: the shipped example)")
+    p.add_argument("-o", "--out", default="out", help="output folder (default: ./out)")
+    p.add_argument("--mask", help="hair mask image in the photo's pixels (default: automatic)")
+    p.add_argument("--grower", choices=("net", "trace"), default="net",
+                   help="GrowingNet ('net', default) or the traditional Warp tracer ('trace')")
+    p.add_argument("--format", default="data,hair,ply,npz",
+                   help="comma-separated strand formats: data,hair,ply,obj,npz,usda,usdc,abc")
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    p.add_argument("--strands", type=int, default=10000, help="number of strand seeds (default 10000)")
+    p.add_argument("--resolution", type=int, choices=(1, 2, 4), default=1,
+                   help="field resolution multiplier (default 1: 96x128x128)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--weights", help="folder with irhairnet.pt and growingnet.pt (default: shipped)")
+    p.add_argument("--aligned", action="store_true",
+                   help="the photo is already aligned to the bust frame (skip face detection)")
+    p.add_argument("--no-previews", action="store_true", help="skip the preview PNGs")
+    p.set_defaults(func=_cmd_run)
