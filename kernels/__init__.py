@@ -1,8 +1,15 @@
 """Geometry layer: the hair grid, the strand container and the Warp kernels.
 
-``kernels`` imports neither ``nets`` nor ``pipeline``.
+``kernels`` imports neither ``nets`` nor ``pipeline``. Kernel families live in their own
+modules (``voxelize``, ``fill``, ``sampling``, ``trace``, ``prune``, ``raster``, ``field``,
+``match``); import them directly, e.g. ``from kernels.trace import trace_strands``.
 """
-from .grid import HairGrid
-from .strands import Strands, StrandsError
+import warp as _wp
+
+# Quiet Warp before anything initialises it (module-load and init banners).
+_wp.config.quiet = True
+
+from .grid import HairGrid  # noqa: E402
+from .strands import Strands, StrandsError  # noqa: E402
 
 __all__ = ["HairGrid", "Strands", "StrandsError"]

@@ -39,8 +39,24 @@ def warp_device(device) -> str:
     if dev.type == "cpu":
         return "cpu"
     if dev.type == "cuda":
-        return f"cuda:{dev.index if dev.index is not None else torch.cuda.current_device()}"
+        name = f"cuda:{dev.index if dev.index is not None else torch.cuda.current_device()}"
+        _share_torch_stream(name)
+        return name
     raise ValueError(f"unsupported device for Warp kernels: {dev}")
+
+
+_stream_shared = set()
+
+
+def _share_torch_stream(name: str) -> None:
+    """Make Warp launch on torch's current stream of that GPU (set once per device), so
+    kernels reading or writing torch-allocated buffers are ordered with torch's work."""
+    if name in _stream_shared:
+        return
+    with _init_lock:
+        if name not in _stream_shared:
+            wp.set_stream(wp.stream_from_torch(torch.cuda.current_stream(torch.device(name))), device=name)
+            _stream_shared.add(name)
 
 
 def default_device() -> torch.device:

@@ -123,6 +123,7 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
     from kernels.voxelize import voxelize
     from pipeline.bust import BUST_VERSION, bust_depth_map, head_center
     from pipeline.orientation import orientation_map
+    from pipeline.preprocess import normalize_luminance
 
     grid = HairGrid.default() if grid is None else grid
     dev = torch.device("cpu") if device is None else torch.device(device)
@@ -181,7 +182,8 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
         "gabor_conf_256": conf.astype(f16),
         "depth_256": r256.depth.cpu().numpy().astype(f16),
         "bust_depth_256": bust_depth.astype(f16),
-        "luminance_512": r512.luminance.cpu().numpy().astype(f16),
+        "luminance_512": normalize_luminance(r512.luminance.cpu().numpy(),
+                                             r512.mask.cpu().numpy()).astype(f16),
         "mask_512": r512.mask.cpu().numpy().astype(np.uint8),
         "points": sp.points.cpu().numpy().astype(np.float32),
         "points_occ": sp.occupancy.cpu().numpy().astype(np.uint8),

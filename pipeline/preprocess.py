@@ -209,7 +209,14 @@ def luminance_map(image_rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """LAB L/100 of an (N,N,3) uint8 image, stretched over the mask's 1..99th percentiles
     to [0,1], zero outside the mask; (N,N) float32."""
     lab = cv2.cvtColor(image_rgb.astype(np.float32) / 255.0, cv2.COLOR_RGB2LAB)
-    L = lab[..., 0] / 100.0
+    return normalize_luminance(lab[..., 0] / 100.0, mask)
+
+
+def normalize_luminance(L: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Stretch a luminance image (N,N) over the mask's 1..99th percentiles to [0,1], zero
+    outside the mask. The one normalisation shared by photos and training renders."""
+    L = np.asarray(L, np.float32)
+    mask = np.asarray(mask, bool)
     vals = L[mask]
     if vals.size == 0:
         return np.zeros(L.shape, np.float32)
