@@ -1,0 +1,391 @@
+"""IRHairNet: coarse VIFu U-Net + fine hourglass module + MLP decoders; dense prediction.
+
+Input encoding (:func:`encode_inputs`, the ONE place it is defined; the pipeline and the
+dataset both call it), all in the HairGrid image frame:
+
+- channels 0-1: ``(cos 2theta, sin 2theta) * mask`` of the undirected 2D orientation
+  (computed from direction vectors ``(u, v)`` as ``((u^2 - v^2), 2 u v) / (u^2 + v^2)``, so
+  the sign of a direction does not matter; zero where the vector is zero or mask is 0);
+- channel 2: bust depth ``(D - depth) / D`` where the bust is hit (``depth < D``), 0 where
+  not (``D`` = HairGrid x1 depth 96, depth in vz voxel units): 1 at the grid front face;
+- ``luminance`` (fine module): luminance in [0, 1] as given (already masked).
+
+Query: a world point p is normalised with ``grid.world_to_normalized`` (HairGrid is the
+single source of truth), the latent is sampled trilinearly with
+``grid_sample(align_corners=False)``, and ``Z(p) = vz / D = (n_z + 1) / 2`` (equal to the
+voxel-centre convention ``(iz + 0.5) / D`` used inside the U-Net). The fine module samples
+the hourglass features bilinearly at the point's projected pixel ``(n_x, n_y)``.
+Outputs: occupancy logits and world-frame unit orientation (directed root->tip).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, Optional, Tuple
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from kernels.grid import HairGrid
+
+from .checkpoint import atomic_torch_save, unwrap
+from .hourglass import StackedHourglass
+from .vifu import CoarseUNet
+
+__all__ = ["IRHairNetConfig", "IRHairNet", "encode_inputs", "encode_sample", "direction_from_theta",
+           "predict_fields", "export_weights", "load_irhairnet", "WEIGHTS_FORMAT"]
+
+WEIGHTS_FORMAT = "hdhair-irhairnet-v1"
+
+
+@dataclass
+class IRHairNetConfig:
+    """Architecture of IRHairNet. ``full()`` is the paper's; ``tiny()`` is for tests."""
+
+    image_size: int = 256
+    enc_channels: Tuple[int, ...] = (32, 64, 128, 256, 256)
+    up_channels: Tuple[int, ...] = (256, 128, 64, 32)
+    latent_channels: int = 64
+    base_depth: int = 6
+    # toVoxel theta hidden-width caps per level (coarse -> fine); None = (4in, 2in, in)
+    theta_caps: Tuple[Optional[int], ...] = (None, 1024, 512, 256, 128)
+    conv3d_levels: int = 3
+    decoder_hidden: Tuple[int, ...] = (256, 128, 64)
+    fine_hidden: Tuple[int, ...] = (512, 256, 128, 64)
+    local_channels: int = 32
+    fine_image_size: int = 512
+    hg_channels: int = 64
+    hg_stacks: int = 2
+    hg_depth: int = 4
+    vifu: bool = True
+    fine: bool = True
+    slope: float = 0.01
+
+    @classmethod
+    def full(cls, **kw) -> "IRHairNetConfig":
+        return cls(**kw)
+
+    @classmethod
+    def tiny(cls, **kw) -> "IRHairNetConfig":
+        # 4 levels instead of 5: 64 px input -> latent 24x32x32 (same world box)
+        base = dict(image_size=64, enc_channels=(8, 16, 16, 16), up_channels=(16, 16, 8),
+                    latent_channels=8, base_depth=3, theta_caps=(64, 64, 32, 32), conv3d_levels=2,
+                    decoder_hidden=(32, 16, 16), fine_hidden=(32, 32, 16, 16), local_channels=8,
+                    fine_image_size=64, hg_channels=16, hg_stacks=1, hg_depth=2)
+        base.update(kw)
+        return cls(**base)
+
+    @classmethod
+    def preset(cls, name: str, **kw) -> "IRHairNetConfig":
+        if name not in ("full", "tiny"):
+            raise ValueError(f"unknown IRHairNet config preset {name!r} (use 'full' or 'tiny')")
+        return getattr(cls, name)(**kw)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "IRHairNetConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown IRHairNet config keys: {sorted(unknown)}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+# ---------------------------------------------------------------------- input encoding
+def direction_from_theta(theta) -> torch.Tensor:
+    """Undirected angle map (..., H, W) in radians -> direction vectors (..., H, W, 2)."""
+    theta = torch.as_tensor(theta, dtype=torch.float32)
+    return torch.stack([torch.cos(theta), torch.sin(theta)], -1)
+
+
+def encode_inputs(orientation_2ch, bust_depth, mask=None, luminance=None,
+                  grid: Optional[HairGrid] = None) -> Dict[str, torch.Tensor]:
+    """Encode 2D maps into network inputs (see the module docstring).
+
+    Args:
+        orientation_2ch: (H, W, 2) or (B, H, W, 2) 2D directions (u = world x, v = world y)
+            in the image frame; directed or undirected.
+        bust_depth: (H, W) or (B, H, W), vz voxel units at HairGrid x1, ``D`` where empty.
+        mask: optional (H, W) / (B, H, W) hair mask; default: nonzero orientation.
+        luminance: optional (S, S) / (B, S, S) luminance in [0, 1] for the fine module.
+    Returns:
+        ``{"coarse": (B, 3, H, W) float32}`` plus ``"luminance": (B, 1, S, S)`` if given.
+    """
+    o = torch.as_tensor(orientation_2ch).float()
+    if o.dim() == 3:
+        o = o.unsqueeze(0)
+    if o.dim() != 4 or o.shape[-1] != 2:
+        raise ValueError(f"orientation_2ch must be (H, W, 2) or (B, H, W, 2), got {tuple(o.shape)}")
+    b, h, w, _ = o.shape
+    dev = o.device
+
+    def _map(x, name, shape):
+        x = torch.as_tensor(x).to(dev).float()
+        if x.dim() == 2:
+            x = x.unsqueeze(0)
+        if x.dim() != 3 or tuple(x.shape[1:]) != shape or x.shape[0] not in (1, b):
+            raise ValueError(f"{name} must be {shape} or (B, *{shape}), got {tuple(x.shape)}")
+        return x.expand(b, *shape)
+
+    grid = grid or HairGrid.default()
+    depth_full = float(HairGrid(1).D)
+    bd = _map(bust_depth, "bust_depth", (h, w))
+    if not torch.isfinite(bd).all():
+        raise ValueError("bust_depth contains NaN or inf")
+    u, v = o[..., 0], o[..., 1]
+    r2 = u * u + v * v
+    valid = r2 > 1e-12
+    safe = torch.where(valid, r2, torch.ones_like(r2))
+    c2 = torch.where(valid, (u * u - v * v) / safe, torch.zeros_like(r2))
+    s2 = torch.where(valid, 2 * u * v / safe, torch.zeros_like(r2))
+    m = valid.float() if mask is None else (_map(mask, "mask", (h, w)) > 0).float()
+    hit = bd < depth_full
+    bust = torch.where(hit, (depth_full - bd) / depth_full, torch.zeros_like(bd)).clamp(0, 1)
+    out = {"coarse": torch.stack([c2 * m, s2 * m, bust], 1).contiguous()}
+    if luminance is not None:
+        lum = torch.as_tensor(luminance).to(dev).float()
+        if lum.dim() == 2:
+            lum = lum.unsqueeze(0)
+        if lum.dim() != 3 or lum.shape[-1] != lum.shape[-2] or lum.shape[0] not in (1, b):
+            raise ValueError(f"luminance must be (S, S) or (B, S, S), got {tuple(lum.shape)}")
+        out["luminance"] = lum.expand(b, -1, -1).unsqueeze(1).contiguous()
+    return out
+
+
+def encode_sample(sample: dict, source: str = "gabor", fine: bool = True) -> Dict[str, torch.Tensor]:
+    """Network inputs from a training sample dict (keys of docs/ARCHITECTURE.md), batched
+    or not. ``source``: "gabor" (``gabor_theta_256``, what real photos give) or "dir2d"
+    (``dir2d_256``, the directed projected tangents)."""
+    if source == "gabor":
+        theta = torch.as_tensor(sample["gabor_theta_256"]).float()
+        ori = direction_from_theta(theta)
+    elif source == "dir2d":
+        ori = torch.as_tensor(sample["dir2d_256"]).float()
+    else:
+        raise ValueError(f"unknown orientation source {source!r} (use 'gabor' or 'dir2d')")
+    lum = sample.get("luminance_512") if fine else None
+    return encode_inputs(ori, sample["bust_depth_256"], mask=sample["mask_256"], luminance=lum)
+
+
+# ---------------------------------------------------------------------- model
+def _mlp(widths, slope) -> nn.ModuleList:
+    return nn.ModuleList([nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:])])
+
+
+def _run_mlp(layers, x, slope, keep_first=False):
+    first = None
+    for i, lin in enumerate(layers):
+        x = lin(x)
+        if i < len(layers) - 1:
+            x = F.leaky_relu(x, slope)
+            if i == 0:
+                first = x
+    return (x, first) if keep_first else x
+
+
+class IRHairNet(nn.Module):
+    """Coarse VIFu U-Net + optional fine hourglass module.
+
+    ``encode(inputs) -> dict(latent (B, C, D, H, W), local (B, Cl, S/2, S/2) or absent)``;
+    ``query(features, points (B, N, 3) world, grid) -> dict`` with ``occ_logit (B, N)``,
+    ``orientation (B, N, 3)`` (the stage's final prediction) and ``coarse_occ_logit``,
+    ``coarse_orientation``; ``forward(inputs, points) = query(encode(inputs), points)``.
+    ``set_stage("coarse"|"fine")`` freezes the other part (coarse is frozen while fine
+    trains); the fine outputs are used only in the fine stage.
+    """
+
+    def __init__(self, config: Optional[IRHairNetConfig] = None):
+        super().__init__()
+        c = self.config = config or IRHairNetConfig()
+        self.coarse = CoarseUNet(3, c.image_size, c.enc_channels, c.up_channels, c.latent_channels,
+                                 c.base_depth, c.theta_caps, c.conv3d_levels, c.vifu, c.slope)
+        dec = (c.latent_channels + 1,) + tuple(c.decoder_hidden)
+        self.dec_ori = _mlp(dec + (3,), c.slope)
+        self.dec_occ = _mlp(dec + (1,), c.slope)
+        if c.fine:
+            self.hourglass = StackedHourglass(1, c.hg_channels, c.local_channels, c.hg_stacks, c.hg_depth, c.slope)
+            fin = (c.decoder_hidden[0] + c.local_channels + 1,) + tuple(c.fine_hidden)
+            self.fine_ori = _mlp(fin + (3,), c.slope)
+            self.fine_occ = _mlp(fin + (1,), c.slope)
+        self.stage = "coarse"
+        self.set_stage("coarse")
+
+    # -------------------------------------------------------------- stages
+    def coarse_parameters(self):
+        for m in (self.coarse, self.dec_ori, self.dec_occ):
+            yield from m.parameters()
+
+    def fine_parameters(self):
+        if self.config.fine:
+            for m in (self.hourglass, self.fine_ori, self.fine_occ):
+                yield from m.parameters()
+
+    def set_stage(self, stage: str) -> "IRHairNet":
+        """"coarse": train coarse (fine frozen, unused); "fine": coarse frozen, fine trains."""
+        if stage not in ("coarse", "fine"):
+            raise ValueError(f"stage must be 'coarse' or 'fine', got {stage!r}")
+        if stage == "fine" and not self.config.fine:
+            raise ValueError("stage 'fine' needs a model built with fine=True")
+        self.stage = stage
+        for p in self.coarse_parameters():
+            p.requires_grad_(stage == "coarse")
+        for p in self.fine_parameters():
+            p.requires_grad_(stage == "fine")
+        return self
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if mode and self.stage == "fine":  # frozen coarse part stays in eval mode
+            for m in (self.coarse, self.dec_ori, self.dec_occ):
+                m.eval()
+        return self
+
+    @property
+    def uses_fine(self) -> bool:
+        return self.config.fine and self.stage == "fine"
+
+    # -------------------------------------------------------------- forward
+    def _resize(self, x, size):
+        return x if x.shape[-1] == size else F.interpolate(x, size=(size, size), mode="bilinear",
+                                                            align_corners=False, antialias=True)
+
+    def encode(self, inputs: Dict[str, torch.Tensor], fine: Optional[bool] = None) -> Dict[str, torch.Tensor]:
+        """Inputs from :func:`encode_inputs` (maps are resized to the config sizes)."""
+        fine = self.uses_fine if fine is None else fine
+        x = self._resize(inputs["coarse"], self.config.image_size)
+        with torch.set_grad_enabled(torch.is_grad_enabled() and self.stage == "coarse"):
+            feats = {"latent": self.coarse(x)}
+        if fine:
+            if not self.config.fine:
+                raise ValueError("this model has no fine module (fine=False)")
+            if "luminance" not in inputs:
+                raise ValueError("the fine module needs inputs['luminance'] (pass luminance to encode_inputs)")
+            feats["local"] = self.hourglass(self._resize(inputs["luminance"], self.config.fine_image_size))
+        return feats
+
+    def query(self, feats: Dict[str, torch.Tensor], points: torch.Tensor,
+              grid: Optional[HairGrid] = None) -> Dict[str, torch.Tensor]:
+        latent = feats["latent"]
+        b = latent.shape[0]
+        if points.dim() == 2:
+            points = points.unsqueeze(0).expand(b, -1, -1)
+        if points.dim() != 3 or points.shape[-1] != 3 or points.shape[0] != b:
+            raise ValueError(f"points must be (B, N, 3) world with B={b}, got {tuple(points.shape)}")
+        grid = grid or HairGrid.default()
+        n = grid.world_to_normalized(points.to(latent.dtype))  # (B, N, 3)
+        z = (n[..., 2:3] + 1.0) * 0.5  # vz / D
+        slope = self.config.slope
+        coarse_grad = torch.is_grad_enabled() and self.stage == "coarse"
+        with torch.set_grad_enabled(coarse_grad):
+            lat = F.grid_sample(latent, n.view(b, -1, 1, 1, 3), mode="bilinear", padding_mode="zeros",
+                                align_corners=False).view(b, latent.shape[1], -1).transpose(1, 2)
+            x = torch.cat([lat, z], -1)
+            ori, h_ori = _run_mlp(self.dec_ori, x, slope, keep_first=True)
+            occ, h_occ = _run_mlp(self.dec_occ, x, slope, keep_first=True)
+        out = {"coarse_occ_logit": occ[..., 0], "coarse_orientation": _unit(ori)}
+        if "local" in feats:
+            loc = F.grid_sample(feats["local"], n[..., :2].reshape(b, -1, 1, 2), mode="bilinear",
+                                padding_mode="border", align_corners=False)
+            loc = loc.view(b, loc.shape[1], -1).transpose(1, 2)
+            f_ori = _run_mlp(self.fine_ori, torch.cat([h_ori, loc, z], -1), slope)
+            f_occ = _run_mlp(self.fine_occ, torch.cat([h_occ, loc, z], -1), slope)
+            out["occ_logit"], out["orientation"] = f_occ[..., 0], _unit(f_ori)
+        else:
+            out["occ_logit"], out["orientation"] = out["coarse_occ_logit"], out["coarse_orientation"]
+        return out
+
+    def forward(self, inputs: Dict[str, torch.Tensor], points: torch.Tensor,
+                grid: Optional[HairGrid] = None) -> Dict[str, torch.Tensor]:
+        return self.query(self.encode(inputs), points, grid)
+
+
+def _unit(v: torch.Tensor) -> torch.Tensor:
+    return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+
+
+# ---------------------------------------------------------------------- dense prediction
+@torch.no_grad()
+def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: HairGrid, chunk: int = 262144,
+                   device=None, fine: Optional[bool] = None, mask_orientation: bool = True,
+                   threshold: float = 0.5) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Dense fields at the voxel centres of ``grid`` (any HairGrid scale: x1, x2, x4).
+
+    Queries run in chunks of ``chunk`` points, so memory is bounded by the features plus
+    one chunk. ``fine``: use the fine module (default: when the model has one).
+    With ``mask_orientation`` the orientation is decoded only where the occupancy
+    probability is >= ``threshold`` and is zero elsewhere (the field convention).
+    Returns ``occupancy_prob (D, H, W) float32`` and ``orientation (D, H, W, 3) float32``
+    (world-frame unit vectors), contiguous, on ``device`` (default: the model's)."""
+    if chunk <= 0:
+        raise ValueError(f"chunk must be positive, got {chunk}")
+    model = unwrap(model)
+    dev = torch.device(device) if device is not None else next(model.parameters()).device
+    fine = model.config.fine if fine is None else bool(fine)
+    was_training = model.training
+    model.eval()
+    try:
+        ins = {k: v.to(dev) for k, v in inputs.items()}
+        if ins["coarse"].shape[0] != 1:
+            raise ValueError("predict_fields takes one sample (batch size 1)")
+        feats = model.encode(ins, fine=fine)
+        d, h, w = grid.shape
+        total = d * h * w
+        occ = torch.empty(total, dtype=torch.float32, device=dev)
+        ori = torch.zeros(total, 3, dtype=torch.float32, device=dev)
+        for s in range(0, total, chunk):
+            idx = torch.arange(s, min(s + chunk, total), device=dev)
+            iz, rem = idx // (h * w), idx % (h * w)
+            iy, ix = rem // w, rem % w
+            v = torch.stack([ix, iy, iz], -1).float() + 0.5
+            p = grid.voxel_to_world(v).unsqueeze(0)
+            out = model.query(feats, p, grid)
+            prob = torch.sigmoid(out["occ_logit"][0].float())
+            occ[s:s + len(idx)] = prob
+            o = out["orientation"][0].float()
+            ori[s:s + len(idx)] = torch.where((prob >= threshold)[:, None], o, torch.zeros_like(o)) \
+                if mask_orientation else o
+    finally:
+        model.train(was_training)
+    return occ.view(d, h, w).contiguous(), ori.view(d, h, w, 3).contiguous()
+
+
+# ---------------------------------------------------------------------- export / load
+def export_weights(model: IRHairNet, path, fp16: bool = True) -> Path:
+    """Write ``{"format", "config" (plain dict), "state_dict", "fp16"}`` atomically."""
+    m = unwrap(model)
+    sd = {k: (v.detach().half() if fp16 and v.is_floating_point() else v.detach()).cpu().clone()
+          for k, v in m.state_dict().items()}
+    return atomic_torch_save({"format": WEIGHTS_FORMAT, "config": m.config.to_dict(), "state_dict": sd,
+                              "fp16": bool(fp16), "stage": m.stage}, path)
+
+
+def load_irhairnet(path, device=None) -> IRHairNet:
+    """Load exported weights (or a training checkpoint) with ``weights_only=True``; eval mode."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"IRHairNet weights not found: {path}")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise ValueError(f"cannot read IRHairNet weights {path}: {exc}") from exc
+    if not isinstance(blob, dict):
+        raise ValueError(f"{path} is not an IRHairNet weights file")
+    if blob.get("format") == WEIGHTS_FORMAT:
+        sd = blob["state_dict"]
+    elif "model" in blob:  # a training checkpoint from nets.checkpoint
+        sd = blob["model"]
+    else:
+        raise ValueError(f"{path} is not an IRHairNet weights file (format {blob.get('format')!r})")
+    if not blob.get("config"):
+        raise ValueError(f"{path} has no model config")
+    model = IRHairNet(IRHairNetConfig.from_dict(blob["config"]))
+    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
+    if model.config.fine and blob.get("stage", "fine") == "fine":
+        model.set_stage("fine")
+    return model.to(device or "cpu").eval()

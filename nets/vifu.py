@@ -1,0 +1,203 @@
+"""Coarse module of IRHairNet: 2D encoder + 3D decoder whose skips are implicit toVoxel
+modules (VIFu), or the plain channel-expanding bridge for the "w/o VIFu" ablation.
+
+Depth convention: the normalised depth fed to theta is the voxel-centre value
+``z = (iz + 0.5) / D_level`` in (0, 1) (0 = grid front face, toward the camera), the same
+convention as :class:`kernels.grid.HairGrid` (voxel centres at ``i + 0.5``,
+``grid_sample(align_corners=False)``). A query point's ``Z(p) = vz / D`` equals this at
+voxel centres at every level and every HairGrid scale.
+
+Shapes (full config): input ``(B, 3, 256, 256)``; encoder features
+``128^2 x 32, 64^2 x 64, 32^2 x 128, 16^2 x 256, 8^2 x 256``; 3D levels
+``6x8x8 (256) -> 12x16x16 (256) -> 24x32x32 (128) -> 48x64x64 (64) -> 96x128x128 (64 latent)``
+with upsampling widths (256, 128, 64, 32). 3x3x3 convolutions only at the first
+``conv3d_levels`` (low-resolution) levels; 1x1x1 elsewhere.
+"""
+from __future__ import annotations
+
+from typing import List, Optional, Sequence
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .hourglass import group_norm
+
+__all__ = ["theta_widths", "ToVoxel", "ChannelBridge", "Encoder2D", "CoarseUNet", "depth_coords"]
+
+
+def theta_widths(cin: int, cap: Optional[int]) -> tuple:
+    """Hidden widths of the toVoxel MLP theta: (4 in, 2 in, in), each capped by
+    (cap, cap/2, cap/4) when ``cap`` is given (slimming at the high resolutions)."""
+    w = [4 * cin, 2 * cin, cin]
+    if cap is not None:
+        w = [min(w[0], cap), min(w[1], max(1, cap // 2)), min(w[2], max(1, cap // 4))]
+    return tuple(int(x) for x in w)
+
+
+def depth_coords(depth: int, device, dtype=torch.float32) -> torch.Tensor:
+    """Normalised voxel-centre depth ``(iz + 0.5) / depth`` as a (1, 1, depth, 1, 1) tensor."""
+    z = (torch.arange(depth, device=device, dtype=dtype) + 0.5) / depth
+    return z.view(1, 1, depth, 1, 1)
+
+
+class ToVoxel(nn.Module):
+    """Implicit toVoxel module ``F(v) = theta(I(x), [up3d(v)], Z(v))``.
+
+    ``forward(f2d (B, C2, H, W), up (B, C3, D, H, W) or None, depth D) -> (B, out, D, H, W)``.
+    theta is a per-voxel (1x1x1) MLP in -> h1 -> h2 -> h3 -> out (LeakyReLU), evaluated
+    channels-last with ``F.linear`` (much faster on CPU than 1x1x1 Conv3d). Its first
+    layer is linear in the concatenation, so it is evaluated exactly as
+    ``W_2d I(x)`` (on the 2D map, broadcast along depth) ``+ W_3d up + w_z z + b``: the
+    repeated 2D feature is never materialised. Without autograd the volume is processed
+    in depth slabs of at most ``slab_voxels`` voxels, so peak memory stays bounded."""
+
+    def __init__(self, c2d: int, c3d: int, cout: int, cap: Optional[int] = None, slope: float = 0.01,
+                 slab_voxels: int = 1 << 18):
+        super().__init__()
+        self.c2d, self.c3d, self.cout, self.slope = c2d, c3d, cout, slope
+        self.slab_voxels = slab_voxels
+        cin = c2d + c3d + 1
+        h1, h2, h3 = theta_widths(cin, cap)
+        self.widths = (cin, h1, h2, h3, cout)
+        self.w2d = nn.Linear(c2d, h1)  # carries the bias of the first layer
+        self.w3d = nn.Linear(c3d, h1, bias=False) if c3d else None
+        self.wz = nn.Parameter(torch.randn(h1) * (1.0 / cin ** 0.5))
+        self.rest = nn.ModuleList([nn.Linear(h1, h2), nn.Linear(h2, h3), nn.Linear(h3, cout)])
+
+    def _theta(self, a2d, up_cl, z):
+        # a2d (B, 1, H, W, h1); up_cl (B, d, H, W, C3) or None; z (1, d, 1, 1, 1)
+        x = a2d + z * self.wz.to(a2d.dtype)
+        if up_cl is not None:
+            x = x + F.linear(up_cl, self.w3d.weight)
+        inplace = not torch.is_grad_enabled()
+        x = F.leaky_relu(x, self.slope, inplace=inplace)
+        for lin in self.rest:
+            x = F.leaky_relu(F.linear(x, lin.weight, lin.bias), self.slope, inplace=inplace)
+        return x
+
+    def forward(self, f2d: torch.Tensor, up: Optional[torch.Tensor], depth: int) -> torch.Tensor:
+        b, _, h, w = f2d.shape
+        if self.w3d is not None and (up is None or tuple(up.shape[2:]) != (depth, h, w)):
+            raise ValueError(f"toVoxel needs a 3D feature of spatial size {(depth, h, w)}, "
+                             f"got {None if up is None else tuple(up.shape)}")
+        a2d = F.linear(f2d.permute(0, 2, 3, 1), self.w2d.weight, self.w2d.bias).unsqueeze(1)
+        z = depth_coords(depth, f2d.device, a2d.dtype).view(1, depth, 1, 1, 1)
+        up_cl = None if self.w3d is None else up.permute(0, 2, 3, 4, 1)
+        if torch.is_grad_enabled() or depth * h * w <= self.slab_voxels:
+            out = self._theta(a2d, up_cl, z)
+        else:
+            out = a2d.new_empty(b, depth, h, w, self.cout)
+            step = max(1, self.slab_voxels // (h * w))
+            for s in range(0, depth, step):
+                e = min(depth, s + step)
+                out[:, s:e] = self._theta(a2d, None if up_cl is None else up_cl[:, s:e], z[:, s:e])
+        return out.permute(0, 4, 1, 2, 3)  # (B, out, D, H, W) view of a channels-last volume
+
+
+class ChannelBridge(nn.Module):
+    """Ablation bridge (w/o VIFu): a 1x1 2D conv expands channels to ``cout * D`` that are
+    reshaped into depth (no depth input), then mixed with the upsampled 3D feature by a
+    1x1x1 conv. Same call signature as :class:`ToVoxel`."""
+
+    def __init__(self, c2d: int, c3d: int, cout: int, depth: int, slope: float = 0.01):
+        super().__init__()
+        self.depth, self.cout = depth, cout
+        self.expand = nn.Conv2d(c2d, cout * depth, 1)
+        self.mix = nn.Conv3d(cout + c3d, cout, 1) if c3d else None
+        self.slope = slope
+
+    def forward(self, f2d, up, depth):
+        if depth != self.depth:
+            raise ValueError(f"ChannelBridge was built for depth {self.depth}, got {depth}")
+        b, _, h, w = f2d.shape
+        x = F.leaky_relu(self.expand(f2d).view(b, self.cout, depth, h, w), self.slope)
+        if self.mix is not None:
+            x = F.leaky_relu(self.mix(torch.cat([x, up], 1)), self.slope)
+        return x
+
+
+class Encoder2D(nn.Module):
+    """``len(channels)`` stride-2 stages (3x3 s2 conv + 3x3 conv, GroupNorm, LeakyReLU).
+
+    ``forward(x (B, cin, S, S)) -> list`` of features, finest first (S/2, S/4, ...)."""
+
+    def __init__(self, cin: int, channels: Sequence[int], slope: float = 0.01):
+        super().__init__()
+        stages, c = [], cin
+        for co in channels:
+            stages.append(nn.Sequential(nn.Conv2d(c, co, 3, stride=2, padding=1), group_norm(co),
+                                        nn.LeakyReLU(slope), nn.Conv2d(co, co, 3, padding=1),
+                                        group_norm(co), nn.LeakyReLU(slope)))
+            c = co
+        self.stages = nn.ModuleList(stages)
+
+    def forward(self, x) -> List[torch.Tensor]:
+        feats = []
+        for s in self.stages:
+            x = s(x)
+            feats.append(x)
+        return feats
+
+
+class CoarseUNet(nn.Module):
+    """2D encoder + 3D decoder with toVoxel (or bridge) skips.
+
+    ``forward(x (B, in_channels, S, S)) -> latent (B, latent_channels, D, S/2, S/2)`` with
+    ``D = base_depth * 2 ** (levels - 1)``; level i uses the encoder feature of size
+    ``S / 2 ** (levels - i)`` and depth ``base_depth * 2 ** i``."""
+
+    def __init__(self, in_channels: int = 3, image_size: int = 256,
+                 enc_channels: Sequence[int] = (32, 64, 128, 256, 256),
+                 up_channels: Sequence[int] = (256, 128, 64, 32), latent_channels: int = 64,
+                 base_depth: int = 6, theta_caps: Sequence[Optional[int]] = (None, 1024, 512, 256, 128),
+                 conv3d_levels: int = 3, vifu: bool = True, slope: float = 0.01):
+        super().__init__()
+        n = len(enc_channels)
+        if len(up_channels) != n - 1 or len(theta_caps) != n:
+            raise ValueError("need len(up_channels) == len(enc_channels) - 1 == len(theta_caps) - 1")
+        if image_size % (2 ** n):
+            raise ValueError(f"image_size {image_size} must be divisible by {2 ** n}")
+        self.image_size, self.base_depth, self.levels = image_size, base_depth, n
+        self.conv3d_levels, self.slope, self.vifu = conv3d_levels, slope, vifu
+        self.encoder = Encoder2D(in_channels, enc_channels, slope)
+        outs = [enc_channels[-1]] + list(up_channels[:-1]) + [latent_channels]
+        # level outputs: (256, 256, 128, 64, 64) for the full config
+        self.level_channels = tuple(outs)
+        self.bridges, self.ups, self.res3 = nn.ModuleList(), nn.ModuleList(), nn.ModuleList()
+        for i in range(n):
+            c2d = enc_channels[n - 1 - i]
+            c3d = 0 if i == 0 else up_channels[i - 1]
+            depth = base_depth * 2 ** i
+            if vifu:
+                self.bridges.append(ToVoxel(c2d, c3d, outs[i], theta_caps[i], slope))
+            else:
+                self.bridges.append(ChannelBridge(c2d, c3d, outs[i], depth, slope))
+            low = i < conv3d_levels
+            self.res3.append(nn.Sequential(nn.Conv3d(outs[i], outs[i], 3, padding=1), group_norm(outs[i]),
+                                           nn.LeakyReLU(slope)) if low else nn.Identity())
+            if i < n - 1:  # conv at the coarse level, then trilinear x2 (they commute)
+                k = 3 if low else 1
+                self.ups.append(nn.Conv3d(outs[i], up_channels[i], k, padding=k // 2))
+
+    @property
+    def latent_shape(self) -> tuple:
+        s = self.image_size // 2
+        return (self.base_depth * 2 ** (self.levels - 1), s, s)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() != 4 or x.shape[-1] != self.image_size or x.shape[-2] != self.image_size:
+            raise ValueError(f"coarse input must be (B, C, {self.image_size}, {self.image_size}), "
+                             f"got {tuple(x.shape)}")
+        feats = self.encoder(x)
+        v = None
+        for i in range(self.levels):
+            f2d = feats[self.levels - 1 - i]
+            up = None
+            if i > 0:
+                up = F.interpolate(self.ups[i - 1](v), scale_factor=2, mode="trilinear", align_corners=False)
+                up = F.leaky_relu(up, self.slope)
+            v = self.bridges[i](f2d, up, self.base_depth * 2 ** i)
+            if i < self.conv3d_levels:
+                v = v + self.res3[i](v)
+        return v
