@@ -8,6 +8,8 @@ import warp as _wp
 
 # Quiet Warp before anything initialises it (module-load and init banners).
 _wp.config.quiet = True
+if hasattr(_wp, "LOG_WARNING"):
+    _wp.config.log_level = _wp.LOG_WARNING
 
 from .grid import HairGrid  # noqa: E402
 from .strands import Strands, StrandsError  # noqa: E402
