@@ -1,0 +1,107 @@
+"""``hdhair train irhairnet`` and ``hdhair eval irhairnet`` (CLI glue for nets.train_irhairnet).
+
+``register(subparsers)`` adds the parsers; the ``train`` / ``eval`` groups are shared with
+other trainers (a group another module created is reused).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def _group(subparsers, name: str, help_text: str):
+    """The sub-command action of the ``name`` parser (created when missing)."""
+    parser = subparsers.choices.get(name)
+    if parser is None:
+        parser = subparsers.add_parser(name, help=help_text, description=help_text)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action
+    return parser.add_subparsers(dest=f"{name}_target", metavar="TARGET", parser_class=type(parser))
+
+
+def _dataset(path):
+    from pipeline.dataset import HairDataset  # lazy: the dataset pulls in the data tooling
+
+    if not Path(path).is_dir():
+        raise ValueError(f"--data {path}: not a folder")
+    return HairDataset(path)
+
+
+def _cmd_train(args) -> int:
+    from nets.irhairnet import IRHairNetConfig
+    from nets.train_irhairnet import train_irhairnet
+
+    ds = _dataset(args.data)
+    res = train_irhairnet(ds, args.out, config=IRHairNetConfig.preset(args.config), stage=args.stage,
+                          steps=args.steps, batch_size=args.batch, lr=args.lr, device=args.device,
+                          resume=args.resume, init_weights=args.init, n_points=args.points,
+                          num_workers=args.workers, log_every=args.log_every, ckpt_every=args.ckpt_every,
+                          lr_decay_every=args.lr_decay_every)
+    if res["weights"] is not None:
+        last = res["history"][-1]["loss"] if res["history"] else float("nan")
+        print(f"trained IRHairNet ({args.stage}) to step {res['step']}, last loss {last:.5f}; "
+              f"weights: {res['weights']}")
+    return 0
+
+
+def _cmd_eval(args) -> int:
+    from nets.irhairnet import load_irhairnet
+    from nets.train_irhairnet import evaluate_irhairnet
+
+    import torch
+
+    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    model = load_irhairnet(args.weights, device)
+    res = evaluate_irhairnet(model, _dataset(args.data), max_samples=args.max_samples, device=device)
+    text = json.dumps(res, indent=2)
+    if args.json:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=str(out.parent), prefix=f".{out.name}.", suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            f.write(text + "\n")
+        os.replace(tmp, out)
+    print(text)
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``train irhairnet`` and ``eval irhairnet``."""
+    t = _group(subparsers, "train", "train a network").add_parser(
+        "irhairnet", help="train IRHairNet (coarse, then fine)",
+        description="Train IRHairNet on a folder of training samples (pipeline.dataset). "
+                    "Resumes from OUT/checkpoints_<stage>/ with --resume.")
+    t.add_argument("--data", required=True, help="folder of sample_*.npz files")
+    t.add_argument("--out", required=True, help="output folder (checkpoints, log, weights)")
+    t.add_argument("--stage", choices=("coarse", "fine"), default="coarse")
+    t.add_argument("--steps", type=int, default=1000)
+    t.add_argument("--batch", type=int, default=1)
+    t.add_argument("--config", choices=("tiny", "full"), default="full")
+    t.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
+    t.add_argument("--init", default=None, help="weights to start from (fine stage: the coarse weights; "
+                                                "default OUT/irhairnet_coarse.pt)")
+    t.add_argument("--lr", type=float, default=1e-4)
+    t.add_argument("--lr-decay-every", type=int, default=None, help="steps between lr halvings "
+                                                                    "(default 20 epochs)")
+    t.add_argument("--points", type=int, default=8192, help="query points per sample per step")
+    t.add_argument("--workers", type=int, default=0, help="DataLoader workers")
+    t.add_argument("--log-every", type=int, default=10)
+    t.add_argument("--ckpt-every", type=int, default=500)
+    t.set_defaults(func=_cmd_train)
+
+    e = _group(subparsers, "eval", "evaluate a network").add_parser(
+        "irhairnet", help="occupancy precision/recall/IoU and orientation L2 of IRHairNet",
+        description="Dense field metrics of IRHairNet weights on a folder of samples.")
+    e.add_argument("--data", required=True, help="folder of sample_*.npz files")
+    e.add_argument("--weights", required=True, help="exported IRHairNet weights (.pt)")
+    e.add_argument("--json", default=None, help="also write the metrics to this JSON file")
+    e.add_argument("--device", default=None)
+    e.add_argument("--max-samples", type=int, default=None)
+    e.set_defaults(func=_cmd_eval)
