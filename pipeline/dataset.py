@@ -29,10 +29,13 @@ import torch
 from kernels.grid import HairGrid
 from kernels.strands import Strands
 
-DATASET_VERSION = 1
+DATASET_VERSION = 2
 #: default query-point counts and the Gaussian offset (metres) of near-strand points
 N_NEAR = 40000
 N_UNIFORM = 10000
+#: points drawn uniformly in depth along random pixel columns of the hair mask: they teach
+#: the networks where the hair volume ends behind (and in front of) what the image shows
+N_COLUMN = 20000
 SIGMA = 0.005
 FLIP_PROB = 0.5
 SCALE_RANGE = (0.95, 1.05)
@@ -107,7 +110,8 @@ def _clean(strands: Strands) -> Strands:
 
 def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int = 0,
                  augment: Union[bool, Dict] = True, n_near: int = N_NEAR,
-                 n_uniform: int = N_UNIFORM, sigma: float = SIGMA, style: Optional[str] = None,
+                 n_uniform: int = N_UNIFORM, sigma: float = SIGMA, n_column: int = N_COLUMN,
+                 style: Optional[str] = None,
                  source: Optional[str] = None, extra_meta: Optional[Dict] = None,
                  n_orient: int = 180, device=None,
                  timings: Optional[Dict] = None) -> Dict[str, np.ndarray]:
@@ -160,12 +164,22 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
     theta, conf = orientation_map(lum256, mask256, n_orient=n_orient)
     lap("gabor")
     sp = sample_points((pts, off), grid, n_near, n_uniform, sigma, seed, orientation=ori, occupancy=occ)
+    q_pts, q_occ, q_ori = sp.points, sp.occupancy, sp.orientation
+    if n_column > 0 and mask256.any():
+        c_pts = column_points(mask256, grid, n_column, seed)
+        from kernels.field import nearest_field
+
+        c_t = torch.as_tensor(c_pts, device=occ.device)
+        q_pts = torch.cat([q_pts, c_t.to(q_pts.device)])
+        q_occ = torch.cat([q_occ, nearest_field(occ, c_t, grid).round().to(q_occ.dtype).to(q_occ.device)])
+        q_ori = torch.cat([q_ori, nearest_field(ori, c_t, grid).to(q_ori.dtype).to(q_ori.device)])
     lap("sample_points")
     c = head_center()
     meta = {"style": style, "seed": int(seed), "source": source,
             "dataset_version": DATASET_VERSION, "bust_version": BUST_VERSION,
             "augmentation": {**aug, "center": [float(x) for x in c]},
-            "n_near": int(n_near), "n_uniform": int(n_uniform), "sigma": float(sigma),
+            "n_near": int(n_near), "n_uniform": int(n_uniform), "n_column": int(n_column),
+            "sigma": float(sigma),
             "n_orient": int(n_orient),
             "grid_scale": grid.scale, "num_strands": strands.num_strands,
             "orientation_encoding": "dir2d: directed unit (world x, world y); gabor_theta: "
@@ -185,15 +199,26 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
         "luminance_512": normalize_luminance(r512.luminance.cpu().numpy(),
                                              r512.mask.cpu().numpy()).astype(f16),
         "mask_512": r512.mask.cpu().numpy().astype(np.uint8),
-        "points": sp.points.cpu().numpy().astype(np.float32),
-        "points_occ": sp.occupancy.cpu().numpy().astype(np.uint8),
-        "points_ori": sp.orientation.cpu().numpy().astype(f16),
+        "points": q_pts.cpu().numpy().astype(np.float32),
+        "points_occ": q_occ.cpu().numpy().astype(np.uint8),
+        "points_ori": q_ori.cpu().numpy().astype(f16),
         "strands_points": strands.points.astype(np.float32),
         "strands_offsets": strands.offsets.astype(np.int64),
         "meta": np.array(json.dumps(meta, sort_keys=True)),
     }
     lap("pack")
     return sample
+
+
+def column_points(mask: np.ndarray, grid: HairGrid, n: int, seed: int) -> np.ndarray:
+    """(n, 3) float32 world points: a random pixel of the (S, S) ``mask`` (uniform inside
+    the pixel) at a uniform random depth through the whole grid."""
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xC01])
+    size = mask.shape[0]
+    iy, ix = np.nonzero(mask)
+    k = rng.integers(0, len(ix), size=n)
+    q = np.stack([ix[k] + rng.random(n), iy[k] + rng.random(n), rng.random(n) * grid.D], axis=1)
+    return grid.pixel_to_world(q, size).astype(np.float32)
 
 
 # ----------------------------------------------------------------------------- files

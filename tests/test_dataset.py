@@ -12,7 +12,7 @@ from pipeline import bust as B
 from pipeline import dataset as DS
 
 G = HairGrid.default()
-KW = dict(n_near=3000, n_uniform=1000, sigma=0.004, n_orient=16)
+KW = dict(n_near=3000, n_uniform=1000, n_column=1000, sigma=0.004, n_orient=16)
 
 
 def hanging_strands(every=25, n=20, length=0.16):
@@ -45,7 +45,7 @@ def test_keys_dtypes_and_meta(pair):
     assert s["occupancy"].shape == (D, H, W) and s["occupancy"].dtype == np.uint8
     assert s["orientation"].shape == (D, H, W, 3) and s["orientation"].dtype == np.float16
     assert s["dir2d_256"].shape == (256, 256, 2) and s["luminance_512"].shape == (512, 512)
-    assert s["points"].shape == (4000, 3) and s["points_ori"].dtype == np.float16
+    assert s["points"].shape == (5000, 3) and s["points_ori"].dtype == np.float16
     m = DS.sample_meta(s)
     assert m["augmentation"]["flip"] is False and m["seed"] == 5 and m["n_near"] == 3000
     assert s["occupancy"].sum() > 500 and s["mask_256"].sum() > 500
@@ -184,7 +184,7 @@ def test_build_dataset_shards_resume_and_torch(tmp_path, strands):
     assert item["orientation"].shape == (96, 128, 128, 3)
     np.testing.assert_array_equal(item["mask_256"].numpy(), DS.load_sample(ds.files[1])["mask_256"])
     batch = next(iter(torch.utils.data.DataLoader(DS.HairDataset(out, keys=["mask_256", "points"]), batch_size=2)))
-    assert batch["mask_256"].shape == (2, 256, 256) and batch["points"].shape == (2, 4000, 3)
+    assert batch["mask_256"].shape == (2, 256, 256) and batch["points"].shape == (2, 5000, 3)
 
 
 def test_register_synth_parses():
@@ -197,3 +197,18 @@ def test_register_synth_parses():
                        "--n-strands", "500"])
     assert (a.count, a.out, a.seed, a.shard, a.n_strands, a.from_data) == (4, "d", 3, "1/2", 500, None)
     assert a.func is DS._cmd_synth
+
+
+def test_column_points_lie_in_mask_columns():
+    g = HairGrid.default()
+    mask = np.zeros((256, 256), bool)
+    mask[100:110, 40:45] = True
+    p = DS.column_points(mask, g, 5000, seed=3)
+    q = g.world_to_pixel(p.astype(np.float64), 256)
+    ix, iy = np.floor(q[:, 0]).astype(int), np.floor(q[:, 1]).astype(int)
+    assert mask[iy, ix].all()
+    # depths cover the whole grid uniformly
+    assert q[:, 2].min() >= 0 and q[:, 2].max() <= g.D
+    hist = np.histogram(q[:, 2], bins=4, range=(0, g.D))[0]
+    assert hist.min() > 0.8 * 5000 / 4
+    np.testing.assert_array_equal(p, DS.column_points(mask, g, 5000, seed=3))
