@@ -36,7 +36,7 @@ from .hourglass import StackedHourglass
 from .vifu import CoarseUNet
 
 __all__ = ["IRHairNetConfig", "IRHairNet", "encode_inputs", "encode_sample", "direction_from_theta",
-           "predict_fields", "export_weights", "load_irhairnet", "WEIGHTS_FORMAT"]
+           "predict_fields", "column_mask_for", "export_weights", "load_irhairnet", "WEIGHTS_FORMAT"]
 
 WEIGHTS_FORMAT = "hdhair-irhairnet-v1"
 
@@ -311,9 +311,22 @@ def _unit(v: torch.Tensor) -> torch.Tensor:
 
 # ---------------------------------------------------------------------- dense prediction
 @torch.no_grad()
+def column_mask_for(mask_2d, grid: HairGrid, dilate_voxels: int = 2) -> torch.Tensor:
+    """(H, W) bool voxel columns of ``grid`` whose pixel footprint touches the 2-D hair
+    ``mask_2d`` (S, S) of the grid image frame, dilated by ``dilate_voxels`` columns."""
+    m = torch.as_tensor(mask_2d).float()
+    if m.dim() != 2 or m.shape[0] != m.shape[1]:
+        raise ValueError(f"mask_2d must be a square (S, S) map, got {tuple(m.shape)}")
+    c = F.adaptive_max_pool2d(m[None, None], (grid.H, grid.W))
+    if dilate_voxels > 0:
+        k = 2 * int(dilate_voxels) + 1
+        c = F.max_pool2d(c, k, stride=1, padding=int(dilate_voxels))
+    return c[0, 0] > 0
+
+
 def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: HairGrid, chunk: int = 262144,
                    device=None, fine: Optional[bool] = None, mask_orientation: bool = True,
-                   threshold: float = 0.5) -> Tuple[torch.Tensor, torch.Tensor]:
+                   threshold: float = 0.5, column_mask=None) -> Tuple[torch.Tensor, torch.Tensor]:
     """Dense fields at the voxel centres of ``grid`` (any HairGrid scale: x1, x2, x4).
 
     Queries run in chunks of ``chunk`` points, so memory is bounded by the features plus
@@ -321,7 +334,10 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
     With ``mask_orientation`` the orientation is decoded only where the occupancy
     probability is >= ``threshold`` and is zero elsewhere (the field convention).
     Returns ``occupancy_prob (D, H, W) float32`` and ``orientation (D, H, W, 3) float32``
-    (world-frame unit vectors), contiguous, on ``device`` (default: the model's)."""
+    (world-frame unit vectors), contiguous, on ``device`` (default: the model's).
+    ``column_mask`` (H, W) bool (see :func:`column_mask_for`): only voxels in those columns
+    are queried; the others are empty (hair projects inside its 2-D mask), which makes
+    CPU prediction an order of magnitude cheaper."""
     if chunk <= 0:
         raise ValueError(f"chunk must be positive, got {chunk}")
     model = unwrap(model)
@@ -336,19 +352,30 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
         feats = model.encode(ins, fine=fine)
         d, h, w = grid.shape
         total = d * h * w
-        occ = torch.empty(total, dtype=torch.float32, device=dev)
+        occ = torch.zeros(total, dtype=torch.float32, device=dev)
         ori = torch.zeros(total, 3, dtype=torch.float32, device=dev)
-        for s in range(0, total, chunk):
-            idx = torch.arange(s, min(s + chunk, total), device=dev)
+        if column_mask is not None:
+            cm = torch.as_tensor(column_mask, device=dev).bool()
+            if tuple(cm.shape) != (h, w):
+                raise ValueError(f"column_mask must be {(h, w)} for {grid}, got {tuple(cm.shape)}")
+            cols = torch.nonzero(cm.reshape(-1))[:, 0]
+            all_idx = (torch.arange(d, device=dev)[:, None] * (h * w) + cols[None, :]).reshape(-1)
+        else:
+            all_idx = None
+        n_query = total if all_idx is None else all_idx.numel()
+        for s in range(0, n_query, chunk):
+            idx = torch.arange(s, min(s + chunk, n_query), device=dev)
+            if all_idx is not None:
+                idx = all_idx[idx]
             iz, rem = idx // (h * w), idx % (h * w)
             iy, ix = rem // w, rem % w
             v = torch.stack([ix, iy, iz], -1).float() + 0.5
             p = grid.voxel_to_world(v).unsqueeze(0)
             out = model.query(feats, p, grid)
             prob = torch.sigmoid(out["occ_logit"][0].float())
-            occ[s:s + len(idx)] = prob
+            occ[idx] = prob
             o = out["orientation"][0].float()
-            ori[s:s + len(idx)] = torch.where((prob >= threshold)[:, None], o, torch.zeros_like(o)) \
+            ori[idx] = torch.where((prob >= threshold)[:, None], o, torch.zeros_like(o)) \
                 if mask_orientation else o
     finally:
         model.train(was_training)

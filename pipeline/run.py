@@ -143,13 +143,15 @@ def orient_roots(strands: Strands) -> Strands:
 
 def predict(inputs, grid: HairGrid, device, weights=None, progress=None):
     """IRHairNet fields for preprocessed inputs -> (occupancy uint8 (D,H,W), orientation (D,H,W,3))."""
-    from nets.irhairnet import direction_from_theta, encode_inputs, load_irhairnet, predict_fields
+    from nets.irhairnet import (column_mask_for, direction_from_theta, encode_inputs, load_irhairnet,
+                                predict_fields)
 
     model = load_irhairnet(_weights_path(weights, "irhairnet.pt"), device)
     enc = encode_inputs(direction_from_theta(inputs.theta_256), inputs.bust_depth_256,
                         mask=inputs.mask_256, luminance=inputs.luminance_fine)
     enc = {k: v.to(device) for k, v in enc.items()}
-    occ_prob, ori = predict_fields(model, enc, grid, device=device)
+    cols = column_mask_for(inputs.mask_256, grid)
+    occ_prob, ori = predict_fields(model, enc, grid, device=device, column_mask=cols)
     occ = (occ_prob > 0.5).to(torch.uint8).contiguous()
     return occ, ori.contiguous()
 

@@ -241,3 +241,23 @@ def test_metrics_match_numpy():
     assert np.isnan(orientation_l2(torch.zeros(2, 3), torch.zeros(2, 3), torch.zeros(2)))
     with pytest.raises(ValueError, match="shape"):
         occupancy_metrics(torch.zeros(3), torch.zeros(4))
+
+
+def test_predict_fields_column_mask(tiny_model):
+    """Only voxels in the masked columns are queried; they equal the dense prediction."""
+    from nets.irhairnet import column_mask_for
+
+    ins = _inputs(1, lum=False)
+    g1 = HairGrid.default()
+    mask2d = torch.zeros(256, 256, dtype=torch.bool)
+    mask2d[60:90, 100:140] = True
+    cols = column_mask_for(mask2d, g1, dilate_voxels=1)
+    # pixels 60..89 -> voxel rows 30..44, dilated by one
+    assert cols.shape == (128, 128) and cols[29:46, 49:71].all() and cols.sum() == 17 * 22
+    dense, dense_o = predict_fields(tiny_model, ins, g1, fine=False, mask_orientation=False)
+    occ, ori = predict_fields(tiny_model, ins, g1, fine=False, mask_orientation=False, column_mask=cols)
+    torch.testing.assert_close(occ[:, cols], dense[:, cols])
+    torch.testing.assert_close(ori[:, cols], dense_o[:, cols])
+    assert torch.all(occ[:, ~cols] == 0) and torch.all(ori[:, ~cols] == 0)
+    with pytest.raises(ValueError, match="column_mask"):
+        predict_fields(tiny_model, ins, g1, fine=False, column_mask=torch.ones(10, 10, dtype=torch.bool))
