@@ -79,9 +79,19 @@ class IRHairNetConfig:
         return cls(**base)
 
     @classmethod
+    def small(cls, **kw) -> "IRHairNetConfig":
+        # CPU-trainable: 128 px input -> latent 48x64x64x32 (same world box), 256 px fine input
+        base = dict(image_size=128, enc_channels=(16, 32, 64, 128, 128), up_channels=(128, 64, 32, 16),
+                    latent_channels=32, base_depth=3, theta_caps=(None, 256, 128, 64, 32), conv3d_levels=3,
+                    decoder_hidden=(128, 64, 32), fine_hidden=(128, 64, 32, 32), local_channels=16,
+                    fine_image_size=256, hg_channels=32, hg_stacks=1, hg_depth=3)
+        base.update(kw)
+        return cls(**base)
+
+    @classmethod
     def preset(cls, name: str, **kw) -> "IRHairNetConfig":
-        if name not in ("full", "tiny"):
-            raise ValueError(f"unknown IRHairNet config preset {name!r} (use 'full' or 'tiny')")
+        if name not in ("full", "small", "tiny"):
+            raise ValueError(f"unknown IRHairNet config preset {name!r} (use 'full', 'small' or 'tiny')")
         return getattr(cls, name)(**kw)
 
     def to_dict(self) -> dict:

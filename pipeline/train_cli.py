@@ -82,7 +82,7 @@ def register(subparsers) -> None:
     t.add_argument("--stage", choices=("coarse", "fine"), default="coarse")
     t.add_argument("--steps", type=int, default=1000)
     t.add_argument("--batch", type=int, default=1)
-    t.add_argument("--config", choices=("tiny", "full"), default="full")
+    t.add_argument("--config", choices=("tiny", "small", "full"), default="full")
     t.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     t.add_argument("--init", default=None, help="weights to start from (fine stage: the coarse weights; "

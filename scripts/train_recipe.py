@@ -191,7 +191,7 @@ def main(argv=None) -> int:
         t = sub.add_parser(name)
         t.add_argument("--data", required=True)
         t.add_argument("--run", required=True)
-        t.add_argument("--config", default="full", choices=("tiny", "full"))
+        t.add_argument("--config", default="full", choices=("tiny", "small", "full"))
         t.add_argument("--batch", type=int, default=4)
         t.add_argument("--points", type=int, default=8192)
         t.add_argument("--lr", type=float, default=1e-4)
