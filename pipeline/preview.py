@@ -102,9 +102,9 @@ def render_view(strands: Strands, yaw: float = 0.0, size: int = 512, grid: Optio
     return (np.clip(img, 0, 1) * 255).astype(np.uint8)
 
 
-def _label(img: np.ndarray, text: str) -> np.ndarray:
-    out = img.copy()
-    cv2.putText(out, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (30, 30, 30), 2, cv2.LINE_AA)
+def _label(img: np.ndarray, text: str, color=(30, 30, 30)) -> np.ndarray:
+    out = np.ascontiguousarray(img.copy())
+    cv2.putText(out, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, color, 2, cv2.LINE_AA)
     return out
 
 
@@ -134,7 +134,8 @@ def field_slices(occupancy, orientation, grid: HairGrid, upscale: int = 3) -> np
                     ("axial (y = head centre)", axi)):
         t = (np.clip(t, 0, 1) * 255).astype(np.uint8)
         t = cv2.resize(t, (t.shape[1] * upscale, t.shape[0] * upscale), interpolation=cv2.INTER_NEAREST)
-        tiles.append(_label(np.pad(t, ((0, grid.H * upscale - t.shape[0]), (0, 0), (0, 0))), name))
+        t = np.pad(t, ((0, grid.H * upscale - t.shape[0]), (0, 0), (0, 0)), constant_values=20)
+        tiles.append(_label(t, name, (235, 235, 235)))
     return np.concatenate(tiles, axis=1)
 
 

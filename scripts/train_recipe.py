@@ -89,7 +89,6 @@ def cmd_irhairnet(a, stage: str) -> None:
     from nets.train_irhairnet import train_irhairnet
     from pipeline.dataset import HairDataset
 
-    ds = HairDataset(a.data, keys=IRHAIRNET_KEYS)
     run = Path(a.run)
     run.mkdir(parents=True, exist_ok=True)
     step0 = _latest_step(run / f"checkpoints_{stage}")
@@ -97,6 +96,7 @@ def cmd_irhairnet(a, stage: str) -> None:
     log = []
 
     def chunk(target):
+        ds = HairDataset(a.data, keys=IRHAIRNET_KEYS)  # re-listed: samples still being built join
         res = train_irhairnet(ds, run, config=cfg, stage=stage, steps=target, batch_size=a.batch,
                               lr=a.lr, lr_decay_every=a.lr_decay_every, device=a.device, resume=True,
                               log_every=10, ckpt_every=10 ** 9, num_workers=a.workers,

@@ -1,0 +1,102 @@
+"""The main job end to end on CPU with the shipped weights: photo in, files out."""
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from kernels.grid import HairGrid
+from pipeline.cli import main as cli_main
+from pipeline.io import load_strands
+from pipeline.run import EXAMPLE_IMAGE, WEIGHTS_DIR, RunError, run
+
+SHIPPED = [WEIGHTS_DIR / "irhairnet.pt", WEIGHTS_DIR / "growingnet.pt"]
+
+
+def test_shipped_weights_load_weights_only():
+    from nets.growingnet import load_growingnet
+    from nets.irhairnet import load_irhairnet
+
+    for p in SHIPPED:
+        assert p.is_file(), f"shipped weights missing: {p}"
+        obj = torch.load(p, map_location="cpu", weights_only=True)
+        assert isinstance(obj, dict)
+    total = sum(p.stat().st_size for p in SHIPPED)
+    assert total < 60e6
+    m = load_irhairnet(SHIPPED[0], "cpu")
+    g = load_growingnet(SHIPPED[1], "cpu")
+    assert not m.training and sum(p.numel() for p in m.parameters()) > 0
+    assert g.local_size in (4, 8, 16, 32)
+
+
+@pytest.fixture(scope="module")
+def trace_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run_trace")
+    res = run(EXAMPLE_IMAGE, out_dir=out, grower="trace", n_strands=400, device="cpu",
+              formats=("data", "hair", "ply", "npz"))
+    return res, out
+
+
+def test_end_to_end_trace(trace_run):
+    res, out = trace_run
+    g = HairGrid.default()
+    s = res.strands
+    assert s.num_strands > 50
+    assert np.isfinite(s.points).all() and g.contains_world(s.points).all()
+    # pruned by occupancy: every point's voxel is occupied
+    ix = g.voxel_index(s.points)
+    occ = res.occupancy.numpy()
+    assert occ[ix[:, 2], ix[:, 1], ix[:, 0]].all()
+    # files load back
+    for ext in ("data", "npz"):
+        back = load_strands(out / f"strands.{ext}")
+        assert back.equals(s)
+    for ext in ("hair", "ply"):
+        back = load_strands(out / f"strands.{ext}")
+        assert back.num_strands == s.num_strands and np.allclose(back.points, s.points, atol=1e-6)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["num_strands"] == s.num_strands and rep["all_points_in_grid"] is True
+    for k in ("orientation_l1", "angle_error_deg"):
+        assert math.isfinite(rep["metrics"][k])
+    assert 0 <= rep["metrics"]["orientation_l1"] <= 2 and 0 <= rep["metrics"]["angle_error_deg"] <= 90
+    assert all(math.isfinite(v) and v >= 0 for v in rep["timings_s"].values())
+    for name in ("preview_views.png", "preview_fields.png", "preview_photo.png", "fields.npz"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 1000
+    # nothing half-written is left behind
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+
+
+def test_end_to_end_net_grower(tmp_path):
+    res = run(EXAMPLE_IMAGE, out_dir=None, grower="net", n_strands=200, device="cpu")
+    g = HairGrid.default()
+    assert res.strands.num_strands > 10
+    assert g.contains_world(res.strands.points).all()
+    assert res.report["grower"] == "net" and res.files == {}
+
+
+def test_bad_inputs_leave_nothing(tmp_path):
+    bad = tmp_path / "not_an_image.png"
+    bad.write_bytes(b"this is not a png")
+    out = tmp_path / "out"
+    with pytest.raises(ValueError):
+        run(bad, out_dir=out)
+    assert not out.exists() or not any(out.iterdir())
+    with pytest.raises(RunError, match="grower"):
+        run(EXAMPLE_IMAGE, grower="magic")
+    with pytest.raises(RunError, match="n_strands"):
+        run(EXAMPLE_IMAGE, n_strands=0)
+    with pytest.raises(RunError, match="format"):
+        run(EXAMPLE_IMAGE, formats=("xyz",))
+    noise = (np.random.default_rng(0).random((200, 200, 3)) * 255).astype(np.uint8)
+    with pytest.raises(ValueError, match="face"):
+        run(noise, out_dir=out)
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_cli_run_errors(tmp_path, capsys):
+    code = cli_main(["run", str(tmp_path / "missing.jpg"), "-o", str(tmp_path / "o")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "hdhair: error:" in err and "missing.jpg" in err
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
