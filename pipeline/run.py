@@ -156,15 +156,30 @@ def predict(inputs, grid: HairGrid, device, weights=None, progress=None):
     return occ, ori.contiguous()
 
 
+def dilate_occupancy(occupancy: torch.Tensor, voxels: int = 1) -> torch.Tensor:
+    """(D,H,W) uint8 occupancy grown by ``voxels`` in every direction (3-D max filter)."""
+    if voxels <= 0:
+        return occupancy
+    k = 2 * int(voxels) + 1
+    o = torch.nn.functional.max_pool3d(occupancy[None, None].float(), k, stride=1, padding=int(voxels))
+    return (o[0, 0] > 0).to(torch.uint8).contiguous()
+
+
 def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int, seed: int,
-         device, weights=None) -> Strands:
-    """Seeds in the occupied volume -> strands by GrowingNet or the Warp tracer, pruned."""
+         device, weights=None, dilate: int = 1) -> Strands:
+    """Seeds in the occupied volume -> strands by GrowingNet or the Warp tracer, pruned.
+
+    Growth and pruning use the occupancy dilated by ``dilate`` voxels: a hair layer is only
+    a few voxels thick, and without the margin strands that curve with the layer leave it
+    after a few steps (measured on voxelized synthetic styles: mean traced length doubles
+    from one voxel of margin, more margin changes nothing)."""
     from kernels.prune import prune_strands
     from kernels.sampling import random_occupied_seeds
 
     if int(occupancy.sum()) == 0:
         raise RunError("the predicted occupancy is empty: no hair volume to grow strands in")
     seeds = random_occupied_seeds(occupancy, grid, n_strands, seed)
+    occupancy = dilate_occupancy(occupancy, dilate)
     if grower == "net":
         from nets.growingnet import load_growingnet
 

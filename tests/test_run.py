@@ -44,9 +44,11 @@ def test_end_to_end_trace(trace_run):
     s = res.strands
     assert s.num_strands > 50
     assert np.isfinite(s.points).all() and g.contains_world(s.points).all()
-    # pruned by occupancy: every point's voxel is occupied
+    # pruned by occupancy (with the one-voxel growth margin): every point's voxel is occupied
+    from pipeline.run import dilate_occupancy
+
     ix = g.voxel_index(s.points)
-    occ = res.occupancy.numpy()
+    occ = dilate_occupancy(res.occupancy, 1).numpy()
     assert occ[ix[:, 2], ix[:, 1], ix[:, 0]].all()
     # files load back
     for ext in ("data", "npz"):
