@@ -36,9 +36,11 @@ IRHAIRNET_KEYS = ("mask_256", "gabor_theta_256", "dir2d_256", "bust_depth_256", 
 def _data_worker(args_tuple):
     out, count, seed, shard, n, n_strands, device = args_tuple
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import cv2
     import torch
 
     torch.set_num_threads(1)
+    cv2.setNumThreads(1)
     from pipeline.dataset import build_dataset
 
     return len(build_dataset(out, count, seed=seed, shard=(shard, n), progress=False,
