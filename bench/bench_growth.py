@@ -4,6 +4,7 @@ GrowingNet w/o overlap 0.25 s; local sizes 4/8/16/32: 5.75/1.21/1.13/1.04 s, 10k
 
     python bench/bench_growth.py --device cpu|cuda --json FILE [--quick] [--markdown FILE]
         [--counts 10000,50000,100000] [--runs 5] [--weights DIR] [--growers tracer,gn8,...]
+        [--train-seconds S] [--save-trained FILE]
 
 Fields: (a) a procedural hairstyle (fixed style and seed), voxelized and hole-filled;
 (b) when ``DIR/irhairnet.pt`` exists, the fields IRHairNet predicts from that sample's
@@ -25,7 +26,10 @@ ground-truth strands and against the traced strands is computed for trained grow
 the tracer) at one strand count (``--fidelity-count``, default the first count).
 
 Caveat: growth stops where a strand leaves the occupancy, so the work done (and the time)
-depends on how long strands survive: the JSON records the output points per grower.
+depends on how long strands survive (random weights give short strands): the JSON records
+the output points per grower, and a ``fixed_work`` timing per GrowingNet (encode + tables
++ ``2 x steps`` decodes of all seeds, every strand alive) that does not depend on the
+weights.
 """
 from __future__ import annotations
 
@@ -109,13 +113,16 @@ def synchronize(device: torch.device) -> None:
         wp.synchronize_device(f"cuda:{device.index or 0}")
 
 
-def time_runs(fn, runs: int, device: torch.device):
-    """One warm-up call then ``runs`` timed calls. Returns ``(last output, warmup_s, runs_s)``."""
-    synchronize(device)
-    t0 = time.perf_counter()
-    out = fn()
-    synchronize(device)
-    warm = time.perf_counter() - t0
+def time_runs(fn, runs: int, device: torch.device, warmup: bool = True):
+    """One warm-up call (unless ``warmup`` is False) then ``runs`` timed calls.
+    Returns ``(last output, warmup_s or None, runs_s)``."""
+    out, warm = None, None
+    if warmup:
+        synchronize(device)
+        t0 = time.perf_counter()
+        out = fn()
+        synchronize(device)
+        warm = time.perf_counter() - t0
     ts = []
     for _ in range(runs):
         synchronize(device)
@@ -227,12 +234,27 @@ def build_models(keys, weights_dir: pathlib.Path, field: dict, grid: HairGrid, d
 
 
 # ----------------------------------------------------------------------------- benchmark
+def fixed_work(model: GrowingNet, orientation, seeds_voxel: torch.Tensor, steps: int):
+    """A callable doing the work of a full growth with every strand alive: encode the
+    field, build the per-patch tables, then ``steps`` decodes of G and of G_inv for all
+    ``K`` points (points are not moved, so the cost does not depend on the weights)."""
+
+    def fn():
+        lat_z, lat = model.encode_field(orientation)
+        tf, wf, tb, wb = model._tables(lat_z, lat)
+        for _ in range(steps):
+            model._decode(seeds_voxel, tf, wf, model.G, lat)
+            model._decode(seeds_voxel, tb, wb, model.G_inv, lat)
+
+    return fn
+
+
 def _fidelity(pred: Strands, ref: Strands, device) -> dict:
     return strand_fidelity(pred, ref, device=device)
 
 
 def bench_field(name: str, field: dict, keys, models: dict, desc: dict, grid: HairGrid, device,
-                counts, runs: int, steps: int, fid_count: int, seed: int) -> dict:
+                counts, runs: int, steps: int, fid_count: int, seed: int, fixed_runs: int) -> dict:
     ori, occ = field["orientation"], field["occupancy"]
     res = {"source": field["source"], "build_s": field["build_s"],
            "occupied_voxels": int((occ != 0).sum()), "counts": {}}
@@ -259,6 +281,17 @@ def bench_field(name: str, field: dict, keys, models: dict, desc: dict, grid: Ha
                                  "trained": desc.get(k, {}).get("trained", True)}
             print(f"[{name}] n={n} {k}: median {med:.4f} s ({n / med:.0f} strands/s), "
                   f"{out.num_strands} strands, {out.num_points} points", flush=True)
+            if GROWERS[k][1] is not None and fixed_runs > 0:
+                x0 = grid.world_to_voxel(seeds).float()
+                with torch.no_grad():
+                    # no warm-up: the growth runs just before warmed the same model and code
+                    _, _, fts = time_runs(fixed_work(models[k], ori, x0, steps), fixed_runs, device,
+                                          warmup=False)
+                fmed = statistics.median(fts)
+                row["growers"][k]["fixed_work"] = {"median_s": fmed, "runs_s": fts,
+                                                   "strands_per_s": n / fmed, "point_steps": 2 * steps * n}
+                print(f"[{name}] n={n} {k}: fixed work (all {n} strands alive, 2x{steps} steps) "
+                      f"median {fmed:.4f} s", flush=True)
         if n == fid_count:
             tracer = outs.get("tracer")
             for k, out in outs.items():
@@ -287,7 +320,10 @@ def markdown(result: dict) -> str:
              f"({st['n_strands']} strands x {st['points_per_strand']} points), {st['steps']} steps of 1 voxel "
              f"each way, 1 warm-up + median of {st['runs']} runs. Paper: 10,000 strands on their GPU. "
              f"F1 = strand F1 at {FIDELITY_KEY.replace('_', ', ')} at {st['fidelity_count']} strands "
-             "(trained growers only; `*` = untrained random weights, timing only).", ""]
+             "(trained growers only; `*` = untrained random weights, timing only). `grow`: the real growth "
+             "(strands stop leaving the occupancy, so the work depends on the weights: see mean points); "
+             "`fixed-work`: the same encoder + tables + 2 x steps decodes with every strand alive "
+             "(weights-independent, the comparable cost).", ""]
     counts = [str(c) for c in st["counts"]]
     for fname, f in result["fields"].items():
         lines.append(f"## Field: {fname}")
@@ -297,8 +333,10 @@ def markdown(result: dict) -> str:
         if "skipped" in f:
             lines += [f"Skipped: {f['skipped']}", ""]
             continue
-        head = ["method", "paper 10k (s)"] + [f"{c} strands: s (strands/s)" for c in counts] + \
-               ["mean pts/strand", "F1 vs GT", "F1 vs tracer"]
+        head = ["method", "paper 10k (s)"]
+        for c in counts:
+            head += [f"{c}: grow s (strands/s)", f"{c}: fixed-work s"]
+        head += ["mean pts/strand", "F1 vs GT", "F1 vs tracer"]
         lines.append("| " + " | ".join(head) + " |")
         lines.append("|" + "---|" * len(head))
         fc = str(st["fidelity_count"])
@@ -310,6 +348,8 @@ def markdown(result: dict) -> str:
             for c in counts:
                 r = f["counts"].get(c, {}).get("growers", {}).get(k)
                 cells.append(f"{r['median_s']:.3f} ({r['strands_per_s']:,.0f})" if r else "-")
+                fw = (r or {}).get("fixed_work")
+                cells.append(f"{fw['median_s']:.3f}" if fw else "-")
             r = f["counts"].get(fc, f["counts"].get(counts[0], {})).get("growers", {}).get(k, {})
             pts = r["num_points"] / max(1, r["num_strands"]) if r else 0
             cells += [f"{pts:.1f}", _f1(r, "fidelity_vs_gt"), _f1(r, "fidelity_vs_tracer")]
@@ -364,6 +404,8 @@ def parse_args(argv=None):
     ap.add_argument("--counts", type=_counts, default=None, help="strand counts, e.g. 10000,50000,100000")
     ap.add_argument("--runs", type=int, default=None, help="timed runs per grower (median reported)")
     ap.add_argument("--steps", type=int, default=None, help="growth steps per direction")
+    ap.add_argument("--fixed-runs", type=int, default=None,
+                    help="timed runs of the fixed-work GrowingNet timing (0 = skip; default min(runs, 2))")
     ap.add_argument("--weights", default=str(ROOT / "weights"), help="folder with growingnet*.pt, irhairnet.pt")
     ap.add_argument("--growers", type=_growers, default=list(GROWERS))
     ap.add_argument("--style", default="shoulder", choices=list(STYLES))
@@ -371,9 +413,13 @@ def parse_args(argv=None):
     ap.add_argument("--train-seconds", type=float, default=None, help="in-bench training budget")
     ap.add_argument("--fidelity-count", type=int, default=None, help="strand count for fidelity")
     ap.add_argument("--no-irhairnet", action="store_true", help="skip the IRHairNet field")
+    ap.add_argument("--save-trained", default=None,
+                    help="export a GrowingNet trained in the bench to this .pt (reuse it via --weights)")
     a = ap.parse_args(argv)
     if a.runs is not None and not 1 <= a.runs <= 100:
         ap.error(f"--runs must be in [1, 100], got {a.runs}")
+    if a.fixed_runs is not None and not 0 <= a.fixed_runs <= 100:
+        ap.error(f"--fixed-runs must be in [0, 100], got {a.fixed_runs}")
     if a.steps is not None and not 1 <= a.steps <= 10000:
         ap.error(f"--steps must be in [1, 10000], got {a.steps}")
     if a.train_seconds is not None and not (0 <= a.train_seconds <= 86400):
@@ -387,10 +433,11 @@ def main(argv=None) -> dict:
     a = parse_args(argv)
     warp_init()
     cfg = dict(QUICK if a.quick else FULL)
-    for k in ("counts", "runs", "steps", "train_seconds"):
-        v = getattr(a, k)
+    for k in ("counts", "runs", "steps", "train_seconds", "fixed_runs"):
+        v = getattr(a, k, None)
         if v is not None:
             cfg[k] = v
+    cfg.setdefault("fixed_runs", min(cfg["runs"], 2))
     fid_count = a.fidelity_count if a.fidelity_count is not None else cfg["counts"][0]
     if fid_count not in cfg["counts"]:
         raise SystemExit(f"--fidelity-count {fid_count} is not one of --counts {cfg['counts']}")
@@ -403,7 +450,8 @@ def main(argv=None) -> dict:
               "environment": environment(device),
               "settings": {"style": a.style, "seed": a.seed, "n_strands": cfg["n_strands"],
                            "points_per_strand": cfg["points_per_strand"], "counts": cfg["counts"],
-                           "runs": cfg["runs"], "warmup_runs": 1, "steps": cfg["steps"], "step_voxels": 1.0,
+                           "runs": cfg["runs"], "fixed_runs": cfg["fixed_runs"], "warmup_runs": 1,
+                           "steps": cfg["steps"], "step_voxels": 1.0,
                            "growers": keys, "fidelity_count": fid_count, "fidelity_table_key": FIDELITY_KEY,
                            "tracer": {"rule": "default", "step_voxels": 1.0, "max_steps": cfg["steps"],
                                       "integrator": "euler"},
@@ -413,6 +461,11 @@ def main(argv=None) -> dict:
     syn = synthetic_field(a.style, a.seed, cfg["n_strands"], cfg["points_per_strand"], grid, device)
     models, desc, errors = build_models(keys, weights, syn, grid, device, cfg, a.seed)
     result["models"] = desc
+    if a.save_trained and desc.get("gn8", {}).get("trained_in_bench"):
+        from nets.growingnet import export_weights
+
+        export_weights(models["gn8"], a.save_trained, fp16=False)
+        desc["gn8"]["saved_to"] = str(a.save_trained)
     if errors:
         result["weights_errors"] = errors
     fields = {"synthetic": syn}
@@ -427,7 +480,7 @@ def main(argv=None) -> dict:
     result["fields"] = {}
     for name, f in fields.items():
         result["fields"][name] = bench_field(name, f, keys, models, desc, grid, device, cfg["counts"],
-                                             cfg["runs"], cfg["steps"], fid_count, a.seed)
+                                             cfg["runs"], cfg["steps"], fid_count, a.seed, cfg["fixed_runs"])
     for name, why in skipped.items():
         result["fields"][name] = {"source": "IRHairNet prediction", "skipped": why}
     result["environment"]["load_avg_end"] = list(os.getloadavg())

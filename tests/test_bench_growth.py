@@ -42,7 +42,7 @@ def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("out")
     js, md = out / "growth.json", out / "growth.md"
     res = bg.main(["--quick", "--device", "cpu", "--json", str(js), "--markdown", str(md),
-                   "--weights", str(wdir), "--counts", str(COUNT)])
+                   "--weights", str(wdir), "--counts", str(COUNT), "--save-trained", str(out / "gn8.pt")])
     return res, json.loads(js.read_text()), md.read_text(), wdir
 
 
@@ -89,6 +89,13 @@ def test_timings_match_numpy(run):
             assert r["strands_per_s"] == pytest.approx(COUNT / r["median_s"], rel=1e-9)
             assert 0 <= r["num_strands"] <= COUNT
             assert r["num_points"] >= 2 * r["num_strands"]
+            if k == "tracer":
+                assert "fixed_work" not in r
+            else:
+                fw = r["fixed_work"]
+                assert len(fw["runs_s"]) == data["settings"]["fixed_runs"] >= 1
+                assert fw["median_s"] == pytest.approx(float(np.median(fw["runs_s"])), rel=1e-12)
+                assert fw["point_steps"] == 2 * data["settings"]["steps"] * COUNT
 
 
 def test_models_and_fidelity(run):
@@ -97,6 +104,10 @@ def test_models_and_fidelity(run):
     assert m["gn8"]["trained"] and m["gn8"]["trained_in_bench"]
     t = m["gn8"]["training"]
     assert t["steps"] >= 2 and t["final_loss"] > 0
+    from nets.growingnet import load_growingnet
+
+    saved = load_growingnet(m["gn8"]["saved_to"])
+    assert saved.config == {"local_size": 8, "overlap": True, "step_size": 1.0}
     assert m["gn16"] == {"local_size": 16, "overlap": True, "trained": True, "trained_in_bench": False,
                          "weights": str(wdir / "growingnet_ls16.pt"), "step_size": 1.0}
     for k in ("gn8_no_overlap", "gn4", "gn32"):
@@ -129,11 +140,13 @@ def test_markdown_table(run):
         assert f"| {paper} |" in md
     r = data["fields"]["synthetic"]["counts"][str(COUNT)]["growers"]["tracer"]
     assert f"{r['median_s']:.3f} ({r['strands_per_s']:,.0f})" in md
+    fw = data["fields"]["synthetic"]["counts"][str(COUNT)]["growers"]["gn8"]["fixed_work"]
+    assert f" {fw['median_s']:.3f} |" in md
     assert "GrowingNet local 4 *" in md and "GrowingNet local 16 *" not in md
 
 
 @pytest.mark.parametrize("argv", [["--counts", "0"], ["--counts", "10k"], ["--growers", "tracer,nope"],
-                                  ["--runs", "0"], ["--steps", "-3"]])
+                                  ["--runs", "0"], ["--steps", "-3"], ["--fixed-runs", "-1"]])
 def test_bad_arguments(argv, tmp_path):
     with pytest.raises(SystemExit):
         bg.parse_args(["--json", str(tmp_path / "x.json")] + argv)
