@@ -11,8 +11,9 @@ Fields: (a) a procedural hairstyle (fixed style and seed), voxelized and hole-fi
 rendered inputs (``pipeline.dataset.build_sample`` without augmentation). On each field and
 for each strand count, every grower starts from the same random occupied seeds
 (``kernels.sampling.random_occupied_seeds``) and grows ``--steps`` steps of 1 voxel each
-way; timings are one warm-up run then the median of ``--runs`` runs in this process
-(CUDA is synchronised before every timer read).
+way; timings are one warm-up round then the median of ``--runs`` rounds in this process,
+interleaved (each round runs every grower once, so load changes hit all growers alike;
+CUDA is synchronised before every timer read).
 
 Growers: the Warp tracer (``kernels.trace.trace_strands``, default rule with the
 GrowingNet step: 1 voxel, ``--steps`` steps each way), GrowingNet local size 8 with and
@@ -111,26 +112,6 @@ def synchronize(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
         wp.synchronize_device(f"cuda:{device.index or 0}")
-
-
-def time_runs(fn, runs: int, device: torch.device, warmup: bool = True):
-    """One warm-up call (unless ``warmup`` is False) then ``runs`` timed calls.
-    Returns ``(last output, warmup_s or None, runs_s)``."""
-    out, warm = None, None
-    if warmup:
-        synchronize(device)
-        t0 = time.perf_counter()
-        out = fn()
-        synchronize(device)
-        warm = time.perf_counter() - t0
-    ts = []
-    for _ in range(runs):
-        synchronize(device)
-        t0 = time.perf_counter()
-        out = fn()
-        synchronize(device)
-        ts.append(time.perf_counter() - t0)
-    return out, warm, ts
 
 
 # ----------------------------------------------------------------------------- fields
@@ -253,8 +234,18 @@ def _fidelity(pred: Strands, ref: Strands, device) -> dict:
     return strand_fidelity(pred, ref, device=device)
 
 
+def _timed(fn, device):
+    synchronize(device)
+    t0 = time.perf_counter()
+    out = fn()
+    synchronize(device)
+    return out, time.perf_counter() - t0
+
+
 def bench_field(name: str, field: dict, keys, models: dict, desc: dict, grid: HairGrid, device,
                 counts, runs: int, steps: int, fid_count: int, seed: int, fixed_runs: int) -> dict:
+    """Time every grower on one field. Runs are interleaved (round r times every grower
+    once) so that a change of machine load hits all growers alike."""
     ori, occ = field["orientation"], field["occupancy"]
     res = {"source": field["source"], "build_s": field["build_s"],
            "occupied_voxels": int((occ != 0).sum()), "counts": {}}
@@ -263,35 +254,44 @@ def bench_field(name: str, field: dict, keys, models: dict, desc: dict, grid: Ha
         return res
     for n in counts:
         seeds = random_occupied_seeds(occ, grid, n, seed)
-        row = {"seeds_seed": seed, "growers": {}}
-        outs = {}
+        x0 = grid.world_to_voxel(seeds).float()
+        fns, fixed = {}, {}
         for k in keys:
             if GROWERS[k][1] is None:
-                fn = lambda: trace_strands(ori, occ, seeds, grid, step=1.0, max_steps=steps)
+                fns[k] = lambda: trace_strands(ori, occ, seeds, grid, step=1.0, max_steps=steps)
             else:
                 m = models[k]
-                fn = lambda m=m: m.grow(ori, occ, seeds, grid, steps=steps)
-            with torch.no_grad():
-                out, warm, ts = time_runs(fn, runs, device)
-            med = statistics.median(ts)
-            outs[k] = out
-            row["growers"][k] = {"median_s": med, "runs_s": ts, "warmup_s": warm,
-                                 "strands_per_s": n / med if med > 0 else float("inf"),
-                                 "num_strands": out.num_strands, "num_points": out.num_points,
-                                 "trained": desc.get(k, {}).get("trained", True)}
-            print(f"[{name}] n={n} {k}: median {med:.4f} s ({n / med:.0f} strands/s), "
-                  f"{out.num_strands} strands, {out.num_points} points", flush=True)
-            if GROWERS[k][1] is not None and fixed_runs > 0:
-                x0 = grid.world_to_voxel(seeds).float()
-                with torch.no_grad():
-                    # no warm-up: the growth runs just before warmed the same model and code
-                    _, _, fts = time_runs(fixed_work(models[k], ori, x0, steps), fixed_runs, device,
-                                          warmup=False)
-                fmed = statistics.median(fts)
-                row["growers"][k]["fixed_work"] = {"median_s": fmed, "runs_s": fts,
-                                                   "strands_per_s": n / fmed, "point_steps": 2 * steps * n}
-                print(f"[{name}] n={n} {k}: fixed work (all {n} strands alive, 2x{steps} steps) "
-                      f"median {fmed:.4f} s", flush=True)
+                fns[k] = lambda m=m: m.grow(ori, occ, seeds, grid, steps=steps)
+                if fixed_runs > 0:
+                    fixed[k] = fixed_work(m, ori, x0, steps)
+        outs, warm = {}, {}
+        ts = {k: [] for k in keys}
+        fts = {k: [] for k in fixed}
+        with torch.no_grad():
+            for k in keys:  # warm-up round (compilation, allocator, caches)
+                outs[k], warm[k] = _timed(fns[k], device)
+            for _ in range(runs):
+                for k in keys:
+                    outs[k], t = _timed(fns[k], device)
+                    ts[k].append(t)
+            for _ in range(fixed_runs):  # already warm: same models and code as the growth
+                for k in fixed:
+                    fts[k].append(_timed(fixed[k], device)[1])
+        row = {"seeds_seed": seed, "interleaved": True, "growers": {}}
+        for k in keys:
+            med, out = statistics.median(ts[k]), outs[k]
+            r = row["growers"][k] = {"median_s": med, "runs_s": ts[k], "warmup_s": warm[k],
+                                     "strands_per_s": n / med if med > 0 else float("inf"),
+                                     "num_strands": out.num_strands, "num_points": out.num_points,
+                                     "trained": desc.get(k, {}).get("trained", True)}
+            msg = (f"[{name}] n={n} {k}: median {med:.4f} s ({n / med:.0f} strands/s), "
+                   f"{out.num_strands} strands, {out.num_points} points")
+            if k in fts:
+                fmed = statistics.median(fts[k])
+                r["fixed_work"] = {"median_s": fmed, "runs_s": fts[k], "strands_per_s": n / fmed,
+                                   "point_steps": 2 * steps * n}
+                msg += f"; fixed work (all alive, 2x{steps} steps) {fmed:.4f} s"
+            print(msg, flush=True)
         if n == fid_count:
             tracer = outs.get("tracer")
             for k, out in outs.items():
@@ -318,7 +318,7 @@ def markdown(result: dict) -> str:
              f"`{result['command']}`; torch {env['torch']}, warp {env['warp']}, {env['cpu_count']} CPU cores, "
              f"load average at start {env['load_avg_start'][0]:.1f}. Style `{st['style']}` seed {st['seed']} "
              f"({st['n_strands']} strands x {st['points_per_strand']} points), {st['steps']} steps of 1 voxel "
-             f"each way, 1 warm-up + median of {st['runs']} runs. Paper: 10,000 strands on their GPU. "
+             f"each way, 1 warm-up + median of {st['runs']} interleaved rounds. Paper: 10,000 strands on their GPU. "
              f"F1 = strand F1 at {FIDELITY_KEY.replace('_', ', ')} at {st['fidelity_count']} strands "
              "(trained growers only; `*` = untrained random weights, timing only). `grow`: the real growth "
              "(strands stop leaving the occupancy, so the work depends on the weights: see mean points); "
