@@ -17,8 +17,6 @@ the same seed gives a bit-identical file content (meta holds no timings).
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Dict, Iterable, List, Optional, Sequence, Tuple, Union
@@ -230,16 +228,10 @@ def write_sample(path, sample: Dict[str, np.ndarray]) -> Path:
         raise ValueError(f"write_sample {path}: missing keys {missing}")
     if not path.parent.is_dir():
         raise ValueError(f"write_sample {path}: directory {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp.npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **{k: sample[k] for k in SAMPLE_KEYS})
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from pipeline.io.atomic import atomic_write
+
+    with atomic_write(path) as f:
+        np.savez_compressed(f, **{k: sample[k] for k in SAMPLE_KEYS})
     return path
 
 

@@ -5,8 +5,6 @@ All images are RGB uint8 written as PNG through :func:`save_png` (atomic).
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Dict, Optional, Sequence
 
@@ -22,18 +20,14 @@ VIEWS = (("front", 0.0), ("side", -90.0), ("back", 180.0))
 
 def save_png(path, rgb: np.ndarray) -> Path:
     """Write an RGB uint8 image atomically."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".png")
-    os.close(fd)
-    try:
-        if not cv2.imwrite(tmp, cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)):
-            raise OSError(f"could not write {path}")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    from pipeline.io.atomic import atomic_write
+
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise OSError(f"could not encode {path} as PNG")
+    with atomic_write(path) as f:
+        f.write(buf.tobytes())
+    return Path(path)
 
 
 def strand_colors(n: int, seed: int = 0) -> np.ndarray:

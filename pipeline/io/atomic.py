@@ -25,6 +25,12 @@ def _temp_path(path: str) -> str:
     return tmp
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(path) -> Iterator[str]:
     """Yield a temp path next to ``path`` (same extension); on success it replaces
@@ -33,6 +39,7 @@ def atomic_path(path) -> Iterator[str]:
     tmp = _temp_path(path)
     try:
         yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file normal permissions
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
