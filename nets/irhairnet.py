@@ -224,6 +224,8 @@ class IRHairNet(nn.Module):
             self.fine_ori = _mlp(fin + (3,), c.slope)
             self.fine_occ = _mlp(fin + (1,), c.slope)
         self.stage = "coarse"
+        #: occupancy probability above which a voxel is hair (calibrated on training samples)
+        self.occupancy_threshold = 0.5
         self.set_stage("coarse")
 
     # -------------------------------------------------------------- stages
@@ -336,13 +338,14 @@ def column_mask_for(mask_2d, grid: HairGrid, dilate_voxels: int = 2) -> torch.Te
 
 def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: HairGrid, chunk: int = 262144,
                    device=None, fine: Optional[bool] = None, mask_orientation: bool = True,
-                   threshold: float = 0.5, column_mask=None) -> Tuple[torch.Tensor, torch.Tensor]:
+                   threshold: Optional[float] = None, column_mask=None) -> Tuple[torch.Tensor, torch.Tensor]:
     """Dense fields at the voxel centres of ``grid`` (any HairGrid scale: x1, x2, x4).
 
     Queries run in chunks of ``chunk`` points, so memory is bounded by the features plus
     one chunk. ``fine``: use the fine module (default: when the model has one).
     With ``mask_orientation`` the orientation is decoded only where the occupancy
-    probability is >= ``threshold`` and is zero elsewhere (the field convention).
+    probability is >= ``threshold`` (default: the model's calibrated
+    ``occupancy_threshold``) and is zero elsewhere (the field convention).
     Returns ``occupancy_prob (D, H, W) float32`` and ``orientation (D, H, W, 3) float32``
     (world-frame unit vectors), contiguous, on ``device`` (default: the model's).
     ``column_mask`` (H, W) bool (see :func:`column_mask_for`): only voxels in those columns
@@ -352,7 +355,8 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
         raise ValueError(f"chunk must be positive, got {chunk}")
     model = unwrap(model)
     dev = torch.device(device) if device is not None else next(model.parameters()).device
-    fine = model.config.fine if fine is None else bool(fine)
+    fine = model.uses_fine if fine is None else bool(fine)
+    threshold = float(getattr(model, "occupancy_threshold", 0.5) if threshold is None else threshold)
     was_training = model.training
     model.eval()
     try:
@@ -393,13 +397,17 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
 
 
 # ---------------------------------------------------------------------- export / load
-def export_weights(model: IRHairNet, path, fp16: bool = True) -> Path:
-    """Write ``{"format", "config" (plain dict), "state_dict", "fp16"}`` atomically."""
+def export_weights(model: IRHairNet, path, fp16: bool = True, occupancy_threshold: Optional[float] = None) -> Path:
+    """Write ``{"format", "config" (plain dict), "state_dict", "fp16", "stage",
+    "occupancy_threshold"}`` atomically (threshold default: the model's)."""
     m = unwrap(model)
+    t = float(getattr(m, "occupancy_threshold", 0.5) if occupancy_threshold is None else occupancy_threshold)
+    if not 0.0 < t < 1.0:
+        raise ValueError(f"occupancy_threshold must be in (0, 1), got {t}")
     sd = {k: (v.detach().half() if fp16 and v.is_floating_point() else v.detach()).cpu().clone()
           for k, v in m.state_dict().items()}
     return atomic_torch_save({"format": WEIGHTS_FORMAT, "config": m.config.to_dict(), "state_dict": sd,
-                              "fp16": bool(fp16), "stage": m.stage}, path)
+                              "fp16": bool(fp16), "stage": m.stage, "occupancy_threshold": t}, path)
 
 
 def load_irhairnet(path, device=None) -> IRHairNet:
@@ -425,4 +433,8 @@ def load_irhairnet(path, device=None) -> IRHairNet:
     model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
     if model.config.fine and blob.get("stage", "fine") == "fine":
         model.set_stage("fine")
+    t = blob.get("occupancy_threshold", 0.5)
+    if not (isinstance(t, float) and 0.0 < t < 1.0):
+        raise ValueError(f"{path}: bad occupancy_threshold {t!r}")
+    model.occupancy_threshold = t
     return model.to(device or "cpu").eval()

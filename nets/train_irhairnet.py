@@ -265,14 +265,24 @@ def train_irhairnet(dataset, out_dir, *, config: Optional[IRHairNetConfig] = Non
 
 
 @torch.no_grad()
+def _sample_columns(s, grid: HairGrid):
+    from .irhairnet import column_mask_for
+
+    return column_mask_for(_t(s["mask_256"]) > 0, grid)
+
+
 def evaluate_irhairnet(model: IRHairNet, dataset, grid: Optional[HairGrid] = None, *, fine: Optional[bool] = None,
                        device=None, max_samples: Optional[int] = None, chunk: int = 262144,
-                       threshold: float = 0.5, orientation_source: str = "gabor") -> Dict:
+                       threshold: Optional[float] = None, orientation_source: str = "gabor",
+                       columns: bool = True) -> Dict:
     """Dense field metrics averaged over the dataset (GT ``occupancy``/``orientation`` at
     HairGrid x1). Returns ``{"coarse": {precision, recall, iou, orientation_l2},
     "fine": {...} (when evaluated), "n_samples"}``, plain floats. ``fine=None`` evaluates
-    the fine module when the model has one and is in the fine stage."""
+    the fine module when the model has one and is in the fine stage. ``threshold``
+    defaults to the model's calibrated ``occupancy_threshold``; ``columns`` restricts the
+    prediction to the hair mask's voxel columns, as ``pipeline.run`` does."""
     model = unwrap(model)
+    threshold = float(model.occupancy_threshold if threshold is None else threshold)
     grid = grid or HairGrid.default()
     dev = torch.device(device) if device is not None else next(model.parameters()).device
     model.to(dev)
@@ -292,10 +302,47 @@ def evaluate_irhairnet(model: IRHairNet, dataset, grid: Optional[HairGrid] = Non
         inputs = encode_sample(batch, orientation_source, fine=fine)
         for name, use_fine in modes:
             occ, ori = predict_fields(model, inputs, grid, chunk=chunk, device=dev, fine=use_fine,
-                                      mask_orientation=False, threshold=threshold)
+                                      mask_orientation=False, threshold=threshold,
+                                      column_mask=_sample_columns(s, grid) if columns else None)
             m = field_metrics(occ, ori, gt_occ, gt_ori, threshold)
             for k, v in m.items():
                 sums[name][k] = sums[name].get(k, 0.0) + v
     res = {name: {k: float(v / n) for k, v in d.items()} for name, d in sums.items()}
     res["n_samples"] = n
     return res
+
+
+@torch.no_grad()
+def calibrate_threshold(model: IRHairNet, dataset, grid: Optional[HairGrid] = None, *, device=None,
+                        max_samples: int = 8, thresholds=None, orientation_source: str = "gabor",
+                        chunk: int = 262144) -> Dict:
+    """Pick the occupancy threshold with the best mean IoU on ``dataset`` (training
+    samples; the sampled-point loss does not give calibrated dense probabilities).
+    Sets ``model.occupancy_threshold`` and returns ``{"threshold", "iou", "table"}``."""
+    from .metrics import occupancy_metrics
+
+    model = unwrap(model)
+    grid = grid or HairGrid.default()
+    dev = torch.device(device) if device is not None else next(model.parameters()).device
+    ts = [round(x, 3) for x in (thresholds if thresholds is not None else
+                                [0.05 * k for k in range(1, 20)])]
+    n = min(len(dataset), int(max_samples))
+    if n == 0:
+        raise ValueError("nothing to calibrate on: the dataset is empty")
+    acc = {t: 0.0 for t in ts}
+    prec = {t: 0.0 for t in ts}
+    for i in range(n):
+        s = dataset[i]
+        gt = _t(s["occupancy"]).to(dev)
+        batch = {k: _t(v).unsqueeze(0) for k, v in s.items() if k in _MAP_KEYS}
+        inputs = encode_sample(batch, orientation_source, fine=model.uses_fine)
+        occ, _ = predict_fields(model, inputs, grid, chunk=chunk, device=dev, mask_orientation=False,
+                                threshold=0.5, column_mask=_sample_columns(s, grid))
+        for t in ts:
+            m = occupancy_metrics(occ, gt, t)
+            acc[t] += m["iou"] / n
+            prec[t] += m["precision"] / n
+    best = max(ts, key=lambda t: acc[t])
+    model.occupancy_threshold = float(best)
+    return {"threshold": float(best), "iou": acc[best],
+            "table": [{"threshold": t, "iou": acc[t], "precision": prec[t]} for t in ts]}

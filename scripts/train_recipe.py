@@ -9,6 +9,7 @@ cleanly at ``--time-limit`` seconds (checkpoint + exported weights written).
     python scripts/train_recipe.py coarse  --data DATA --run RUN --time-limit 480 --batch 4
     python scripts/train_recipe.py fine    --data DATA --run RUN --time-limit 240 --batch 4
     python scripts/train_recipe.py growing --data DATA --run RUN --time-limit 240
+    python scripts/train_recipe.py calibrate --data DATA --run RUN --which fine
     python scripts/train_recipe.py eval    --data HELD --run RUN --json RUN/eval.json
     python scripts/train_recipe.py export  --run RUN --out weights
 
@@ -162,6 +163,24 @@ def cmd_eval(a) -> None:
     print(text)
 
 
+def cmd_calibrate(a) -> None:
+    """Choose the occupancy threshold (best IoU on training samples) and store it in the
+    exported weights ``RUN/irhairnet_<stage>.pt``."""
+    import torch
+
+    from nets.irhairnet import export_weights, load_irhairnet
+    from nets.train_irhairnet import calibrate_threshold
+    from pipeline.dataset import HairDataset
+
+    dev = a.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    path = Path(a.run) / f"irhairnet_{a.which}.pt"
+    model = load_irhairnet(path, dev)
+    ds = HairDataset(a.data, keys=IRHAIRNET_KEYS + ("occupancy",))
+    res = calibrate_threshold(model, ds, device=dev, max_samples=a.max_samples)
+    export_weights(model, path, fp16=True)
+    print(json.dumps({"stage": "calibrate", "weights": str(path), **res}))
+
+
 def cmd_export(a) -> None:
     """Copy the trained weights to ``--out`` under the names ``pipeline.run`` loads."""
     run, out = Path(a.run), Path(a.out)
@@ -221,6 +240,12 @@ def main(argv=None) -> int:
     e.add_argument("--json", default=None)
     e.add_argument("--max-samples", type=int, default=None)
     e.add_argument("--device", default=None)
+    c = sub.add_parser("calibrate")
+    c.add_argument("--data", required=True)
+    c.add_argument("--run", required=True)
+    c.add_argument("--which", default="fine", choices=("coarse", "fine"))
+    c.add_argument("--max-samples", type=int, default=6)
+    c.add_argument("--device", default=None)
     x = sub.add_parser("export")
     x.add_argument("--run", required=True)
     x.add_argument("--out", default=str(ROOT / "weights"))
@@ -233,6 +258,8 @@ def main(argv=None) -> int:
         cmd_growing(a)
     elif a.stage == "eval":
         cmd_eval(a)
+    elif a.stage == "calibrate":
+        cmd_calibrate(a)
     else:
         cmd_export(a)
     return 0

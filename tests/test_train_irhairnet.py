@@ -268,3 +268,27 @@ def test_cli_parses_and_runs(tmp_path, samples, monkeypatch):
     assert e.func(e) == 0
     m = json.loads((tmp_path / "m.json").read_text())
     assert 0.0 <= m["coarse"]["iou"] <= 1.0 and m["n_samples"] == 1
+
+
+def test_calibrate_threshold_and_export_round_trip(tmp_path, samples):
+    from nets.irhairnet import export_weights
+    from nets.metrics import occupancy_metrics
+    from nets.train_irhairnet import calibrate_threshold
+
+    torch.manual_seed(0)
+    model = IRHairNet(TINY).eval()
+    ds = ListDataset(samples[:1])
+    grid = HairGrid.default()
+    res = calibrate_threshold(model, ds, grid, max_samples=1, thresholds=[0.3, 0.5, 0.7])
+    assert res["threshold"] in (0.3, 0.5, 0.7) and model.occupancy_threshold == res["threshold"]
+    # the chosen threshold really has the best IoU in the table
+    assert res["iou"] == max(r["iou"] for r in res["table"])
+    p = export_weights(model, tmp_path / "w.pt")
+    back = load_irhairnet(p)
+    assert back.occupancy_threshold == res["threshold"]
+    with pytest.raises(ValueError, match="occupancy_threshold"):
+        export_weights(model, tmp_path / "bad.pt", occupancy_threshold=1.5)
+    # evaluate_irhairnet uses the calibrated threshold by default
+    m_default = evaluate_irhairnet(back, ds)
+    m_explicit = evaluate_irhairnet(back, ds, threshold=res["threshold"])
+    assert m_default == m_explicit
