@@ -328,7 +328,8 @@ def markdown(result: dict) -> str:
     for fname, f in result["fields"].items():
         lines.append(f"## Field: {fname}")
         lines.append("")
-        lines.append(f"{f.get('source', '')}; {f.get('occupied_voxels', 0)} occupied voxels.")
+        occ = f"; {f['occupied_voxels']} occupied voxels" if "occupied_voxels" in f else ""
+        lines.append(f"{f.get('source', '')}{occ}.")
         lines.append("")
         if "skipped" in f:
             lines += [f"Skipped: {f['skipped']}", ""]
