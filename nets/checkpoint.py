@@ -92,7 +92,7 @@ def restore_rng_state(state: Dict[str, Any]) -> None:
         torch.set_rng_state(state["torch"].cpu().to(torch.uint8))
     if "numpy" in state:
         n = state["numpy"]
-        np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"],
+        np.random.set_state((n["name"], n["keys"].cpu().numpy().astype(np.uint32), n["pos"],
                              n["has_gauss"], n["cached_gaussian"]))
     if "python" in state:
         p = state["python"]
