@@ -336,6 +336,7 @@ def column_mask_for(mask_2d, grid: HairGrid, dilate_voxels: int = 2) -> torch.Te
     return c[0, 0] > 0
 
 
+@torch.no_grad()
 def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: HairGrid, chunk: int = 262144,
                    device=None, fine: Optional[bool] = None, mask_orientation: bool = True,
                    threshold: Optional[float] = None, column_mask=None) -> Tuple[torch.Tensor, torch.Tensor]:

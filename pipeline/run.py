@@ -141,8 +141,31 @@ def orient_roots(strands: Strands) -> Strands:
     return strands.with_points(pts)
 
 
-def predict(inputs, grid: HairGrid, device, weights=None, progress=None):
-    """IRHairNet fields for preprocessed inputs -> (occupancy uint8 (D,H,W), orientation (D,H,W,3))."""
+#: Hair of every training style lies within this distance of the bust surface (measured:
+#: 99th percentile 1-8 cm, maximum 10.7 cm over the seven families); the bust prior keeps
+#: predicted occupancy inside [0, BUST_PRIOR_MAX_M] of signed distance from the bust.
+BUST_PRIOR_MAX_M = 0.12
+
+_prior_cache: Dict = {}
+
+
+def bust_prior(grid: HairGrid, max_distance: float = BUST_PRIOR_MAX_M) -> torch.Tensor:
+    """(D,H,W) bool: voxel centres outside the bust and within ``max_distance`` metres of it."""
+    key = (grid.scale, float(max_distance))
+    if key not in _prior_cache:
+        from pipeline.bust import bust_sdf
+
+        c = grid.voxel_centers().reshape(-1, 3)
+        d = np.asarray(bust_sdf(c)).reshape(grid.shape)
+        _prior_cache[key] = torch.from_numpy((d >= 0) & (d <= max_distance))
+    return _prior_cache[key]
+
+
+def predict(inputs, grid: HairGrid, device, weights=None, progress=None, prior: bool = True):
+    """IRHairNet fields for preprocessed inputs -> (occupancy uint8 (D,H,W), orientation (D,H,W,3)).
+
+    The prediction is restricted to the voxel columns of the hair mask and, with ``prior``,
+    to the shell around the bust where training hair lives (:func:`bust_prior`)."""
     from nets.irhairnet import (column_mask_for, direction_from_theta, encode_inputs, load_irhairnet,
                                 predict_fields)
 
@@ -152,8 +175,12 @@ def predict(inputs, grid: HairGrid, device, weights=None, progress=None):
     enc = {k: v.to(device) for k, v in enc.items()}
     cols = column_mask_for(inputs.mask_256, grid)
     occ_prob, ori = predict_fields(model, enc, grid, device=device, column_mask=cols)
-    occ = (occ_prob > 0.5).to(torch.uint8).contiguous()
-    return occ, ori.contiguous()
+    keep = occ_prob > model.occupancy_threshold
+    if prior:
+        keep &= bust_prior(grid).to(keep.device)
+    occ = keep.to(torch.uint8).contiguous()
+    ori = torch.where(keep[..., None], ori, torch.zeros_like(ori)).contiguous()
+    return occ, ori
 
 
 def dilate_occupancy(occupancy: torch.Tensor, voxels: int = 1) -> torch.Tensor:
