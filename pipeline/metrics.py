@@ -7,7 +7,7 @@
 - :func:`image_orientation_l1`: the paper's real-image metric: mean L1 distance between the
   unit 2-D projection of each strand point's growth direction and the unit 2-D direction
   of the input orientation map at that point's pixel (sign-free: the smaller of the two
-  sign choices), over points whose pixel lies inside the hair mask.
+  sign choices), over visible points (front-most layer) whose pixel lies inside the mask.
 - :func:`image_angle_error`: HairSale-style mean angle (degrees, in [0, 90]) between the
   rendered front-most strand direction and the image's 2-D orientation, over pixels inside
   both the hair mask and the strands' render.
@@ -72,7 +72,8 @@ def _check_map(theta: np.ndarray, mask: np.ndarray) -> Tuple[np.ndarray, np.ndar
 
 
 def image_orientation_l1(strands: Strands, theta: np.ndarray, mask: np.ndarray,
-                         grid: HairGrid = HairGrid.default()) -> float:
+                         grid: HairGrid = HairGrid.default(), visible_only: bool = True,
+                         visible_voxels: float = 0.25) -> float:
     """Mean sign-free L1 distance between projected growth directions and the map.
 
     Args:
@@ -80,6 +81,9 @@ def image_orientation_l1(strands: Strands, theta: np.ndarray, mask: np.ndarray,
         theta: (N, N) undirected angles in [0, pi), CCW from +x as displayed, in the grid's
             image frame of size N.
         mask: (N, N) hair mask.
+        visible_only: count only points the camera sees: within ``visible_voxels`` (voxel
+            units of depth) of the front-most strand depth at their pixel (the image only
+            shows those; hidden layers run in other directions).
     Returns:
         the mean over strand points that project inside the mask with a non-degenerate
         2-D direction; NaN when there is none.
@@ -95,6 +99,12 @@ def image_orientation_l1(strands: Strands, theta: np.ndarray, mask: np.ndarray,
     ix, iy = np.floor(q[:, 0]).astype(np.int64), np.floor(q[:, 1]).astype(np.int64)
     ok = (norm > 1e-6) & (ix >= 0) & (ix < n) & (iy >= 0) & (iy < n)
     ok[ok] &= mask[iy[ok], ix[ok]]
+    if visible_only and ok.any():
+        from kernels.raster import rasterize_strands
+
+        p, o = strands.to_torch("cpu")
+        front = rasterize_strands(p, o, grid, n).depth.cpu().numpy().astype(np.float64)
+        ok[ok] &= q[ok, 2] <= front[iy[ok], ix[ok]] + visible_voxels
     if not ok.any():
         return float("nan")
     u = uv[ok] / norm[ok, None]

@@ -87,7 +87,7 @@ def test_image_orientation_l1_reference():
         m = np.array([np.cos(theta[iy, ix]), np.sin(theta[iy, ix])])
         vals.append(min(np.abs(u - m).sum(), np.abs(u + m).sum()))
     assert len(vals) > 50
-    assert image_orientation_l1(s, theta, mask, g) == pytest.approx(np.mean(vals), rel=1e-5)
+    assert image_orientation_l1(s, theta, mask, g, visible_only=False) == pytest.approx(np.mean(vals), rel=1e-5)
     # a map that agrees with the strands gives 0
     th2 = theta.copy()
     q = g.world_to_pixel(s.points.astype(np.float64), n)
@@ -97,7 +97,7 @@ def test_image_orientation_l1_reference():
     # collisions of several points in one pixel make that pixel disagree; keep unique ones
     keys, cnt = np.unique(iy * n + ix, return_counts=True)
     iso.flat[keys[cnt > 1]] = False
-    assert image_orientation_l1(s, th2, mask & iso, g) < 1e-5
+    assert image_orientation_l1(s, th2, mask & iso, g, visible_only=False) < 1e-5
 
 
 def test_angle_between_maps():
@@ -110,3 +110,25 @@ def test_map_validation():
     s = Strands.from_list([np.zeros((2, 3))])
     with pytest.raises(ValueError, match="square"):
         image_orientation_l1(s, np.zeros((4, 5)), np.zeros((4, 5), bool))
+
+
+def test_image_orientation_l1_counts_visible_points_only():
+    """A sheet of horizontal strands hides a vertical strand behind it: against a
+    horizontal map only the hidden strand disagrees, so the visible-only metric is ~0
+    and the all-points one is not."""
+    g = HairGrid.default()
+    c = g.voxel_to_world(np.array([64.0, 64.0, 20.0]))
+    px = g.pixel_size(256)
+    x = np.linspace(-0.03, 0.03, 61)
+    sheet = [np.stack([c[0] + x, np.full_like(x, c[1] + k * px), np.full_like(x, c[2])], 1)
+             for k in range(-12, 13)]
+    y = np.linspace(-0.02, 0.02, 41)
+    back = np.stack([np.full_like(y, c[0]), c[1] + y, np.full_like(y, c[2] - 0.03)], 1)
+    s = Strands.from_list(sheet + [back])
+    theta = np.zeros((256, 256))
+    mask = np.ones((256, 256), bool)
+    vis = image_orientation_l1(s, theta, mask, g)
+    every = image_orientation_l1(s, theta, mask, g, visible_only=False)
+    assert vis < 0.02
+    n_back = len(back) / s.num_points
+    assert every == pytest.approx(2.0 * n_back, rel=0.1)  # (0,1) vs (1,0): L1 = 2
