@@ -134,11 +134,11 @@ def orient_roots(strands: Strands) -> Strands:
     flip[nz] = np.asarray(bust_sdf(last)) < np.asarray(bust_sdf(first))
     if not flip.any():
         return strands
-    pts = strands.points.copy()
-    for i in np.nonzero(flip)[0]:
-        a, b = strands.offsets[i], strands.offsets[i + 1]
-        pts[a:b] = pts[a:b][::-1]
-    return strands.with_points(pts)
+    sid = strands.strand_ids()
+    idx = np.arange(strands.num_points)
+    start, end = strands.offsets[:-1][sid], strands.offsets[1:][sid]
+    idx = np.where(flip[sid], start + end - 1 - idx, idx)
+    return strands.with_points(strands.points[idx])
 
 
 #: Hair of every training style lies within this distance of the bust surface (measured:
@@ -161,7 +161,7 @@ def bust_prior(grid: HairGrid, max_distance: float = BUST_PRIOR_MAX_M) -> torch.
     return _prior_cache[key]
 
 
-def predict(inputs, grid: HairGrid, device, weights=None, progress=None, prior: bool = True):
+def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True):
     """IRHairNet fields for preprocessed inputs -> (occupancy uint8 (D,H,W), orientation (D,H,W,3)).
 
     The prediction is restricted to the voxel columns of the hair mask and, with ``prior``,

@@ -102,3 +102,20 @@ def test_cli_run_errors(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "hdhair: error:" in err and "missing.jpg" in err
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_orient_roots_puts_the_scalp_end_first():
+    from kernels.strands import Strands
+    from pipeline.bust import bust_sdf, head_center
+    from pipeline.run import orient_roots
+
+    c = np.asarray(head_center())
+    top = c + [0.0, 0.10, 0.0]  # just above the scalp
+    out = c + [0.0, 0.20, 0.0]  # further out
+    line = np.linspace(top, out, 5)
+    s = Strands.from_list([line, line[::-1], line[:1]])
+    r = orient_roots(s)
+    for i in range(2):
+        assert bust_sdf(r[i][:1])[0] <= bust_sdf(r[i][-1:])[0]
+        np.testing.assert_allclose(r[i], line.astype(np.float32))
+    np.testing.assert_allclose(r[2], line[:1].astype(np.float32))
