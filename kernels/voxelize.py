@@ -18,6 +18,7 @@ nothing; zero-length segments are ignored.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple, Optional, Tuple
 
 import numpy as np
@@ -191,18 +192,22 @@ def _deposit_kernel(points: wp.array(dtype=wp.vec3), seg_ok: wp.array(dtype=wp.i
 @wp.kernel
 def _normalize_kernel(acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float),
                       orientation: wp.array3d(dtype=wp.vec3), occupancy: wp.array3d(dtype=wp.uint8)):
+    # Only voxels a strand crossed are written: the caller passes ``orientation`` aliasing
+    # ``acc`` (zero elsewhere) and a zero-initialised ``occupancy``.
     z, y, x = wp.tid()
     L = length[z, y, x]
-    v = acc[z, y, x]
-    n = wp.length(v)
-    o = wp.vec3(0.0, 0.0, 0.0)
-    occ = wp.uint8(0)
     if L > 0.0:
-        occ = wp.uint8(1)
+        v = acc[z, y, x]
+        n = wp.length(v)
+        o = wp.vec3(0.0, 0.0, 0.0)
         if n > 1.0e-7 * L:
             o = v / n
-    orientation[z, y, x] = o
-    occupancy[z, y, x] = occ
+        orientation[z, y, x] = o
+        occupancy[z, y, x] = wp.uint8(1)
+
+
+#: On CPU, at least this many segments are split over two threads (two grids, then added).
+CPU_SPLIT_MIN_SEGMENTS = 20000
 
 
 def voxelize(strands, grid: HairGrid, density: bool = False, device=None) -> VoxelFields:
@@ -220,13 +225,48 @@ def voxelize(strands, grid: HairGrid, density: bool = False, device=None) -> Vox
     length = torch.zeros((D, H, W), dtype=torch.float32, device=dev)
     seg = segment_mask(pts, off)
     origin, inv_s, _, _, _ = grid_args(grid)
-    if seg.numel():
-        wp.launch(_deposit_kernel, dim=seg.numel(),
+    n_seg = seg.numel()
+    if n_seg and wdev == "cpu" and n_seg >= CPU_SPLIT_MIN_SEGMENTS:
+        # A CPU launch runs on one thread and float atomics are not safe across concurrent
+        # launches: deposit each half of the segments into its own grid on its own thread
+        # (Warp releases the GIL), then add the grids.
+        half = n_seg // 2
+        acc2 = torch.zeros_like(acc)
+        length2 = torch.zeros_like(length)
+        w_pts = to_warp(pts, wp.vec3)
+
+        def deposit(part, a, l):
+            wp.launch(_deposit_kernel, dim=part.numel(),
+                      inputs=[w_pts, to_warp(part), origin, inv_s, D, H, W],
+                      outputs=[to_warp(a, wp.vec3), to_warp(l)], device=wdev)
+
+        # the kernel's thread id is the segment's first point: split by masking, not slicing
+        first, second = seg.clone(), seg.clone()
+        first[half:] = 0
+        second[:half] = 0
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            jobs = [pool.submit(deposit, first, acc, length), pool.submit(deposit, second, acc2, length2)]
+            for j in jobs:
+                j.result()
+        acc += acc2
+        length += length2
+    elif n_seg:
+        wp.launch(_deposit_kernel, dim=n_seg,
                   inputs=[to_warp(pts, wp.vec3), to_warp(seg), origin, inv_s, D, H, W],
                   outputs=[to_warp(acc, wp.vec3), to_warp(length)], device=wdev)
     orientation = acc  # normalised in place (each thread reads then writes its own voxel)
-    occupancy = torch.empty((D, H, W), dtype=torch.uint8, device=dev)
-    wp.launch(_normalize_kernel, dim=(D, H, W),
-              inputs=[to_warp(acc, wp.vec3), to_warp(length)],
-              outputs=[to_warp(orientation, wp.vec3), to_warp(occupancy, wp.uint8)], device=wdev)
+    occupancy = torch.zeros((D, H, W), dtype=torch.uint8, device=dev)
+
+    def normalize(z0, z1):
+        a, l, o = acc[z0:z1], length[z0:z1], occupancy[z0:z1]  # contiguous slabs
+        wp.launch(_normalize_kernel, dim=(z1 - z0, H, W), inputs=[to_warp(a, wp.vec3), to_warp(l)],
+                  outputs=[to_warp(a, wp.vec3), to_warp(o, wp.uint8)], device=wdev)
+
+    if wdev == "cpu" and D >= 2:
+        # disjoint slabs: safe to run on two threads
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            for j in [pool.submit(normalize, 0, D // 2), pool.submit(normalize, D // 2, D)]:
+                j.result()
+    else:
+        normalize(0, D)
     return VoxelFields(orientation, occupancy, length if density else None)

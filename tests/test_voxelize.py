@@ -128,3 +128,23 @@ def test_density_optional_and_bad_input():
         voxelize(Strands(np.full((2, 3), np.nan, np.float32), np.array([0, 2])), GRID)
     with pytest.raises(ValueError, match="offsets"):
         voxelize((torch.zeros(4, 3), torch.tensor([0, 5])), GRID)
+
+
+def test_cpu_two_thread_split_equals_single_launch(monkeypatch):
+    """Large inputs on CPU deposit on two threads into two grids; the sum must equal one
+    launch (up to float summation order)."""
+    import kernels.voxelize as V
+
+    g = HairGrid.default()
+    rng = np.random.default_rng(7)
+    roots = g.origin + (0.2 + 0.6 * rng.random((500, 3))) * g.extent
+    steps = rng.normal(size=(500, 60, 3)) * 0.004
+    pts = (roots[:, None, :] + np.cumsum(steps, axis=1)).astype(np.float32)
+    s = Strands.from_padded(pts, np.full(500, 60))
+    assert s.num_points - s.num_strands >= V.CPU_SPLIT_MIN_SEGMENTS
+    split = voxelize(s, g, density=True)
+    monkeypatch.setattr(V, "CPU_SPLIT_MIN_SEGMENTS", 10 ** 12)
+    single = voxelize(s, g, density=True)
+    assert torch.equal(split.occupancy, single.occupancy) and int(single.occupancy.sum()) > 1000
+    torch.testing.assert_close(split.orientation, single.orientation, atol=1e-5, rtol=0)
+    torch.testing.assert_close(split.density, single.density, atol=1e-4, rtol=1e-5)
