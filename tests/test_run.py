@@ -119,3 +119,18 @@ def test_orient_roots_puts_the_scalp_end_first():
         assert bust_sdf(r[i][:1])[0] <= bust_sdf(r[i][-1:])[0]
         np.testing.assert_allclose(r[i], line.astype(np.float32))
     np.testing.assert_allclose(r[2], line[:1].astype(np.float32))
+
+
+def test_bust_prior_is_a_shell_around_the_bust():
+    from pipeline.bust import bust_sdf
+    from pipeline.run import BUST_PRIOR_MAX_M, bust_prior
+
+    g = HairGrid.default()
+    prior = bust_prior(g).numpy()
+    c = g.voxel_centers().reshape(-1, 3)
+    rng = np.random.default_rng(0)
+    pick = rng.choice(len(c), 20000, replace=False)
+    d = np.asarray(bust_sdf(c[pick]))
+    inside_shell = (d >= 0) & (d <= BUST_PRIOR_MAX_M)
+    np.testing.assert_array_equal(prior.reshape(-1)[pick], inside_shell)
+    assert 0.05 < prior.mean() < 0.9
