@@ -121,20 +121,15 @@ def cmd_growing(a) -> None:
     items = _StrandItems(a.data, a.max_samples)
     run = Path(a.run) / "growingnet"
     t0 = time.time()
-    step = _latest_step(run)
-    step0 = step
-    per = None
-    while step < a.max_steps:
-        left = a.time_limit - (time.time() - t0)
-        if per is not None and left < 1.3 * per:
-            break
-        target = min(a.max_steps, step + a.chunk)
-        c0 = time.time()
+    step0 = _latest_step(run)
+
+    def chunk(target):
         train_growingnet(items, run, local_size=a.local_size, overlap=True, step_size=1.0, steps=target,
                          batch_points=a.batch_points, lr=a.lr, lr_decay_every=a.lr_decay_every,
                          device=a.device, resume=True, log_every=50, ckpt_every=10 ** 9, progress=False)
-        per = time.time() - c0
-        step = target
+        return target
+
+    step = _time_boxed(chunk, step0, a.chunk, a.time_limit, a.max_steps)
     print(json.dumps({"stage": "growing", "from_step": step0, "to_step": step,
                       "seconds": round(time.time() - t0, 1)}))
 

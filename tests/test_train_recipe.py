@@ -1,0 +1,66 @@
+"""The training recipe's CPU variant, a few steps of every stage, end to end."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = [sys.executable, str(ROOT / "scripts" / "train_recipe.py")]
+
+
+def _run(*args):
+    out = subprocess.run(RECIPE + [str(a) for a in args], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    lines = [l for l in out.stdout.splitlines() if l.startswith("{")]
+    return json.loads(lines[-1]) if lines and lines[-1].endswith("}") else out.stdout
+
+
+@pytest.fixture(scope="module")
+def recipe_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("recipe")
+    data, run, weights = root / "data", root / "run", root / "weights"
+    info = _run("data", "--out", data, "--count", 2, "--seed", 3, "--workers", 1, "--n-strands", 600)
+    assert info["samples"] == 2
+    common = ["--data", data, "--run", run, "--config", "tiny", "--batch", 1, "--points", 512,
+              "--workers", 0, "--device", "cpu", "--time-limit", 120]
+    c = _run("coarse", *common, "--max-steps", 3, "--chunk", 2)
+    f = _run("fine", *common, "--max-steps", 2, "--chunk", 2)
+    g = _run("growing", "--data", data, "--run", run, "--max-steps", 4, "--chunk", 2,
+             "--batch-points", 256, "--device", "cpu", "--time-limit", 120)
+    cal = _run("calibrate", "--data", data, "--run", run, "--which", "fine", "--max-samples", 1,
+               "--device", "cpu")
+    _run("eval", "--data", data, "--run", run, "--max-samples", 1, "--device", "cpu",
+         "--json", run / "eval.json")
+    _run("export", "--run", run, "--out", weights)
+    return {"coarse": c, "fine": f, "growing": g, "calibrate": cal, "run": run, "weights": weights}
+
+
+def test_stages_reach_their_step_budgets(recipe_run):
+    assert recipe_run["coarse"]["to_step"] == 3 and recipe_run["fine"]["to_step"] == 2
+    assert recipe_run["growing"]["to_step"] == 4
+    assert 0 < recipe_run["calibrate"]["threshold"] < 1
+
+
+def test_exported_weights_load_and_carry_the_threshold(recipe_run):
+    from nets.growingnet import load_growingnet
+    from nets.irhairnet import load_irhairnet
+
+    w = recipe_run["weights"]
+    m = load_irhairnet(w / "irhairnet.pt")
+    assert m.stage == "fine" and m.occupancy_threshold == recipe_run["calibrate"]["threshold"]
+    assert load_growingnet(w / "growingnet.pt").local_size == 8
+    ev = json.loads((recipe_run["run"] / "eval.json").read_text())
+    fine = ev["irhairnet_fine_with_fine"]["fine"]
+    assert all(0.0 <= fine[k] <= 1.0 for k in ("precision", "recall", "iou"))
+    assert torch.isfinite(torch.tensor(fine["orientation_l2"]))
+
+
+def test_resume_continues_from_the_checkpoint(recipe_run, tmp_path):
+    run = recipe_run["run"]
+    data = run.parent / "data"
+    again = _run("coarse", "--data", data, "--run", run, "--config", "tiny", "--batch", 1, "--points", 512,
+                 "--workers", 0, "--device", "cpu", "--time-limit", 120, "--max-steps", 5, "--chunk", 2)
+    assert again["from_step"] == 3 and again["to_step"] == 5
