@@ -15,6 +15,7 @@ place with ``os.replace``, so a crash never leaves a half-written checkpoint.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import tempfile
@@ -47,22 +48,33 @@ def unwrap(model: torch.nn.Module) -> torch.nn.Module:
     return model.module if hasattr(model, "module") and isinstance(model.module, torch.nn.Module) else model
 
 
-def atomic_torch_save(obj: Any, path) -> Path:
-    """``torch.save(obj)`` to ``path`` via a temp file + ``os.replace``."""
+@contextlib.contextmanager
+def atomic_file(path, mode: str = "wb", **kwargs):
+    """Open a temp file next to ``path`` for writing; it replaces ``path`` (with normal
+    permissions) when the block ends without error and is deleted otherwise."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
     try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
+        with os.fdopen(fd, mode, **kwargs) as f:
+            yield f
             f.flush()
             os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    return path
+
+
+def atomic_torch_save(obj: Any, path) -> Path:
+    """``torch.save(obj)`` to ``path`` via a temp file + ``os.replace``."""
+    with atomic_file(path) as f:
+        torch.save(obj, f)
+    return Path(path)
 
 
 def capture_rng_state() -> Dict[str, Any]:

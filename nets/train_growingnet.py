@@ -17,9 +17,6 @@ sample format; ``occupancy`` is not needed for training).
 from __future__ import annotations
 
 import csv
-import io
-import os
-import tempfile
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -111,19 +108,10 @@ def prepare_item(item, model: GrowingNet, grid: HairGrid, device=None) -> TrainI
 
 
 def _write_csv_atomic(path: Path, rows) -> None:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=LOG_FIELDS)
-    w.writeheader()
-    w.writerows(rows)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=str(path.parent))
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(buf.getvalue())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with ckpt_mod.atomic_file(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=LOG_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
 
 
 def _read_csv(path: Path, before_step: int):
