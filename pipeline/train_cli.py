@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
 
 __all__ = ["register"]
@@ -62,11 +60,11 @@ def _cmd_eval(args) -> int:
     text = json.dumps(res, indent=2)
     if args.json:
         out = Path(args.json)
+        from pipeline.io.atomic import atomic_write
+
         out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=str(out.parent), prefix=f".{out.name}.", suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
+        with atomic_write(out, "w") as f:
             f.write(text + "\n")
-        os.replace(tmp, out)
     print(text)
     return 0
 

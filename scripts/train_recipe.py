@@ -154,7 +154,10 @@ def cmd_eval(a) -> None:
                     m, ds, fine=fine, max_samples=a.max_samples, device=dev)
     text = json.dumps(res, indent=2)
     if a.json:
-        Path(a.json).write_text(text + "\n")
+        from pipeline.io.atomic import atomic_write
+
+        with atomic_write(a.json, "w") as f:
+            f.write(text + "\n")
     print(text)
 
 
