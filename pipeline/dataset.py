@@ -283,14 +283,17 @@ def _parse_shard(shard) -> Tuple[int, int]:
 
 def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=None,
                   progress: bool = True, n_strands: int = 10000,
-                  styles: Optional[Sequence[str]] = None, **sample_kw) -> List[Path]:
+                  styles: Optional[Sequence[str]] = None, deadline: Optional[float] = None,
+                  **sample_kw) -> List[Path]:
     """Write samples ``k in range(count)`` with ``k % N == I`` for ``shard=(I, N)`` into
     ``out_dir`` as ``sample_XXXXXX.npz``. Resumable: an existing file that loads is kept.
 
     Strands: sample ``k`` is ``pipeline.synth.generate(styles[k % len(styles)],
     sample_seed(seed, k), n_strands)`` (styles default ``synth.STYLES``), or with
     ``from_data`` the ``k % F``-th strand file of that directory (sorted).
-    Returns the paths of this shard's samples."""
+    ``deadline`` (a ``time.time()`` value) stops the shard before it starts a sample after
+    that moment, so a time-boxed run ends cleanly and a later run resumes it.
+    Returns the paths of this shard's samples that exist on return."""
     count = int(count)
     if count < 0 or count > 10_000_000:
         raise ValueError(f"count must be in [0, 1e7], got {count}")
@@ -313,13 +316,15 @@ def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=No
     paths = []
     for k in it:
         p = sample_path(out, k)
-        paths.append(p)
         if p.exists():
             try:
                 load_sample(p)
+                paths.append(p)
                 continue
             except ValueError:
                 pass  # damaged: rebuild
+        if deadline is not None and time.time() >= deadline:
+            continue  # past the deadline: list what exists, build nothing more
         sk = sample_seed(seed, k)
         if files is None:
             style = styles[k % len(styles)]
@@ -336,6 +341,7 @@ def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=No
             extra = {"dataset_seed": int(seed), "index": k}
         write_sample(p, build_sample(strands, seed=sk, style=style, source=source,
                                      extra_meta=extra, **sample_kw))
+        paths.append(p)
     if bar is not None:
         bar.close()
     return paths

@@ -35,7 +35,7 @@ IRHAIRNET_KEYS = ("mask_256", "gabor_theta_256", "dir2d_256", "bust_depth_256", 
 
 
 def _data_worker(args_tuple):
-    out, count, seed, shard, n, n_strands, device = args_tuple
+    out, count, seed, shard, n, n_strands, device, deadline = args_tuple
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import cv2
     import torch
@@ -45,23 +45,28 @@ def _data_worker(args_tuple):
     from pipeline.dataset import build_dataset
 
     return len(build_dataset(out, count, seed=seed, shard=(shard, n), progress=False,
-                             n_strands=n_strands, device=device))
+                             n_strands=n_strands, device=device, deadline=deadline))
 
 
 def cmd_data(a) -> None:
-    """Build ``--count`` samples with ``--workers`` processes (each a shard)."""
+    """Build ``--count`` samples with ``--workers`` processes (each a shard); with
+    ``--time-limit`` no sample is started after that many seconds (re-run to resume)."""
     import multiprocessing as mp
 
     Path(a.out).mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    jobs = [(a.out, a.count, a.seed, i, a.workers, a.n_strands, a.device) for i in range(a.workers)]
+    n_before = len(list(Path(a.out).glob("sample_*.npz")))
+    deadline = None if a.time_limit is None else t0 + float(a.time_limit)
+    jobs = [(a.out, a.count, a.seed, i, a.workers, a.n_strands, a.device, deadline)
+            for i in range(a.workers)]
     ctx = mp.get_context("spawn")
     with ctx.Pool(a.workers) as pool:
-        done = pool.map(_data_worker, jobs)
+        pool.map(_data_worker, jobs)
     n = len(list(Path(a.out).glob("sample_*.npz")))
     dt = time.time() - t0
-    print(json.dumps({"stage": "data", "samples": n, "built_now": sum(done), "seconds": round(dt, 1),
-                      "samples_per_minute": round(60 * a.count / max(dt, 1e-9), 1)}))
+    print(json.dumps({"stage": "data", "samples": n, "of": a.count, "built_now": n - n_before,
+                      "seconds": round(dt, 1),
+                      "samples_per_minute": round(60 * (n - n_before) / max(dt, 1e-9), 1)}))
 
 
 def _time_boxed(train_chunk, current_step, chunk, time_limit, max_steps):
@@ -206,6 +211,8 @@ def main(argv=None) -> int:
     d.add_argument("--workers", type=int, default=2)
     d.add_argument("--n-strands", type=int, default=10000)
     d.add_argument("--device", default=None)
+    d.add_argument("--time-limit", type=float, default=None,
+                   help="seconds after which no new sample is started")
     for name in ("coarse", "fine"):
         t = sub.add_parser(name)
         t.add_argument("--data", required=True)

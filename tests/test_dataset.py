@@ -2,6 +2,8 @@
 import json
 import os
 
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -175,6 +177,12 @@ def test_build_dataset_shards_resume_and_torch(tmp_path, strands):
         np.testing.assert_array_equal(again[k], good[k])
     with pytest.raises(ValueError, match="shard"):
         DS.build_dataset(out, 3, shard=(2, 2), **kw)
+    # a passed deadline keeps what exists and starts nothing new
+    (out / "sample_000001.npz").unlink()
+    left = DS.build_dataset(out, 3, seed=2, deadline=time.time() - 1.0, **kw)
+    assert [p.name for p in left] == ["sample_000000.npz", "sample_000002.npz"]
+    assert not (out / "sample_000001.npz").exists()
+    DS.build_dataset(out, 3, seed=2, **kw)
     # torch dataset
     ds = DS.HairDataset(out)
     assert len(ds) == 3
