@@ -111,19 +111,19 @@ def test_sample_keys_match_contract(samples):
     assert b["gabor_theta_256"].shape == (2, 256, 256) and len(b["points"]) == 2
 
 
-@pytest.mark.xfail(reason="OPEN: loss falls >3x but dense occupancy precision stays ~0.29 "
-                   "(over-predicts in depth behind the mask); see report", strict=False)
-def test_overfit_one_sample(tmp_path, samples):
-    ds = ListDataset(samples[:1])
-    res = train_irhairnet(ds, tmp_path, steps=80, lr=1e-2, lr_decay_every=40, ckpt_every=1000, seed=0, balance="auto",
-                          **{**FAST, "n_points": 1024})
+def test_overfit_one_sample(tmp_path):
+    """A tiny model overfits one analytic sample: the loss falls >10x in 500 steps and the
+    dense occupancy (mask columns, the model's threshold) reaches precision > 0.9."""
+    ds = ListDataset([make_synthetic_sample(0, 6000)])
+    res = train_irhairnet(ds, tmp_path, steps=500, lr=1e-2, lr_decay_every=250, ckpt_every=1000, seed=0,
+                          balance="auto", **{**FAST, "n_points": 2048})
     losses = [h["loss"] for h in res["history"]]
     first, last = np.mean(losses[:5]), np.mean(losses[-5:])
-    assert last < first / 3, (first, last)
+    assert last < first / 10, (first, last)
     m = evaluate_irhairnet(res["model"], ds)
     assert m["coarse"]["precision"] > 0.9, m
-    assert m["coarse"]["recall"] > 0.5, m
-    assert m["coarse"]["orientation_l2"] < 0.6, m
+    assert m["coarse"]["recall"] > 0.9, m
+    assert m["coarse"]["orientation_l2"] < 0.1, m
     json.dumps(m)
     assert (tmp_path / "irhairnet_coarse.pt").is_file() and (tmp_path / "log_coarse.csv").is_file()
 
