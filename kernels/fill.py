@@ -13,6 +13,12 @@ orientations, ``w = prod_axis (1 - |d_axis| / 2)`` (faces 1/2, edges 1/4, corner
 renormalised; if that mean vanishes (opposing directions cancel) the voxel stays empty.
 Each iteration reads the previous iteration's fields only (Jacobi, order independent),
 and iterations stop when an iteration fills nothing or after ``max_iters``.
+
+Cost: the first iteration scans the whole grid; a later one evaluates only the empty
+26-neighbours of the voxels the previous one filled (no other voxel's neighbourhood
+changed, so no other voxel can become fillable). Fills are collected as a list
+(voxel, value) and applied after the iteration's evaluation, which keeps the Jacobi
+order and makes the result independent of the (atomic, unordered) list order.
 """
 from __future__ import annotations
 
@@ -27,20 +33,14 @@ from .interop import as_tensor, to_warp, warp_device
 wp.set_module_options({"enable_backward": False})
 
 
-@wp.kernel
-def _fill_step_kernel(ori_in: wp.array3d(dtype=wp.vec3), occ_in: wp.array3d(dtype=wp.uint8),
-                      min_neighbors: int,
-                      ori_out: wp.array3d(dtype=wp.vec3), occ_out: wp.array3d(dtype=wp.uint8),
-                      filled: wp.array(dtype=wp.int32)):
-    z, y, x = wp.tid()
-    D = occ_in.shape[0]
-    H = occ_in.shape[1]
-    W = occ_in.shape[2]
-    o = occ_in[z, y, x]
-    ori_out[z, y, x] = ori_in[z, y, x]
-    occ_out[z, y, x] = o
-    if o != wp.uint8(0):
-        return
+@wp.func
+def _fill_value(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint8), z: int, y: int, x: int,
+                min_neighbors: int):
+    """(fills, orientation) of the empty voxel (z, y, x) under the rule of the module
+    docstring, reading the current fields only."""
+    D = occ.shape[0]
+    H = occ.shape[1]
+    W = occ.shape[2]
     n = int(0)
     acc = wp.vec3(0.0, 0.0, 0.0)
     for k in range(27):
@@ -51,17 +51,94 @@ def _fill_step_kernel(ori_in: wp.array3d(dtype=wp.vec3), occ_in: wp.array3d(dtyp
         yy = y + dy
         zz = z + dz
         if k != 13 and xx >= 0 and xx < W and yy >= 0 and yy < H and zz >= 0 and zz < D:
-            if occ_in[zz, yy, xx] != wp.uint8(0):
+            if occ[zz, yy, xx] != wp.uint8(0):
                 n += 1
                 w = (1.0 - 0.5 * float(wp.abs(dx))) * (1.0 - 0.5 * float(wp.abs(dy))) \
                     * (1.0 - 0.5 * float(wp.abs(dz)))
-                acc = acc + w * ori_in[zz, yy, xx]
+                acc = acc + w * ori[zz, yy, xx]
+    ok = False
+    out = wp.vec3(0.0, 0.0, 0.0)
     if n >= min_neighbors:
         L = wp.length(acc)
         if L > 1.0e-6:
-            ori_out[z, y, x] = acc / L
-            occ_out[z, y, x] = wp.uint8(1)
-            wp.atomic_add(filled, 0, 1)
+            ok = True
+            out = acc / L
+    return ok, out
+
+
+@wp.kernel
+def _fill_scan_kernel(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint8), min_neighbors: int,
+                      count: wp.array(dtype=wp.int32), index: wp.array(dtype=wp.int32),
+                      value: wp.array(dtype=wp.vec3)):
+    """First iteration over the whole grid: append every fillable voxel (linear index,
+    new orientation) to the list (order irrelevant: the list is applied as a scatter)."""
+    z, y, x = wp.tid()
+    if occ[z, y, x] != wp.uint8(0):
+        return
+    ok, v = _fill_value(ori, occ, z, y, x, min_neighbors)
+    if ok:
+        slot = wp.atomic_add(count, 0, 1)
+        index[slot] = (z * occ.shape[1] + y) * occ.shape[2] + x
+        value[slot] = v
+
+
+@wp.kernel
+def _fill_eval_kernel(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint8), min_neighbors: int,
+                      cand: wp.array(dtype=wp.int32),
+                      count: wp.array(dtype=wp.int32), index: wp.array(dtype=wp.int32),
+                      value: wp.array(dtype=wp.vec3)):
+    """Later iterations: only the candidates (empty neighbours of the voxels filled last)."""
+    i = wp.tid()
+    c = cand[i]
+    W = occ.shape[2]
+    H = occ.shape[1]
+    x = c % W
+    y = (c // W) % H
+    z = c // (W * H)
+    ok, v = _fill_value(ori, occ, z, y, x, min_neighbors)
+    if ok:
+        slot = wp.atomic_add(count, 0, 1)
+        index[slot] = c
+        value[slot] = v
+
+
+@wp.kernel
+def _fill_apply_kernel(index: wp.array(dtype=wp.int32), value: wp.array(dtype=wp.vec3),
+                       ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint8)):
+    i = wp.tid()
+    c = index[i]
+    W = occ.shape[2]
+    H = occ.shape[1]
+    x = c % W
+    y = (c // W) % H
+    z = c // (W * H)
+    ori[z, y, x] = value[i]
+    occ[z, y, x] = wp.uint8(1)
+
+
+@wp.kernel
+def _fill_candidates_kernel(index: wp.array(dtype=wp.int32), occ: wp.array3d(dtype=wp.uint8), stamp: int,
+                            mark: wp.array3d(dtype=wp.int32), count: wp.array(dtype=wp.int32),
+                            cand: wp.array(dtype=wp.int32)):
+    """Empty 26-neighbours of the voxels just filled, each listed once (``mark`` holds the
+    iteration stamp of the last listing)."""
+    i = wp.tid()
+    c = index[i]
+    D = occ.shape[0]
+    H = occ.shape[1]
+    W = occ.shape[2]
+    x = c % W
+    y = (c // W) % H
+    z = c // (W * H)
+    for k in range(27):
+        xx = x + k % 3 - 1
+        yy = y + (k // 3) % 3 - 1
+        zz = z + k // 9 - 1
+        if k != 13 and xx >= 0 and xx < W and yy >= 0 and yy < H and zz >= 0 and zz < D:
+            if occ[zz, yy, xx] == wp.uint8(0):
+                if wp.atomic_exch(mark, zz, yy, xx, stamp) != stamp:
+                    slot = wp.atomic_add(count, 0, 1)
+                    cand[slot] = (zz * H + yy) * W + xx
 
 
 def fill_holes(orientation, occupancy, max_iters: int = 16, min_neighbors: int = 14,
@@ -92,19 +169,46 @@ def fill_holes(orientation, occupancy, max_iters: int = 16, min_neighbors: int =
     wdev = warp_device(dev)
     a_ori = as_tensor(ori, device=dev, dtype=torch.float32).clone()
     a_occ = (occ.to(dev) != 0).to(torch.uint8).contiguous()
-    b_ori = torch.empty_like(a_ori)
-    b_occ = torch.empty_like(a_occ)
-    filled = torch.zeros(1, dtype=torch.int32, device=dev)
+    D, H, W = a_occ.shape
+    V = D * H * W
+    if V >= 2 ** 31:
+        raise ValueError(f"fill_holes: grid of {V} voxels is too large (int32 indices)")
+    w_ori, w_occ = to_warp(a_ori, wp.vec3), to_warp(a_occ, wp.uint8)
+    count = torch.zeros(1, dtype=torch.int32, device=dev)
+    w_count = to_warp(count)
+    mark = None
     iters = 0
-    for _ in range(int(max_iters)):
-        filled.zero_()
-        wp.launch(_fill_step_kernel, dim=tuple(a_occ.shape),
-                  inputs=[to_warp(a_ori, wp.vec3), to_warp(a_occ, wp.uint8), int(min_neighbors)],
-                  outputs=[to_warp(b_ori, wp.vec3), to_warp(b_occ, wp.uint8), to_warp(filled)],
-                  device=wdev)
-        a_ori, b_ori = b_ori, a_ori
-        a_occ, b_occ = b_occ, a_occ
-        if int(filled[0]) == 0:
+    index = value = None
+    for it in range(int(max_iters)):
+        count.zero_()
+        if it == 0:
+            cap = max(V - int(a_occ.sum()), 1)
+            index = torch.empty(cap, dtype=torch.int32, device=dev)
+            value = torch.empty((cap, 3), dtype=torch.float32, device=dev)
+            wp.launch(_fill_scan_kernel, dim=(D, H, W), inputs=[w_ori, w_occ, int(min_neighbors)],
+                      outputs=[w_count, to_warp(index), to_warp(value, wp.vec3)], device=wdev)
+        else:
+            # only the empty neighbours of last iteration's fills can change now
+            if mark is None:
+                mark = torch.zeros((D, H, W), dtype=torch.int32, device=dev)
+            cand = torch.empty(min(26 * n_filled, V), dtype=torch.int32, device=dev)
+            wp.launch(_fill_candidates_kernel, dim=n_filled, inputs=[to_warp(index[:n_filled]), w_occ, it],
+                      outputs=[to_warp(mark), w_count, to_warp(cand)], device=wdev)
+            n_cand = int(count[0])
+            if n_cand == 0:
+                break
+            count.zero_()
+            index = torch.empty(n_cand, dtype=torch.int32, device=dev)
+            value = torch.empty((n_cand, 3), dtype=torch.float32, device=dev)
+            wp.launch(_fill_eval_kernel, dim=n_cand,
+                      inputs=[w_ori, w_occ, int(min_neighbors), to_warp(cand[:n_cand])],
+                      outputs=[w_count, to_warp(index), to_warp(value, wp.vec3)], device=wdev)
+        n_filled = int(count[0])
+        if n_filled == 0:
             break
+        # Jacobi: every value of this iteration was computed from the previous fields
+        wp.launch(_fill_apply_kernel, dim=n_filled,
+                  inputs=[to_warp(index[:n_filled]), to_warp(value[:n_filled], wp.vec3)],
+                  outputs=[w_ori, w_occ], device=wdev)
         iters += 1
     return (a_ori, a_occ, iters) if return_iterations else (a_ori, a_occ)

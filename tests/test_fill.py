@@ -96,3 +96,29 @@ def test_bad_input():
         fill_holes(np.zeros((4, 4, 4, 3), np.float32), np.zeros((4, 4, 5)))
     with pytest.raises(ValueError, match="min_neighbors"):
         fill_holes(np.zeros((4, 4, 4, 3), np.float32), np.zeros((4, 4, 4)), min_neighbors=27)
+
+
+def test_cavity_closes_over_many_iterations(device):
+    # a 6^3 cavity inside a solid block closes from its corners inward over several
+    # iterations: later iterations only look at the neighbours of the last fills
+    occ = np.zeros((16, 16, 16), np.uint8)
+    occ[2:14, 2:14, 2:14] = 1
+    occ[5:11, 5:11, 5:11] = 0
+    rng = np.random.default_rng(4)
+    v = rng.normal(size=(16, 16, 16, 3)) + np.array([2.0, 0.0, 0.0])
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    ori = (v * occ[..., None]).astype(np.float32)
+    ref_iters = 0
+    prev = occ
+    for it in range(1, 17):
+        _, c = reference_fill(ori, occ, max_iters=it)
+        if np.array_equal(c, prev):
+            break
+        ref_iters, prev = it, c
+    ref_o, ref_c = reference_fill(ori, occ)
+    o, c, iters = fill_holes(torch.from_numpy(ori).to(device), torch.from_numpy(occ).to(device),
+                             return_iterations=True)
+    assert ref_iters >= 3 and iters == ref_iters
+    np.testing.assert_array_equal(c.cpu().numpy(), ref_c)
+    np.testing.assert_allclose(o.cpu().numpy(), ref_o, atol=1e-5)
+    assert ref_c[5:11, 5:11, 5:11].all()
