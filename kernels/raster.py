@@ -59,6 +59,18 @@ def _sample(a: wp.vec3, b: wp.vec3, j: int, n: int):
 
 
 @wp.func
+def _span_lo(c: float, r: float):
+    """Lowest pixel index a splat at coordinate c (radius r) may cover: its own pixel or
+    the first pixel centre within r (with a small margin; :func:`_covers` decides)."""
+    return wp.min(int(wp.floor(c)), int(wp.ceil(c - 0.5 - r - 1.0e-3)))
+
+
+@wp.func
+def _span_hi(c: float, r: float):
+    return wp.max(int(wp.floor(c)), int(wp.floor(c - 0.5 + r + 1.0e-3)))
+
+
+@wp.func
 def _covers(q: wp.vec3, ix: int, iy: int, r: float):
     cx = float(ix) + 0.5 - q[0]
     cy = float(iy) + 0.5 - q[1]
@@ -75,16 +87,12 @@ def _depth_pass(pix: wp.array(dtype=wp.vec3), sid: wp.array(dtype=wp.int32), r: 
     a = pix[k]
     b = pix[k + 1]
     n = _n_samples(a, b)
-    ri = int(wp.ceil(r)) + 1
     for j in range(n):
         q = _sample(a, b, j, n)
-        x0 = int(wp.floor(q[0]))
-        y0 = int(wp.floor(q[1]))
-        for iy in range(y0 - ri, y0 + ri + 1):
-            for ix in range(x0 - ri, x0 + ri + 1):
-                if ix >= 0 and ix < N and iy >= 0 and iy < N:
-                    if _covers(q, ix, iy, r):
-                        wp.atomic_min(depth, iy, ix, q[2])
+        for iy in range(wp.max(_span_lo(q[1], r), 0), wp.min(_span_hi(q[1], r), N - 1) + 1):
+            for ix in range(wp.max(_span_lo(q[0], r), 0), wp.min(_span_hi(q[0], r), N - 1) + 1):
+                if _covers(q, ix, iy, r):
+                    wp.atomic_min(depth, iy, ix, q[2])
 
 
 @wp.kernel
@@ -96,16 +104,12 @@ def _segment_pass(pix: wp.array(dtype=wp.vec3), sid: wp.array(dtype=wp.int32), r
     a = pix[k]
     b = pix[k + 1]
     n = _n_samples(a, b)
-    ri = int(wp.ceil(r)) + 1
     for j in range(n):
         q = _sample(a, b, j, n)
-        x0 = int(wp.floor(q[0]))
-        y0 = int(wp.floor(q[1]))
-        for iy in range(y0 - ri, y0 + ri + 1):
-            for ix in range(x0 - ri, x0 + ri + 1):
-                if ix >= 0 and ix < N and iy >= 0 and iy < N:
-                    if q[2] < far and _covers(q, ix, iy, r) and depth[iy, ix] == q[2]:
-                        wp.atomic_min(seg, iy, ix, k)
+        for iy in range(wp.max(_span_lo(q[1], r), 0), wp.min(_span_hi(q[1], r), N - 1) + 1):
+            for ix in range(wp.max(_span_lo(q[0], r), 0), wp.min(_span_hi(q[0], r), N - 1) + 1):
+                if q[2] < far and _covers(q, ix, iy, r) and depth[iy, ix] == q[2]:
+                    wp.atomic_min(seg, iy, ix, k)
 
 
 @wp.kernel
