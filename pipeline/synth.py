@@ -39,7 +39,7 @@ from pipeline import bust
 from pipeline import synth_ops as ops
 
 #: bump when the generator's output for a given (style, seed) changes
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 
 STYLES = ("buzz", "short", "bob", "shoulder", "long_straight", "long_wavy", "curly")
 PARTINGS = ("none", "side", "centre")

@@ -151,60 +151,37 @@ class SdfGrid:
                               for i in range(0, len(pts), 500_000)]).reshape(tuple(n))
         g = np.stack(np.gradient(vol, spacing), axis=-1)
         self.table = np.concatenate([vol[..., None], g], axis=-1).astype(np.float32)  # (nx,ny,nz,4)
-        self._flat = self.table.reshape(-1, 4)
-        self._strides = np.array([n[1] * n[2], n[2], 1], np.int64)
+        self._torch_table = None
+
+    def _table(self):
+        import torch
+
+        if self._torch_table is None:
+            self._torch_table = torch.from_numpy(self.table)
+        return self._torch_table
 
     def query(self, p: np.ndarray, cutoff: float = np.inf) -> Tuple[np.ndarray, np.ndarray]:
-        """-> ``(distance (N,), gradient (N, 3))`` by trilinear interpolation.
+        """-> ``(distance (N,), gradient (N, 3))`` by trilinear interpolation
+        (:func:`kernels.sdf_grid.sdf_grid_query`, CPU).
 
         With a finite ``cutoff`` (m) only points that may lie closer than ``cutoff`` are
         interpolated (a nearest-sample Lipschitz test); the others get the nearest
         sample's distance (> ``cutoff``) and a zero gradient."""
-        p = np.asarray(p, np.float32)
-        v = (p - self.lo.astype(np.float32)) / np.float32(self.h)
-        d = np.full(len(p), self.margin, np.float32)
-        g = np.zeros((len(p), 3), np.float32)
-        sel = np.nonzero(np.all((v >= 0) & (v < self.n - 1), axis=1))[0]
-        if sel.size and np.isfinite(cutoff):
-            near = np.rint(v[sel]).astype(np.int64) @ self._strides
-            dn = self._flat[near, 0]
-            d[sel] = dn
-            sel = sel[dn < cutoff + 0.87 * self.h]
-        if not sel.size:
-            return d, g
-        vi = v[sel]
-        i0 = np.floor(vi).astype(np.int64)
-        f = vi - i0
-        base = i0 @ self._strides
-        acc = np.zeros((len(vi), 4), np.float32)
-        for dx in (0, 1):
-            wx = f[:, 0] if dx else 1.0 - f[:, 0]
-            for dy in (0, 1):
-                wxy = wx * (f[:, 1] if dy else 1.0 - f[:, 1])
-                for dz in (0, 1):
-                    w = wxy * (f[:, 2] if dz else 1.0 - f[:, 2])
-                    off = dx * self._strides[0] + dy * self._strides[1] + dz
-                    acc += w[:, None] * self._flat[base + off]
-        d[sel] = acc[:, 0]
-        g[sel] = acc[:, 1:]
-        return d, g
+        from kernels.sdf_grid import sdf_grid_query
+
+        p = np.ascontiguousarray(p, np.float32).reshape(-1, 3)
+        d, g = sdf_grid_query(self._table(), self.lo, self.h, self.margin, p, cutoff=cutoff)
+        return d.numpy(), g.numpy()
 
     def push(self, p: np.ndarray, offset, iters: int = 6) -> np.ndarray:
         """Points (N, 3) closer than ``offset`` (scalar or (N,), metres) to the bust moved
-        out along the gradient to distance ``offset``; others unchanged (new array)."""
-        p = np.array(p, np.float32)
-        off = np.broadcast_to(np.asarray(offset, np.float32), (len(p),))
-        cutoff = float(off.max()) if len(off) else 0.0
-        idx = np.arange(len(p))
-        for _ in range(iters):
-            d, g = self.query(p[idx], cutoff=cutoff)
-            bad = d < off[idx] - 1e-5
-            if not bad.any():
-                break
-            idx, d, g = idx[bad], d[bad], g[bad]
-            gn = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
-            p[idx] += (off[idx] - d)[:, None] * gn
-        return p
+        out along the gradient to distance ``offset``; others unchanged (new float32
+        array; :func:`kernels.sdf_grid.sdf_grid_push`, CPU)."""
+        from kernels.sdf_grid import sdf_grid_push
+
+        p = np.ascontiguousarray(p, np.float32).reshape(-1, 3)
+        off = np.array(np.broadcast_to(np.asarray(offset, np.float32), (len(p),)))
+        return sdf_grid_push(self._table(), self.lo, self.h, self.margin, p, off, iters=iters).numpy()
 
 
 @functools.lru_cache(maxsize=2)
