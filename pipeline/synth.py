@@ -33,6 +33,7 @@ from typing import Optional
 
 import numpy as np
 
+from kernels.curves import blend_guides
 from kernels.grid import HairGrid
 from kernels.strands import Strands
 from pipeline import bust
@@ -420,17 +421,10 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
     M = int(np.clip(max(M_base, int(np.ceil(drape.max() / prm.curl_period * 10)) if prm.curl_radius > 0 else 0),
                     2, 300))
     idx, w = ops.nearest_weighted(roots, roots[gidx], 4, label, label[gidx])
-    table = (guides - guides[:, :1]).astype(np.float32).reshape(-1, 3)  # (G*(n_seg+1), 3)
+    rel = np.ascontiguousarray((guides - guides[:, :1]).astype(np.float32))  # (G, n_seg+1, 3)
     seg_g = _GUIDE_EXTEND * drape[gidx] / n_seg
-    tm = np.linspace(0.0, 1.0, M, dtype=np.float32)
-    pos = tm[None, None, :] * (drape[:, None] / seg_g[idx]).astype(np.float32)[:, :, None]  # (S, k, M)
-    pos = np.clip(pos, 0.0, float(n_seg))
-    i0 = np.minimum(pos.astype(np.int64), n_seg - 1)
-    fr = (pos - i0)[..., None]
-    flat_i = idx[:, :, None] * (n_seg + 1) + i0
-    p = table[flat_i] * (1.0 - fr) + table[flat_i + 1] * fr  # (S, k, M, 3)
-    curves = roots.astype(np.float32)[:, None, :] + np.einsum("sk,skmc->smc", w, p)
-    del p, pos, fr, flat_i
+    scale = (drape[:, None] / seg_g[idx]).astype(np.float32)  # (S, k) guide points per unit t
+    curves = blend_guides(roots.astype(np.float32), rel, idx, w, scale, M).numpy()
 
     arc = ops.arc_lengths(curves)  # (S, M)
     total = np.maximum(arc[:, -1], 1e-6)

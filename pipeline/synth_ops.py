@@ -58,24 +58,10 @@ def arc_lengths(curves: np.ndarray) -> np.ndarray:
 def resample_curves(curves: np.ndarray, keep: np.ndarray, n: int) -> np.ndarray:
     """Cut every curve (S, M, 3) at arc length ``keep`` (S,) and resample the kept part
     at ``n`` points of equal arc-length spacing (linear interpolation along the
-    polyline) -> (S, n, 3) float32."""
-    S, M, _ = curves.shape
-    arc = arc_lengths(curves.astype(np.float64))
-    keep = np.clip(np.asarray(keep, np.float64), 0.0, arc[:, -1])
-    target = keep[:, None] * (np.arange(n) / max(n - 1, 1))[None, :]  # (S, n)
-    # segment index per target: number of arc entries <= target, minus one
-    big = float(arc[:, -1].max()) + 1.0
-    flat = (arc + np.arange(S)[:, None] * big).ravel()
-    k = np.searchsorted(flat, (target + np.arange(S)[:, None] * big).ravel(), side="right") - 1
-    k = k.reshape(S, n) - np.arange(S)[:, None] * M
-    k = np.clip(k, 0, M - 2)
-    a0 = np.take_along_axis(arc, k, axis=1)
-    a1 = np.take_along_axis(arc, k + 1, axis=1)
-    t = np.where(a1 > a0, (target - a0) / np.where(a1 > a0, a1 - a0, 1.0), 0.0)
-    t = np.clip(t, 0.0, 1.0)[..., None]
-    p0 = np.take_along_axis(curves, k[..., None], axis=1)
-    p1 = np.take_along_axis(curves, (k + 1)[..., None], axis=1)
-    return (p0 + t * (p1 - p0)).astype(np.float32)
+    polyline) -> (S, n, 3) float32 (:func:`kernels.curves.resample_curves`, CPU)."""
+    from kernels.curves import resample_curves as _resample
+
+    return _resample(np.ascontiguousarray(curves, np.float32), np.asarray(keep, np.float64), n).numpy()
 
 
 def first_crossing_arc(curves: np.ndarray, arc: np.ndarray, bad: np.ndarray) -> np.ndarray:
@@ -100,27 +86,12 @@ def transport_frames(curves: np.ndarray, ref: np.ndarray) -> Tuple[np.ndarray, n
     """Parallel-transport frames along padded curves (S, M, 3).
 
     ``ref`` (S, 3) seeds the first normal (projected off the first tangent). Returns unit
-    ``(T, N, B)`` each (S, M, 3) float32: tangent, normal, binormal, twist-free."""
-    c = curves.astype(np.float32)
-    T = np.empty_like(c)
-    T[:, 1:-1] = c[:, 2:] - c[:, :-2]
-    T[:, 0] = c[:, 1] - c[:, 0]
-    T[:, -1] = c[:, -1] - c[:, -2]
-    T /= np.maximum(np.linalg.norm(T, axis=2, keepdims=True), 1e-12)
-    N = np.empty_like(c)
-    n = ref.astype(np.float32) - np.sum(ref * T[:, 0], axis=1, keepdims=True) * T[:, 0]
-    alt = np.cross(T[:, 0], np.array([1.0, 0.0, 0.0], np.float32))
-    weak = np.linalg.norm(n, axis=1) < 1e-4
-    n[weak] = alt[weak]
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    N[:, 0] = n
-    for j in range(1, c.shape[1]):
-        t = T[:, j]
-        n = n - np.sum(n * t, axis=1, keepdims=True) * t
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-        N[:, j] = n
-    B = np.cross(T, N)
-    return T, N, B
+    ``(T, N, B)`` each (S, M, 3) float32: tangent, normal, binormal, twist-free
+    (:func:`kernels.curves.transport_frames`, CPU)."""
+    from kernels.curves import transport_frames as _frames
+
+    T, N, B = _frames(np.ascontiguousarray(curves, np.float32), np.ascontiguousarray(ref, np.float32))
+    return T.numpy(), N.numpy(), B.numpy()
 
 
 def smoothstep(x: np.ndarray) -> np.ndarray:
