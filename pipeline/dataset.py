@@ -16,6 +16,7 @@ the same seed gives a bit-identical file content (meta holds no timings).
 """
 from __future__ import annotations
 
+import io
 import json
 import time
 from pathlib import Path
@@ -220,8 +221,19 @@ def column_points(mask: np.ndarray, grid: HairGrid, n: int, seed: int) -> np.nda
 
 
 # ----------------------------------------------------------------------------- files
+#: keys written without compression: float32 point clouds that deflate by < 10% for
+#: most of the write time (strands_points: 12 MB raw, 10.9 MB deflated, ~0.4 s)
+STORED_KEYS = ("strands_points", "points")
+#: deflate level of the other keys (1: ~2x faster than zlib's default 6, files < 5% larger)
+COMPRESS_LEVEL = 1
+
+
 def write_sample(path, sample: Dict[str, np.ndarray]) -> Path:
-    """Write a sample as a compressed ``.npz`` atomically (temp file + ``os.replace``)."""
+    """Write a sample as an ``.npz`` (a zip of ``.npy`` members, readable by
+    ``np.load``) atomically (temp file + ``os.replace``). Members are deflated at
+    :data:`COMPRESS_LEVEL` except :data:`STORED_KEYS`, which are stored as they are."""
+    import zipfile
+
     path = Path(path)
     missing = [k for k in SAMPLE_KEYS if k not in sample]
     if missing:
@@ -231,7 +243,18 @@ def write_sample(path, sample: Dict[str, np.ndarray]) -> Path:
     from pipeline.io.atomic import atomic_write
 
     with atomic_write(path) as f:
-        np.savez_compressed(f, **{k: sample[k] for k in SAMPLE_KEYS})
+        with zipfile.ZipFile(f, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=COMPRESS_LEVEL,
+                             allowZip64=True) as zf:
+            for k in SAMPLE_KEYS:
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, np.asanyarray(sample[k]), allow_pickle=False)
+                # a fixed timestamp: the same sample gives the same file bytes
+                info = zipfile.ZipInfo(k + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.external_attr = 0o644 << 16
+                stored = k in STORED_KEYS
+                zf.writestr(info, buf.getbuffer(),
+                            compress_type=zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED,
+                            compresslevel=None if stored else COMPRESS_LEVEL)
     return path
 
 
