@@ -1,6 +1,9 @@
 """Synthetic training-sample throughput: samples/minute and seconds per stage.
 
-``python bench/bench_synth.py --json out.json [--count 3] [--n-strands 10000] [--device cpu]``
+``python bench/bench_synth.py --json out.json [--count 3] [--n-strands 10000] [--device cpu] [--threads 1]``
+
+``--threads``: torch/OpenCV intra-op threads, as ``hdhair synth --threads`` (default 1 there
+and here; 0 keeps torch's default).
 """
 from __future__ import annotations
 
@@ -19,7 +22,15 @@ def main(argv=None) -> int:
     ap.add_argument("--n-strands", type=int, default=10000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=1, help="intra-op threads (0: torch's default)")
     a = ap.parse_args(argv)
+
+    import torch
+
+    from pipeline.dataset import set_threads
+
+    if a.threads > 0:
+        set_threads(a.threads)
 
     from pipeline import synth
     from pipeline.dataset import build_sample, sample_seed, write_sample
@@ -44,7 +55,8 @@ def main(argv=None) -> int:
         total = time.perf_counter() - t_all
     out = {"bench": "synth", "count": a.count, "n_strands": a.n_strands, "device": a.device,
            "samples_per_minute": 60.0 * a.count / total, "seconds_per_sample": per,
-           "stage_seconds_total": stages, "cpu_count": os.cpu_count(), "platform": platform.platform()}
+           "stage_seconds_total": stages, "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+           "load_average": list(os.getloadavg()), "platform": platform.platform()}
     tmp = a.json + ".tmp"
     with open(tmp, "w") as f:
         json.dump(out, f, indent=2)

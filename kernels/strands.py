@@ -259,7 +259,10 @@ class Strands:
         m = np.asarray(matrix, dtype=np.float64)
         if m.shape not in ((4, 4), (3, 4)):
             raise StrandsError(f"transform must be 4x4 or 3x4, got {m.shape}")
-        p = self.points.astype(np.float64) @ m[:3, :3].T + m[:3, 3]
+        a = self.points.astype(np.float64)
+        # p @ A.T written out per column: a BLAS call here wakes OpenBLAS's thread pool,
+        # which stalls badly on a busy 2-core machine (~0.4 s instead of 10 ms per 1M points)
+        p = a[:, 0:1] * m[:3, 0] + a[:, 1:2] * m[:3, 1] + a[:, 2:3] * m[:3, 2] + m[:3, 3]
         return self.with_points(p.astype(np.float32))
 
     def similarity(self, scale: float = 1.0, rotation: Optional[np.ndarray] = None,

@@ -401,7 +401,25 @@ class HairDataset(torch.utils.data.Dataset):
 
 
 # ----------------------------------------------------------------------------- CLI
+def set_threads(n: int) -> None:
+    """Intra-op threads of torch and OpenCV in this process (``n >= 1``).
+
+    Sample building is many short operations; on a small or busy machine the thread
+    pools' hand-offs cost more than they give (measured on a loaded 2-core machine: 1
+    thread ~1.4x the samples/minute of torch's default), so ``hdhair synth`` and
+    ``bench/bench_synth.py`` default to 1 and scale out with shards in parallel
+    processes (``--shard I/N``, or ``scripts/train_recipe.py data --workers``)."""
+    import cv2
+
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"threads must be >= 1, got {n}")
+    torch.set_num_threads(n)
+    cv2.setNumThreads(n)
+
+
 def _cmd_synth(args) -> int:
+    set_threads(args.threads)
     paths = build_dataset(args.out, args.count, seed=args.seed, shard=args.shard,
                           from_data=args.from_data, progress=not args.quiet,
                           n_strands=args.n_strands)
@@ -411,7 +429,7 @@ def _cmd_synth(args) -> int:
 
 def register_synth(subparsers) -> None:
     """Add ``hdhair synth --count N --out DIR --seed S [--shard I/N] [--from-data DIR]
-    [--n-strands K]`` to an argparse subparsers object."""
+    [--n-strands K] [--threads T]`` to an argparse subparsers object."""
     p = subparsers.add_parser("synth", help="build synthetic training samples",
                               description="Generate procedural hairstyles (or read strand files) "
                                           "and write training samples (resumable, sharded).")
@@ -423,5 +441,7 @@ def register_synth(subparsers) -> None:
                    help="directory of strand files (.data ...) to use instead of the generator")
     p.add_argument("--n-strands", dest="n_strands", type=int, default=10000,
                    help="strands per generated style (default 10000)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch/OpenCV threads in this process (default 1; run shards in parallel for more cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_synth)

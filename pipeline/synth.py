@@ -279,7 +279,8 @@ def _smooth_noise(dirs: np.ndarray, rng: np.random.Generator, terms: int = 4, fr
     """A smooth random function of unit directions (N, 3), roughly in [-1, 1]."""
     k = rng.normal(size=(terms, 3)) * freq
     ph = rng.uniform(0, 2 * np.pi, terms)
-    return np.cos(dirs @ k.T + ph).sum(axis=1) / np.sqrt(terms / 2.0)
+    arg = dirs[:, 0:1] * k[:, 0] + dirs[:, 1:2] * k[:, 1] + dirs[:, 2:3] * k[:, 2]  # dirs @ k.T, no BLAS
+    return np.cos(arg + ph).sum(axis=1) / np.sqrt(terms / 2.0)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

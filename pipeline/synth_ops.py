@@ -39,8 +39,11 @@ def nearest_weighted(query: np.ndarray, ref: np.ndarray, k: int,
     unless none is near. Returns ``(index (Q, k) int64, weights (Q, k) float32)``
     (weights sum to 1, ``w ~ 1 / (d + 1 mm)^power``)."""
     k = min(int(k), len(ref))
-    d = np.sqrt(np.maximum(
-        np.sum(query ** 2, 1)[:, None] + np.sum(ref ** 2, 1)[None, :] - 2.0 * query @ ref.T, 0.0))
+    # exact pairwise distances, coordinate by coordinate (no BLAS: see Strands.transformed)
+    d2 = np.zeros((len(query), len(ref)))
+    for c in range(3):
+        d2 += (query[:, c:c + 1] - ref[None, :, c]) ** 2
+    d = np.sqrt(d2)
     d = d + label_penalty * (query_labels[:, None] != ref_labels[None, :])
     idx = np.argpartition(d, k - 1, axis=1)[:, :k] if k < d.shape[1] else np.tile(np.arange(k), (len(d), 1))
     dk = np.take_along_axis(d, idx, axis=1)

@@ -205,6 +205,9 @@ def test_register_synth_parses():
                        "--n-strands", "500"])
     assert (a.count, a.out, a.seed, a.shard, a.n_strands, a.from_data) == (4, "d", 3, "1/2", 500, None)
     assert a.func is DS._cmd_synth
+    assert a.threads == 1 and ap.parse_args(["synth", "--count", "1", "--out", "d", "--threads", "2"]).threads == 2
+    with pytest.raises(ValueError, match="threads"):
+        DS.set_threads(0)
 
 
 def test_column_points_lie_in_mask_columns():
