@@ -93,54 +93,82 @@ def _push_kernel(table: wp.array3d(dtype=wp.vec4), lo: wp.vec3, h: float, margin
     out[i] = p
 
 
-def _args(table, lo, spacing, points, device):
-    if device is None:
-        device = points.device if isinstance(points, torch.Tensor) else "cpu"
-    tab = as_tensor(table, device=device, dtype=torch.float32)
-    if tab.ndim != 4 or tab.shape[-1] != 4 or min(tab.shape[:3]) < 2:
-        raise ValueError(f"sdf grid table must be (nx, ny, nz, 4) with n >= 2, got {tuple(tab.shape)}")
-    pts = as_tensor(points, device=device, dtype=torch.float32)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must be (N, 3), got {tuple(pts.shape)}")
-    lo = np.asarray(lo, np.float64).reshape(-1)
-    if lo.shape != (3,) or not np.all(np.isfinite(lo)):
-        raise ValueError(f"lo must be a finite 3-vector, got {lo!r}")
-    if not (np.isfinite(spacing) and spacing > 0):
-        raise ValueError(f"spacing must be > 0, got {spacing}")
-    return tab, pts, wp.vec3(*(float(x) for x in lo)), warp_device(pts.device)
+class SdfGridTable:
+    """A grid table validated and viewed for Warp once, for many cheap lookups (the
+    generator calls the collider hundreds of times per hairstyle on a few hundred
+    points). Points and offsets: numpy or torch, moved to the table's device."""
+
+    def __init__(self, table, lo, spacing: float, margin: float, device=None):
+        if device is None:
+            device = table.device if isinstance(table, torch.Tensor) else "cpu"
+        self.tab = as_tensor(table, device=device, dtype=torch.float32)
+        if self.tab.ndim != 4 or self.tab.shape[-1] != 4 or min(self.tab.shape[:3]) < 2:
+            raise ValueError(f"sdf grid table must be (nx, ny, nz, 4) with n >= 2, got {tuple(self.tab.shape)}")
+        lo = np.asarray(lo, np.float64).reshape(-1)
+        if lo.shape != (3,) or not np.all(np.isfinite(lo)):
+            raise ValueError(f"lo must be a finite 3-vector, got {lo!r}")
+        if not (np.isfinite(spacing) and spacing > 0):
+            raise ValueError(f"spacing must be > 0, got {spacing}")
+        self.device = self.tab.device
+        self._wdev = warp_device(self.device)
+        self._w_tab = to_warp(self.tab, wp.vec4)
+        self._lo = wp.vec3(*(float(x) for x in lo))
+        self.spacing, self.margin = float(spacing), float(margin)
+
+    def _points(self, points) -> torch.Tensor:
+        pts = as_tensor(points, device=self.device, dtype=torch.float32)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise ValueError(f"points must be (N, 3), got {tuple(pts.shape)}")
+        return pts
+
+    def query(self, points, cutoff: float = float("inf")) -> Tuple[torch.Tensor, torch.Tensor]:
+        pts = self._points(points)
+        out = torch.empty((pts.shape[0], 4), dtype=torch.float32, device=self.device)
+        if pts.shape[0]:
+            finite = bool(np.isfinite(cutoff))
+            wp.launch(_query_kernel, dim=pts.shape[0],
+                      inputs=[self._w_tab, self._lo, self.spacing, self.margin, int(finite),
+                              float(cutoff) if finite else 0.0, to_warp(pts, wp.vec3)],
+                      outputs=[to_warp(out, wp.vec4)], device=self._wdev)
+        return out[:, 0], out[:, 1:]
+
+    def push(self, points, offset, iters: int = 6) -> torch.Tensor:
+        pts = self._points(points)
+        n = pts.shape[0]
+        if isinstance(offset, (int, float)):
+            cutoff = float(offset)
+            off = torch.full((n,), cutoff, dtype=torch.float32, device=self.device)
+        else:
+            off = as_tensor(offset, device=self.device, dtype=torch.float32).reshape(-1)
+            if off.numel() == 1:
+                off = off.expand(n).contiguous()
+            if off.numel() != n:
+                raise ValueError(f"offset must be a scalar or ({n},), got {off.numel()} values")
+            cutoff = float(off.max()) if n else 0.0
+        out = torch.empty_like(pts)
+        if n:
+            wp.launch(_push_kernel, dim=n,
+                      inputs=[self._w_tab, self._lo, self.spacing, self.margin, cutoff,
+                              to_warp(pts, wp.vec3), to_warp(off), int(iters)],
+                      outputs=[to_warp(out, wp.vec3)], device=self._wdev)
+        return out
+
+
+def _device_of(points, device):
+    if device is not None:
+        return device
+    return points.device if isinstance(points, torch.Tensor) else "cpu"
 
 
 def sdf_grid_query(table, lo, spacing: float, margin: float, points, cutoff: float = float("inf"),
                    device=None) -> Tuple[torch.Tensor, torch.Tensor]:
     """``(distance (N,), gradient (N, 3))`` float32 tensors of points (N, 3) looked up in
     the grid (rules in the module docstring), on ``device`` (default: the points')."""
-    tab, pts, w_lo, dev = _args(table, lo, spacing, points, device)
-    out = torch.empty((pts.shape[0], 4), dtype=torch.float32, device=pts.device)
-    if pts.shape[0]:
-        finite = bool(np.isfinite(cutoff))
-        wp.launch(_query_kernel, dim=pts.shape[0],
-                  inputs=[to_warp(tab, wp.vec4), w_lo, float(spacing), float(margin), int(finite),
-                          float(cutoff) if finite else 0.0, to_warp(pts, wp.vec3)],
-                  outputs=[to_warp(out, wp.vec4)], device=dev)
-    return out[:, 0], out[:, 1:]
+    return SdfGridTable(table, lo, spacing, margin, _device_of(points, device)).query(points, cutoff)
 
 
 def sdf_grid_push(table, lo, spacing: float, margin: float, points, offset, iters: int = 6,
                   device=None) -> torch.Tensor:
     """Points (N, 3) pushed out of the grid's surface to distance ``offset`` (scalar or
     (N,), metres); a new (N, 3) float32 tensor (rules in the module docstring)."""
-    tab, pts, w_lo, dev = _args(table, lo, spacing, points, device)
-    n = pts.shape[0]
-    off = as_tensor(offset, device=pts.device, dtype=torch.float32).reshape(-1)
-    if off.numel() == 1:
-        off = off.expand(n).contiguous()
-    if off.numel() != n:
-        raise ValueError(f"offset must be a scalar or ({n},), got {off.numel()} values")
-    out = torch.empty_like(pts)
-    if n:
-        cutoff = float(off.max())
-        wp.launch(_push_kernel, dim=n,
-                  inputs=[to_warp(tab, wp.vec4), w_lo, float(spacing), float(margin), cutoff,
-                          to_warp(pts, wp.vec3), to_warp(off), int(iters)],
-                  outputs=[to_warp(out, wp.vec3)], device=dev)
-    return out
+    return SdfGridTable(table, lo, spacing, margin, _device_of(points, device)).push(points, offset, iters)

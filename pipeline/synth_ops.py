@@ -18,14 +18,29 @@ def farthest_point_sampling(x: np.ndarray, n: int, start: int = 0) -> np.ndarray
     m = len(x)
     if not 1 <= n <= m:
         raise ValueError(f"farthest_point_sampling: n must be in [1, {m}], got {n}")
-    x = np.asarray(x, np.float64)
+    # one contiguous array per coordinate: ~20x faster than summing over the (M, 3) rows,
+    # same float64 arithmetic in the same order, so the same choice of points
+    cols = [np.ascontiguousarray(c) for c in np.asarray(x, np.float64).T]
     idx = np.empty(n, np.int64)
     idx[0] = start
-    dist = np.sum((x - x[start]) ** 2, axis=1)
+    dist = np.empty(m)
+    tmp = np.empty(m)
+    sq = np.empty(m)
+
+    def dist_to(j, out):
+        np.subtract(cols[0], cols[0][j], out=out)
+        np.multiply(out, out, out=out)
+        for c in cols[1:]:
+            np.subtract(c, c[j], out=sq)
+            np.multiply(sq, sq, out=sq)
+            out += sq
+        return out
+
+    dist_to(start, dist)
     for i in range(1, n):
         j = int(np.argmax(dist))
         idx[i] = j
-        np.minimum(dist, np.sum((x - x[j]) ** 2, axis=1), out=dist)
+        np.minimum(dist, dist_to(j, tmp), out=dist)
     return idx
 
 
@@ -125,37 +140,35 @@ class SdfGrid:
                               for i in range(0, len(pts), 500_000)]).reshape(tuple(n))
         g = np.stack(np.gradient(vol, spacing), axis=-1)
         self.table = np.concatenate([vol[..., None], g], axis=-1).astype(np.float32)  # (nx,ny,nz,4)
-        self._torch_table = None
+        self._torch_table = None  # kernels.sdf_grid.SdfGridTable, made on first use
 
     def _table(self):
-        import torch
+        from kernels.sdf_grid import SdfGridTable
 
         if self._torch_table is None:
-            self._torch_table = torch.from_numpy(self.table)
+            self._torch_table = SdfGridTable(self.table, self.lo, self.h, self.margin, "cpu")
         return self._torch_table
 
     def query(self, p: np.ndarray, cutoff: float = np.inf) -> Tuple[np.ndarray, np.ndarray]:
         """-> ``(distance (N,), gradient (N, 3))`` by trilinear interpolation
-        (:func:`kernels.sdf_grid.sdf_grid_query`, CPU).
+        (:class:`kernels.sdf_grid.SdfGridTable`, CPU).
 
         With a finite ``cutoff`` (m) only points that may lie closer than ``cutoff`` are
         interpolated (a nearest-sample Lipschitz test); the others get the nearest
         sample's distance (> ``cutoff``) and a zero gradient."""
-        from kernels.sdf_grid import sdf_grid_query
-
         p = np.ascontiguousarray(p, np.float32).reshape(-1, 3)
-        d, g = sdf_grid_query(self._table(), self.lo, self.h, self.margin, p, cutoff=cutoff)
+        d, g = self._table().query(p, cutoff=cutoff)
         return d.numpy(), g.numpy()
 
     def push(self, p: np.ndarray, offset, iters: int = 6) -> np.ndarray:
         """Points (N, 3) closer than ``offset`` (scalar or (N,), metres) to the bust moved
         out along the gradient to distance ``offset``; others unchanged (new float32
-        array; :func:`kernels.sdf_grid.sdf_grid_push`, CPU)."""
-        from kernels.sdf_grid import sdf_grid_push
-
+        array; :class:`kernels.sdf_grid.SdfGridTable`, CPU)."""
         p = np.ascontiguousarray(p, np.float32).reshape(-1, 3)
+        if np.ndim(offset) == 0:
+            return self._table().push(p, float(offset), iters=iters).numpy()
         off = np.array(np.broadcast_to(np.asarray(offset, np.float32), (len(p),)))
-        return sdf_grid_push(self._table(), self.lo, self.h, self.margin, p, off, iters=iters).numpy()
+        return self._table().push(p, off, iters=iters).numpy()
 
 
 @functools.lru_cache(maxsize=2)
