@@ -14,9 +14,10 @@ renormalised; if that mean vanishes (opposing directions cancel) the voxel stays
 Each iteration reads the previous iteration's fields only (Jacobi, order independent),
 and iterations stop when an iteration fills nothing or after ``max_iters``.
 
-Cost: the first iteration scans the whole grid; a later one evaluates only the empty
-26-neighbours of the voxels the previous one filled (no other voxel's neighbourhood
-changed, so no other voxel can become fillable). Fills are collected as a list
+Cost: an iteration evaluates only the empty 26-neighbours of the voxels whose state
+changed (the first: of every occupied voxel, since a voxel without an occupied
+neighbour cannot fill; a later one: of the previous iteration's fills, since no other
+voxel's neighbourhood changed), never the whole grid. Fills are collected as a list
 (voxel, value) and applied after the iteration's evaluation, which keeps the Jacobi
 order and makes the result independent of the (atomic, unordered) list order.
 """
@@ -64,22 +65,6 @@ def _fill_value(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint8),
             ok = True
             out = acc / L
     return ok, out
-
-
-@wp.kernel
-def _fill_scan_kernel(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint8), min_neighbors: int,
-                      count: wp.array(dtype=wp.int32), index: wp.array(dtype=wp.int32),
-                      value: wp.array(dtype=wp.vec3)):
-    """First iteration over the whole grid: append every fillable voxel (linear index,
-    new orientation) to the list (order irrelevant: the list is applied as a scatter)."""
-    z, y, x = wp.tid()
-    if occ[z, y, x] != wp.uint8(0):
-        return
-    ok, v = _fill_value(ori, occ, z, y, x, min_neighbors)
-    if ok:
-        slot = wp.atomic_add(count, 0, 1)
-        index[slot] = (z * occ.shape[1] + y) * occ.shape[2] + x
-        value[slot] = v
 
 
 @wp.kernel
@@ -176,39 +161,34 @@ def fill_holes(orientation, occupancy, max_iters: int = 16, min_neighbors: int =
     w_ori, w_occ = to_warp(a_ori, wp.vec3), to_warp(a_occ, wp.uint8)
     count = torch.zeros(1, dtype=torch.int32, device=dev)
     w_count = to_warp(count)
-    mark = None
+    mark = torch.zeros((D, H, W), dtype=torch.int32, device=dev)
+    # the voxels whose neighbourhood changed: first every occupied voxel, then the fills
+    changed = torch.nonzero(a_occ.reshape(-1)).reshape(-1).to(torch.int32)
+    n_changed = changed.numel()
     iters = 0
-    index = value = None
     for it in range(int(max_iters)):
+        if n_changed == 0:
+            break
         count.zero_()
-        if it == 0:
-            cap = max(V - int(a_occ.sum()), 1)
-            index = torch.empty(cap, dtype=torch.int32, device=dev)
-            value = torch.empty((cap, 3), dtype=torch.float32, device=dev)
-            wp.launch(_fill_scan_kernel, dim=(D, H, W), inputs=[w_ori, w_occ, int(min_neighbors)],
-                      outputs=[w_count, to_warp(index), to_warp(value, wp.vec3)], device=wdev)
-        else:
-            # only the empty neighbours of last iteration's fills can change now
-            if mark is None:
-                mark = torch.zeros((D, H, W), dtype=torch.int32, device=dev)
-            cand = torch.empty(min(26 * n_filled, V), dtype=torch.int32, device=dev)
-            wp.launch(_fill_candidates_kernel, dim=n_filled, inputs=[to_warp(index[:n_filled]), w_occ, it],
-                      outputs=[to_warp(mark), w_count, to_warp(cand)], device=wdev)
-            n_cand = int(count[0])
-            if n_cand == 0:
-                break
-            count.zero_()
-            index = torch.empty(n_cand, dtype=torch.int32, device=dev)
-            value = torch.empty((n_cand, 3), dtype=torch.float32, device=dev)
-            wp.launch(_fill_eval_kernel, dim=n_cand,
-                      inputs=[w_ori, w_occ, int(min_neighbors), to_warp(cand[:n_cand])],
-                      outputs=[w_count, to_warp(index), to_warp(value, wp.vec3)], device=wdev)
-        n_filled = int(count[0])
-        if n_filled == 0:
+        cand = torch.empty(min(26 * n_changed, V), dtype=torch.int32, device=dev)
+        wp.launch(_fill_candidates_kernel, dim=n_changed, inputs=[to_warp(changed[:n_changed]), w_occ, it + 1],
+                  outputs=[to_warp(mark), w_count, to_warp(cand)], device=wdev)
+        n_cand = int(count[0])
+        if n_cand == 0:
+            break
+        count.zero_()
+        index = torch.empty(n_cand, dtype=torch.int32, device=dev)
+        value = torch.empty((n_cand, 3), dtype=torch.float32, device=dev)
+        wp.launch(_fill_eval_kernel, dim=n_cand,
+                  inputs=[w_ori, w_occ, int(min_neighbors), to_warp(cand[:n_cand])],
+                  outputs=[w_count, to_warp(index), to_warp(value, wp.vec3)], device=wdev)
+        n_changed = int(count[0])
+        if n_changed == 0:
             break
         # Jacobi: every value of this iteration was computed from the previous fields
-        wp.launch(_fill_apply_kernel, dim=n_filled,
-                  inputs=[to_warp(index[:n_filled]), to_warp(value[:n_filled], wp.vec3)],
+        wp.launch(_fill_apply_kernel, dim=n_changed,
+                  inputs=[to_warp(index[:n_changed]), to_warp(value[:n_changed], wp.vec3)],
                   outputs=[w_ori, w_occ], device=wdev)
+        changed = index
         iters += 1
     return (a_ori, a_occ, iters) if return_iterations else (a_ori, a_occ)
