@@ -18,14 +18,29 @@ def farthest_point_sampling(x: np.ndarray, n: int, start: int = 0) -> np.ndarray
     m = len(x)
     if not 1 <= n <= m:
         raise ValueError(f"farthest_point_sampling: n must be in [1, {m}], got {n}")
-    x = np.asarray(x, np.float64)
+    # one contiguous array per coordinate: ~20x faster than summing over the (M, 3) rows,
+    # same float64 arithmetic in the same order, so the same choice of points
+    cols = [np.ascontiguousarray(c) for c in np.asarray(x, np.float64).T]
     idx = np.empty(n, np.int64)
     idx[0] = start
-    dist = np.sum((x - x[start]) ** 2, axis=1)
+    dist = np.empty(m)
+    tmp = np.empty(m)
+    sq = np.empty(m)
+
+    def dist_to(j, out):
+        np.subtract(cols[0], cols[0][j], out=out)
+        np.multiply(out, out, out=out)
+        for c in cols[1:]:
+            np.subtract(c, c[j], out=sq)
+            np.multiply(sq, sq, out=sq)
+            out += sq
+        return out
+
+    dist_to(start, dist)
     for i in range(1, n):
         j = int(np.argmax(dist))
         idx[i] = j
-        np.minimum(dist, np.sum((x - x[j]) ** 2, axis=1), out=dist)
+        np.minimum(dist, dist_to(j, tmp), out=dist)
     return idx
 
 
@@ -39,8 +54,11 @@ def nearest_weighted(query: np.ndarray, ref: np.ndarray, k: int,
     unless none is near. Returns ``(index (Q, k) int64, weights (Q, k) float32)``
     (weights sum to 1, ``w ~ 1 / (d + 1 mm)^power``)."""
     k = min(int(k), len(ref))
-    d = np.sqrt(np.maximum(
-        np.sum(query ** 2, 1)[:, None] + np.sum(ref ** 2, 1)[None, :] - 2.0 * query @ ref.T, 0.0))
+    # exact pairwise distances, coordinate by coordinate (no BLAS: see Strands.transformed)
+    d2 = np.zeros((len(query), len(ref)))
+    for c in range(3):
+        d2 += (query[:, c:c + 1] - ref[None, :, c]) ** 2
+    d = np.sqrt(d2)
     d = d + label_penalty * (query_labels[:, None] != ref_labels[None, :])
     idx = np.argpartition(d, k - 1, axis=1)[:, :k] if k < d.shape[1] else np.tile(np.arange(k), (len(d), 1))
     dk = np.take_along_axis(d, idx, axis=1)
@@ -58,24 +76,10 @@ def arc_lengths(curves: np.ndarray) -> np.ndarray:
 def resample_curves(curves: np.ndarray, keep: np.ndarray, n: int) -> np.ndarray:
     """Cut every curve (S, M, 3) at arc length ``keep`` (S,) and resample the kept part
     at ``n`` points of equal arc-length spacing (linear interpolation along the
-    polyline) -> (S, n, 3) float32."""
-    S, M, _ = curves.shape
-    arc = arc_lengths(curves.astype(np.float64))
-    keep = np.clip(np.asarray(keep, np.float64), 0.0, arc[:, -1])
-    target = keep[:, None] * (np.arange(n) / max(n - 1, 1))[None, :]  # (S, n)
-    # segment index per target: number of arc entries <= target, minus one
-    big = float(arc[:, -1].max()) + 1.0
-    flat = (arc + np.arange(S)[:, None] * big).ravel()
-    k = np.searchsorted(flat, (target + np.arange(S)[:, None] * big).ravel(), side="right") - 1
-    k = k.reshape(S, n) - np.arange(S)[:, None] * M
-    k = np.clip(k, 0, M - 2)
-    a0 = np.take_along_axis(arc, k, axis=1)
-    a1 = np.take_along_axis(arc, k + 1, axis=1)
-    t = np.where(a1 > a0, (target - a0) / np.where(a1 > a0, a1 - a0, 1.0), 0.0)
-    t = np.clip(t, 0.0, 1.0)[..., None]
-    p0 = np.take_along_axis(curves, k[..., None], axis=1)
-    p1 = np.take_along_axis(curves, (k + 1)[..., None], axis=1)
-    return (p0 + t * (p1 - p0)).astype(np.float32)
+    polyline) -> (S, n, 3) float32 (:func:`kernels.curves.resample_curves`, CPU)."""
+    from kernels.curves import resample_curves as _resample
+
+    return _resample(np.ascontiguousarray(curves, np.float32), np.asarray(keep, np.float64), n).numpy()
 
 
 def first_crossing_arc(curves: np.ndarray, arc: np.ndarray, bad: np.ndarray) -> np.ndarray:
@@ -100,27 +104,12 @@ def transport_frames(curves: np.ndarray, ref: np.ndarray) -> Tuple[np.ndarray, n
     """Parallel-transport frames along padded curves (S, M, 3).
 
     ``ref`` (S, 3) seeds the first normal (projected off the first tangent). Returns unit
-    ``(T, N, B)`` each (S, M, 3) float32: tangent, normal, binormal, twist-free."""
-    c = curves.astype(np.float32)
-    T = np.empty_like(c)
-    T[:, 1:-1] = c[:, 2:] - c[:, :-2]
-    T[:, 0] = c[:, 1] - c[:, 0]
-    T[:, -1] = c[:, -1] - c[:, -2]
-    T /= np.maximum(np.linalg.norm(T, axis=2, keepdims=True), 1e-12)
-    N = np.empty_like(c)
-    n = ref.astype(np.float32) - np.sum(ref * T[:, 0], axis=1, keepdims=True) * T[:, 0]
-    alt = np.cross(T[:, 0], np.array([1.0, 0.0, 0.0], np.float32))
-    weak = np.linalg.norm(n, axis=1) < 1e-4
-    n[weak] = alt[weak]
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    N[:, 0] = n
-    for j in range(1, c.shape[1]):
-        t = T[:, j]
-        n = n - np.sum(n * t, axis=1, keepdims=True) * t
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-        N[:, j] = n
-    B = np.cross(T, N)
-    return T, N, B
+    ``(T, N, B)`` each (S, M, 3) float32: tangent, normal, binormal, twist-free
+    (:func:`kernels.curves.transport_frames`, CPU)."""
+    from kernels.curves import transport_frames as _frames
+
+    T, N, B = _frames(np.ascontiguousarray(curves, np.float32), np.ascontiguousarray(ref, np.float32))
+    return T.numpy(), N.numpy(), B.numpy()
 
 
 def smoothstep(x: np.ndarray) -> np.ndarray:
@@ -151,60 +140,35 @@ class SdfGrid:
                               for i in range(0, len(pts), 500_000)]).reshape(tuple(n))
         g = np.stack(np.gradient(vol, spacing), axis=-1)
         self.table = np.concatenate([vol[..., None], g], axis=-1).astype(np.float32)  # (nx,ny,nz,4)
-        self._flat = self.table.reshape(-1, 4)
-        self._strides = np.array([n[1] * n[2], n[2], 1], np.int64)
+        self._torch_table = None  # kernels.sdf_grid.SdfGridTable, made on first use
+
+    def _table(self):
+        from kernels.sdf_grid import SdfGridTable
+
+        if self._torch_table is None:
+            self._torch_table = SdfGridTable(self.table, self.lo, self.h, self.margin, "cpu")
+        return self._torch_table
 
     def query(self, p: np.ndarray, cutoff: float = np.inf) -> Tuple[np.ndarray, np.ndarray]:
-        """-> ``(distance (N,), gradient (N, 3))`` by trilinear interpolation.
+        """-> ``(distance (N,), gradient (N, 3))`` by trilinear interpolation
+        (:class:`kernels.sdf_grid.SdfGridTable`, CPU).
 
         With a finite ``cutoff`` (m) only points that may lie closer than ``cutoff`` are
         interpolated (a nearest-sample Lipschitz test); the others get the nearest
         sample's distance (> ``cutoff``) and a zero gradient."""
-        p = np.asarray(p, np.float32)
-        v = (p - self.lo.astype(np.float32)) / np.float32(self.h)
-        d = np.full(len(p), self.margin, np.float32)
-        g = np.zeros((len(p), 3), np.float32)
-        sel = np.nonzero(np.all((v >= 0) & (v < self.n - 1), axis=1))[0]
-        if sel.size and np.isfinite(cutoff):
-            near = np.rint(v[sel]).astype(np.int64) @ self._strides
-            dn = self._flat[near, 0]
-            d[sel] = dn
-            sel = sel[dn < cutoff + 0.87 * self.h]
-        if not sel.size:
-            return d, g
-        vi = v[sel]
-        i0 = np.floor(vi).astype(np.int64)
-        f = vi - i0
-        base = i0 @ self._strides
-        acc = np.zeros((len(vi), 4), np.float32)
-        for dx in (0, 1):
-            wx = f[:, 0] if dx else 1.0 - f[:, 0]
-            for dy in (0, 1):
-                wxy = wx * (f[:, 1] if dy else 1.0 - f[:, 1])
-                for dz in (0, 1):
-                    w = wxy * (f[:, 2] if dz else 1.0 - f[:, 2])
-                    off = dx * self._strides[0] + dy * self._strides[1] + dz
-                    acc += w[:, None] * self._flat[base + off]
-        d[sel] = acc[:, 0]
-        g[sel] = acc[:, 1:]
-        return d, g
+        p = np.ascontiguousarray(p, np.float32).reshape(-1, 3)
+        d, g = self._table().query(p, cutoff=cutoff)
+        return d.numpy(), g.numpy()
 
     def push(self, p: np.ndarray, offset, iters: int = 6) -> np.ndarray:
         """Points (N, 3) closer than ``offset`` (scalar or (N,), metres) to the bust moved
-        out along the gradient to distance ``offset``; others unchanged (new array)."""
-        p = np.array(p, np.float32)
-        off = np.broadcast_to(np.asarray(offset, np.float32), (len(p),))
-        cutoff = float(off.max()) if len(off) else 0.0
-        idx = np.arange(len(p))
-        for _ in range(iters):
-            d, g = self.query(p[idx], cutoff=cutoff)
-            bad = d < off[idx] - 1e-5
-            if not bad.any():
-                break
-            idx, d, g = idx[bad], d[bad], g[bad]
-            gn = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
-            p[idx] += (off[idx] - d)[:, None] * gn
-        return p
+        out along the gradient to distance ``offset``; others unchanged (new float32
+        array; :class:`kernels.sdf_grid.SdfGridTable`, CPU)."""
+        p = np.ascontiguousarray(p, np.float32).reshape(-1, 3)
+        if np.ndim(offset) == 0:
+            return self._table().push(p, float(offset), iters=iters).numpy()
+        off = np.array(np.broadcast_to(np.asarray(offset, np.float32), (len(p),)))
+        return self._table().push(p, off, iters=iters).numpy()
 
 
 @functools.lru_cache(maxsize=2)
