@@ -18,7 +18,7 @@ nothing; zero-length segments are ignored.
 """
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+import threading
 from typing import NamedTuple, Optional, Tuple
 
 import numpy as np
@@ -129,22 +129,31 @@ def _clip_axis(a: float, d: float, hi: float, t: wp.vec2):
     return wp.vec2(t0, t1)
 
 
-@wp.kernel
-def _deposit_kernel(points: wp.array(dtype=wp.vec3), seg_ok: wp.array(dtype=wp.int32),
-                    origin: wp.vec3, inv_s: float, D: int, H: int, W: int,
-                    acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float)):
-    i = wp.tid()
-    if seg_ok[i] == 0:
-        return
-    p0 = points[i]
-    p1 = points[i + 1]
+#: CPU partition of the grid among threads: voxel slab ``iz`` belongs to part
+#: ``(iz >> _PART_SHIFT) % n_parts`` (z blocks of 8 voxels, dealt round robin).
+_PART_SHIFT = wp.constant(3)
+
+
+@wp.func
+def _deposit_segment(p0: wp.vec3, p1: wp.vec3, origin: wp.vec3, inv_s: float, D: int, H: int, W: int,
+                     part: int, n_parts: int,
+                     acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float)):
+    """Walk the voxels segment p0->p1 crosses and deposit into those of partition ``part``
+    (z block ``(iz >> _PART_SHIFT) % n_parts == part``; ``n_parts == 1``: every voxel)."""
     tw = p1 - p0
     lw = wp.length(tw)
     if lw == 0.0:
         return
-    tangent = tw / lw
     a = world_to_voxel(p0, origin, inv_s, H, D)
     b = world_to_voxel(p1, origin, inv_s, H, D)
+    if n_parts > 1:
+        # skip a segment whose voxels all lie in one z block of another part; the 0.01-voxel
+        # margin covers rounding in the walk (its z index stays within the endpoints' range)
+        zlo = wp.clamp(int(wp.floor(wp.min(a[2], b[2]) - 0.01)), 0, D - 1) >> _PART_SHIFT
+        zhi = wp.clamp(int(wp.floor(wp.max(a[2], b[2]) + 0.01)), 0, D - 1) >> _PART_SHIFT
+        if zlo == zhi and zlo % n_parts != part:
+            return
+    tangent = tw / lw
     d = b - a
     seg_len = wp.length(d)
     t = wp.vec2(0.0, 1.0)
@@ -173,9 +182,10 @@ def _deposit_kernel(points: wp.array(dtype=wp.vec3), seg_ok: wp.array(dtype=wp.i
         tn = wp.min(wp.min(tx, ty), wp.min(tz, t_end))
         dt = tn - tc
         if dt > 0.0 and inside_index(ix, iy, iz, D, H, W):
-            wl = dt * seg_len
-            wp.atomic_add(acc, iz, iy, ix, tangent * wl)
-            wp.atomic_add(length, iz, iy, ix, wl)
+            if n_parts == 1 or (iz >> _PART_SHIFT) % n_parts == part:
+                wl = dt * seg_len
+                wp.atomic_add(acc, iz, iy, ix, tangent * wl)
+                wp.atomic_add(length, iz, iy, ix, wl)
         if tn >= t_end:
             break
         if tx <= ty and tx <= tz:
@@ -190,24 +200,133 @@ def _deposit_kernel(points: wp.array(dtype=wp.vec3), seg_ok: wp.array(dtype=wp.i
 
 
 @wp.kernel
+def _deposit_kernel(points: wp.array(dtype=wp.vec3), seg_ok: wp.array(dtype=wp.int32),
+                    origin: wp.vec3, inv_s: float, D: int, H: int, W: int,
+                    acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float)):
+    """One thread per segment (points i, i+1 where ``seg_ok[i]``); atomics (CUDA path)."""
+    i = wp.tid()
+    if seg_ok[i] == 0:
+        return
+    _deposit_segment(points[i], points[i + 1], origin, inv_s, D, H, W, 0, 1, acc, length)
+
+
+@wp.kernel
+def _deposit_strands_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(dtype=wp.int64),
+                            origin: wp.vec3, inv_s: float, D: int, H: int, W: int,
+                            part: int, n_parts: int,
+                            acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float),
+                            bad: wp.array(dtype=wp.int32)):
+    """One thread per strand walking its segments in order (CPU path): the segment mask
+    and the NaN/inf check fused in. A non-finite point flags ``bad`` and its segments
+    deposit nothing. Deposits only into voxels of partition ``part`` (see
+    :func:`_deposit_segment`), so ``n_parts`` concurrent launches never touch one voxel."""
+    s = wp.tid()
+    lo = int(offsets[s])
+    hi = int(offsets[s + 1])
+    p0 = wp.vec3(0.0, 0.0, 0.0)
+    ok0 = bool(False)
+    for k in range(lo, hi):
+        p1 = points[k]
+        ok1 = wp.isfinite(p1[0]) and wp.isfinite(p1[1]) and wp.isfinite(p1[2])
+        if not ok1:
+            bad[0] = 1
+        if k > lo and ok0 and ok1:
+            _deposit_segment(p0, p1, origin, inv_s, D, H, W, part, n_parts, acc, length)
+        p0 = p1
+        ok0 = ok1
+
+
+@wp.kernel
 def _normalize_kernel(acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float),
                       orientation: wp.array3d(dtype=wp.vec3), occupancy: wp.array3d(dtype=wp.uint8)):
-    # Only voxels a strand crossed are written: the caller passes ``orientation`` aliasing
-    # ``acc`` (zero elsewhere) and a zero-initialised ``occupancy``.
-    z, y, x = wp.tid()
-    L = length[z, y, x]
-    if L > 0.0:
-        v = acc[z, y, x]
-        n = wp.length(v)
-        o = wp.vec3(0.0, 0.0, 0.0)
-        if n > 1.0e-7 * L:
-            o = v / n
-        orientation[z, y, x] = o
-        occupancy[z, y, x] = wp.uint8(1)
+    """One thread per voxel row (z, y). ``orientation`` may alias ``acc`` (each voxel is
+    read before it is written); only crossed voxels are written there (``acc`` is zero
+    elsewhere). Every voxel of ``occupancy`` is written (it may be uninitialised)."""
+    z, y = wp.tid()
+    for x in range(length.shape[2]):
+        L = length[z, y, x]
+        occ = wp.uint8(0)
+        if L > 0.0:
+            v = acc[z, y, x]
+            n = wp.length(v)
+            o = wp.vec3(0.0, 0.0, 0.0)
+            if n > 1.0e-7 * L:
+                o = v / n
+            orientation[z, y, x] = o
+            occ = wp.uint8(1)
+        occupancy[z, y, x] = occ
 
 
-#: On CPU, at least this many segments are split over two threads (two grids, then added).
+#: On CPU, inputs with at least this many segments are deposited on ``CPU_THREADS``
+#: threads (each owns its own z blocks of the grid); smaller ones in one launch.
 CPU_SPLIT_MIN_SEGMENTS = 20000
+#: Threads of the CPU path (deposit and normalise).
+CPU_THREADS = 2
+
+
+def _run_parallel(jobs) -> None:
+    """Run ``jobs[0]`` on this thread and the others on their own threads (a Warp CPU
+    launch runs on its calling thread and releases the GIL). Plain threads per call, no
+    pool: a pool's idle threads do not survive ``fork`` (data loader workers)."""
+    errors = []
+
+    def guarded(job):
+        try:
+            job()
+        except BaseException as e:  # re-raised on the calling thread
+            errors.append(e)
+
+    threads = [threading.Thread(target=guarded, args=(j,), daemon=True) for j in jobs[1:]]
+    for t in threads:
+        t.start()
+    try:
+        jobs[0]()
+    finally:
+        for t in threads:
+            t.join()
+    if errors:
+        raise errors[0]
+
+
+def _deposit_cpu(pts, off, grid: HairGrid, acc, length) -> None:
+    """CPU deposit: per-strand launches (segment mask and NaN check fused). With
+    ``n`` threads, thread ``p`` deposits every segment's length only into the voxels of z
+    blocks ``p, p+n, ...``: the threads never write one voxel, so there is one grid and
+    each voxel sums its deposits in segment order, exactly as a single launch does."""
+    P, S = pts.shape[0], off.numel() - 1
+    if S <= 0 or P < 1:
+        return
+    D, H, W = grid.shape
+    origin, inv_s, _, _, _ = grid_args(grid)
+    n_parts = max(1, int(CPU_THREADS)) if P - S >= CPU_SPLIT_MIN_SEGMENTS else 1
+    bad = torch.zeros(1, dtype=torch.int32)
+    w_pts, w_off, w_acc, w_len, w_bad = to_warp(pts, wp.vec3), to_warp(off), to_warp(acc, wp.vec3), \
+        to_warp(length), to_warp(bad)
+
+    def part(p):
+        return lambda: wp.launch(_deposit_strands_kernel, dim=S,
+                                 inputs=[w_pts, w_off, origin, inv_s, D, H, W, p, n_parts],
+                                 outputs=[w_acc, w_len, w_bad], device="cpu")
+
+    _run_parallel([part(p) for p in range(n_parts)])
+    if int(bad[0]):
+        raise ValueError("strand points contain NaN or infinite coordinates")
+
+
+def _deposit_segments(pts, off, grid: HairGrid, acc, length, wdev: str) -> None:
+    """Device deposit (CUDA): segment mask, then one launch, one thread per segment,
+    atomics into one grid."""
+    seg = segment_mask(pts, off)  # raises on NaN/inf
+    if seg.numel():
+        D, H, W = grid.shape
+        origin, inv_s, _, _, _ = grid_args(grid)
+        wp.launch(_deposit_kernel, dim=seg.numel(),
+                  inputs=[to_warp(pts, wp.vec3), to_warp(seg), origin, inv_s, D, H, W],
+                  outputs=[to_warp(acc, wp.vec3), to_warp(length)], device=wdev)
+
+
+#: Test hook: deposit on CPU through the per-segment (CUDA) path.
+_CPU_USE_SEGMENT_PATH = False
 
 
 def voxelize(strands, grid: HairGrid, density: bool = False, device=None) -> VoxelFields:
@@ -217,56 +336,26 @@ def voxelize(strands, grid: HairGrid, density: bool = False, device=None) -> Vox
     CUDA). Fields are produced on ``device`` (default: the strands' device).
     Returns :class:`VoxelFields` (orientation (D,H,W,3), occupancy (D,H,W) uint8,
     density (D,H,W) float32 in voxel-length units or None)."""
-    pts, off = strand_tensors(strands, device, check_finite=False)  # checked in segment_mask
+    pts, off = strand_tensors(strands, device, check_finite=False)  # checked by the deposit
     dev = pts.device
     wdev = warp_device(dev)
     D, H, W = grid.shape
     acc = torch.zeros((D, H, W, 3), dtype=torch.float32, device=dev)
     length = torch.zeros((D, H, W), dtype=torch.float32, device=dev)
-    seg = segment_mask(pts, off)
-    origin, inv_s, _, _, _ = grid_args(grid)
-    n_seg = seg.numel()
-    if n_seg and wdev == "cpu" and n_seg >= CPU_SPLIT_MIN_SEGMENTS:
-        # A CPU launch runs on one thread and float atomics are not safe across concurrent
-        # launches: deposit each half of the segments into its own grid on its own thread
-        # (Warp releases the GIL), then add the grids.
-        half = n_seg // 2
-        acc2 = torch.zeros_like(acc)
-        length2 = torch.zeros_like(length)
-        w_pts = to_warp(pts, wp.vec3)
-
-        def deposit(part, a, l):
-            wp.launch(_deposit_kernel, dim=part.numel(),
-                      inputs=[w_pts, to_warp(part), origin, inv_s, D, H, W],
-                      outputs=[to_warp(a, wp.vec3), to_warp(l)], device=wdev)
-
-        # the kernel's thread id is the segment's first point: split by masking, not slicing
-        first, second = seg.clone(), seg.clone()
-        first[half:] = 0
-        second[:half] = 0
-        with ThreadPoolExecutor(max_workers=2) as pool:
-            jobs = [pool.submit(deposit, first, acc, length), pool.submit(deposit, second, acc2, length2)]
-            for j in jobs:
-                j.result()
-        acc += acc2
-        length += length2
-    elif n_seg:
-        wp.launch(_deposit_kernel, dim=n_seg,
-                  inputs=[to_warp(pts, wp.vec3), to_warp(seg), origin, inv_s, D, H, W],
-                  outputs=[to_warp(acc, wp.vec3), to_warp(length)], device=wdev)
-    orientation = acc  # normalised in place (each thread reads then writes its own voxel)
-    occupancy = torch.zeros((D, H, W), dtype=torch.uint8, device=dev)
+    if wdev == "cpu" and not _CPU_USE_SEGMENT_PATH:
+        _deposit_cpu(pts, off, grid, acc, length)
+    else:
+        _deposit_segments(pts, off, grid, acc, length, wdev)
+    orientation = acc  # normalised in place
+    occupancy = torch.empty((D, H, W), dtype=torch.uint8, device=dev)  # fully written
 
     def normalize(z0, z1):
-        a, l, o = acc[z0:z1], length[z0:z1], occupancy[z0:z1]  # contiguous slabs
-        wp.launch(_normalize_kernel, dim=(z1 - z0, H, W), inputs=[to_warp(a, wp.vec3), to_warp(l)],
-                  outputs=[to_warp(a, wp.vec3), to_warp(o, wp.uint8)], device=wdev)
+        return lambda: wp.launch(_normalize_kernel, dim=(z1 - z0, H),
+                                 inputs=[to_warp(acc[z0:z1], wp.vec3), to_warp(length[z0:z1])],
+                                 outputs=[to_warp(acc[z0:z1], wp.vec3), to_warp(occupancy[z0:z1], wp.uint8)],
+                                 device=wdev)
 
-    if wdev == "cpu" and D >= 2:
-        # disjoint slabs: safe to run on two threads
-        with ThreadPoolExecutor(max_workers=2) as pool:
-            for j in [pool.submit(normalize, 0, D // 2), pool.submit(normalize, D // 2, D)]:
-                j.result()
-    else:
-        normalize(0, D)
+    n = max(1, min(int(CPU_THREADS), D)) if wdev == "cpu" else 1
+    # disjoint contiguous z slabs: safe on concurrent threads
+    _run_parallel([normalize(D * k // n, D * (k + 1) // n) for k in range(n)])
     return VoxelFields(orientation, occupancy, length if density else None)
