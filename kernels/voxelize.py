@@ -129,37 +129,38 @@ def _clip_axis(a: float, d: float, hi: float, t: wp.vec2):
     return wp.vec2(t0, t1)
 
 
+@wp.func
+def _in_box(v: wp.vec3, D: int, H: int, W: int):
+    return (v[0] >= 0.0 and v[0] <= float(W) and v[1] >= 0.0 and v[1] <= float(H)
+            and v[2] >= 0.0 and v[2] <= float(D))
+
+
 #: CPU partition of the grid among threads: voxel slab ``iz`` belongs to part
 #: ``(iz >> _PART_SHIFT) % n_parts`` (z blocks of 8 voxels, dealt round robin).
 _PART_SHIFT = wp.constant(3)
 
 
 @wp.func
-def _deposit_segment(p0: wp.vec3, p1: wp.vec3, origin: wp.vec3, inv_s: float, D: int, H: int, W: int,
+def _deposit_segment(p0: wp.vec3, p1: wp.vec3, a: wp.vec3, b: wp.vec3, D: int, H: int, W: int,
                      part: int, n_parts: int,
                      acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float)):
-    """Walk the voxels segment p0->p1 crosses and deposit into those of partition ``part``
-    (z block ``(iz >> _PART_SHIFT) % n_parts == part``; ``n_parts == 1``: every voxel)."""
+    """Walk the voxels segment p0->p1 (world; ``a``, ``b`` its voxel coordinates) crosses
+    and deposit into those of partition ``part``: z block
+    ``(iz >> _PART_SHIFT) % n_parts == part`` (``n_parts == 1``: every voxel)."""
     tw = p1 - p0
     lw = wp.length(tw)
     if lw == 0.0:
         return
-    a = world_to_voxel(p0, origin, inv_s, H, D)
-    b = world_to_voxel(p1, origin, inv_s, H, D)
-    if n_parts > 1:
-        # skip a segment whose voxels all lie in one z block of another part; the 0.01-voxel
-        # margin covers rounding in the walk (its z index stays within the endpoints' range)
-        zlo = wp.clamp(int(wp.floor(wp.min(a[2], b[2]) - 0.01)), 0, D - 1) >> _PART_SHIFT
-        zhi = wp.clamp(int(wp.floor(wp.max(a[2], b[2]) + 0.01)), 0, D - 1) >> _PART_SHIFT
-        if zlo == zhi and zlo % n_parts != part:
-            return
     tangent = tw / lw
     d = b - a
     seg_len = wp.length(d)
     t = wp.vec2(0.0, 1.0)
-    t = _clip_axis(a[0], d[0], float(W), t)
-    t = _clip_axis(a[1], d[1], float(H), t)
-    t = _clip_axis(a[2], d[2], float(D), t)
+    # both ends inside the box: clipping would return (0, 1) exactly (rounding is
+    # monotone: fl(hi - a) >= fl(b - a) = d, so (hi - a) / d >= 1), so skip it
+    if not (_in_box(a, D, H, W) and _in_box(b, D, H, W)):
+        t = _clip_axis(a[0], d[0], float(W), t)
+        t = _clip_axis(a[1], d[1], float(H), t)
+        t = _clip_axis(a[2], d[2], float(D), t)
     if t[0] >= t[1]:
         return
     t_end = t[1]
@@ -207,7 +208,10 @@ def _deposit_kernel(points: wp.array(dtype=wp.vec3), seg_ok: wp.array(dtype=wp.i
     i = wp.tid()
     if seg_ok[i] == 0:
         return
-    _deposit_segment(points[i], points[i + 1], origin, inv_s, D, H, W, 0, 1, acc, length)
+    p0 = points[i]
+    p1 = points[i + 1]
+    _deposit_segment(p0, p1, world_to_voxel(p0, origin, inv_s, H, D), world_to_voxel(p1, origin, inv_s, H, D),
+                     D, H, W, 0, 1, acc, length)
 
 
 @wp.kernel
@@ -224,16 +228,30 @@ def _deposit_strands_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(d
     lo = int(offsets[s])
     hi = int(offsets[s + 1])
     p0 = wp.vec3(0.0, 0.0, 0.0)
+    a = wp.vec3(0.0, 0.0, 0.0)
     ok0 = bool(False)
+    blo0 = int(0)
+    bhi0 = int(0)
     for k in range(lo, hi):
         p1 = points[k]
         ok1 = wp.isfinite(p1[0]) and wp.isfinite(p1[1]) and wp.isfinite(p1[2])
         if not ok1:
             bad[0] = 1
+        b = world_to_voxel(p1, origin, inv_s, H, D)
+        # z blocks this point's voxel could fall in; the walk's z index stays within the
+        # segment ends' range up to rounding, which the 0.01-voxel margin covers
+        blo1 = wp.clamp(int(wp.floor(b[2] - 0.01)), 0, D - 1) >> _PART_SHIFT
+        bhi1 = wp.clamp(int(wp.floor(b[2] + 0.01)), 0, D - 1) >> _PART_SHIFT
         if k > lo and ok0 and ok1:
-            _deposit_segment(p0, p1, origin, inv_s, D, H, W, part, n_parts, acc, length)
+            # skip a segment whose voxels all lie in one z block of another part
+            one = blo0 == bhi0 and blo1 == bhi1 and blo0 == blo1
+            if n_parts == 1 or not one or blo0 % n_parts == part:
+                _deposit_segment(p0, p1, a, b, D, H, W, part, n_parts, acc, length)
         p0 = p1
+        a = b
         ok0 = ok1
+        blo0 = blo1
+        bhi0 = bhi1
 
 
 @wp.kernel
