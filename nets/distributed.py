@@ -4,6 +4,8 @@
 ``LOCAL_RANK``, ``MASTER_ADDR``, ``MASTER_PORT``) and starts a process group: ``nccl``
 when the device is CUDA, ``gloo`` on CPU. Without those variables (or with
 ``WORLD_SIZE=1``) nothing is initialised and every helper answers for one process.
+The rendezvous is torchrun's ``env://`` (``MASTER_ADDR``/``MASTER_PORT``) unless
+``init_method`` names another (``file:///shared/path``, ``tcp://host:port``).
 """
 from __future__ import annotations
 
@@ -63,12 +65,17 @@ def _env_int(name: str, default: int) -> int:
         raise ValueError(f"environment variable {name}={v!r} is not an integer") from exc
 
 
-def init_distributed(device=None, backend: Optional[str] = None, timeout_s: float = 600.0) -> DistInfo:
+def init_distributed(device=None, backend: Optional[str] = None, timeout_s: float = 600.0,
+                     init_method: Optional[str] = None) -> DistInfo:
     """Initialise from torchrun env vars; return rank, world size and this process's device.
 
     ``device``: None picks ``cuda:LOCAL_RANK`` when CUDA is available, else CPU. A CUDA
     device string without an index gets ``LOCAL_RANK``. Backend: nccl on CUDA, gloo on CPU
-    (override with ``backend``)."""
+    (override with ``backend``). ``init_method``: the rendezvous URL, default ``env://``
+    (torchrun's ``MASTER_ADDR``/``MASTER_PORT``); ``file:///path`` (a file that does not
+    exist yet, on a file system every rank sees) needs no port. Rank and world size come
+    from ``RANK``/``WORLD_SIZE`` either way. If a process group already exists it is
+    used as it is."""
     world = _env_int("WORLD_SIZE", 1)
     rank = _env_int("RANK", 0)
     local_rank = _env_int("LOCAL_RANK", 0)
@@ -88,8 +95,8 @@ def init_distributed(device=None, backend: Optional[str] = None, timeout_s: floa
     if not is_distributed():
         import datetime
 
-        dist.init_process_group(backend=backend, rank=rank, world_size=world,
-                                timeout=datetime.timedelta(seconds=timeout_s))
+        dist.init_process_group(backend=backend, init_method=init_method or "env://", rank=rank,
+                                world_size=world, timeout=datetime.timedelta(seconds=timeout_s))
     return DistInfo(get_rank(), get_world_size(), local_rank, dev, dist.get_backend())
 
 

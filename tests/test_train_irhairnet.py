@@ -3,7 +3,6 @@ import argparse
 import json
 import math
 import os
-import socket
 
 import numpy as np
 import pytest
@@ -210,19 +209,20 @@ def test_fine_stage_freezes_coarse(tmp_path, samples):
     assert set(ev["fine"]) == {"precision", "recall", "iou", "orientation_l2"}
 
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _ddp_worker(rank, world, port, out_dir, result_dir):
-    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
-                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+def _ddp_worker(rank, world, init_file, out_dir, result_dir):
+    # rendezvous through a file in the test's tmp dir: no port is picked and released
+    # before the workers bind it (that race made this test flaky under load)
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank))
+    for k in ("MASTER_ADDR", "MASTER_PORT"):
+        os.environ.pop(k, None)
     torch.set_num_threads(1)
     import torch.distributed as dist
 
+    from nets.distributed import init_distributed
+
+    init_distributed("cpu", init_method=f"file://{init_file}")
     samples = [make_synthetic_sample(i, 600) for i in range(2)]
+    # the trainer's own init_distributed() finds the group and uses it
     res = train_irhairnet(ListDataset(samples), out_dir, steps=2, lr=1e-3, ckpt_every=2,
                           **{**FAST, "n_points": 256})
     flat = torch.cat([p.detach().flatten() for p in res["model"].coarse_parameters()])
@@ -234,8 +234,8 @@ def _ddp_worker(rank, world, port, out_dir, result_dir):
 def test_ddp_gloo_two_processes(tmp_path):
     import torch.multiprocessing as mp
 
-    port = _free_port()
-    mp.spawn(_ddp_worker, args=(2, port, str(tmp_path / "run"), str(tmp_path)), nprocs=2, join=True)
+    init_file = tmp_path / "dist_init"  # must not exist yet; unique per test run
+    mp.spawn(_ddp_worker, args=(2, str(init_file), str(tmp_path / "run"), str(tmp_path)), nprocs=2, join=True)
     r0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
     r1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
     assert r0["world"] == r1["world"] == 2
@@ -243,6 +243,28 @@ def test_ddp_gloo_two_processes(tmp_path):
     assert r0["loss"] == r1["loss"]  # logged loss is the all-reduced mean
     assert (tmp_path / "run" / "checkpoints_coarse" / "latest.pt").is_file()
     assert (tmp_path / "run" / "irhairnet_coarse.pt").is_file()
+
+
+def test_init_distributed_rendezvous(monkeypatch):
+    """torchrun's env:// stays the default; an explicit init_method is passed through;
+    one process initialises nothing."""
+    import torch.distributed as dist
+
+    from nets import distributed as D
+
+    calls = []
+    monkeypatch.setattr(dist, "init_process_group", lambda **kw: calls.append(kw))
+    monkeypatch.setattr(D, "is_distributed", lambda: False)
+    monkeypatch.setattr(dist, "get_backend", lambda: "gloo")
+    monkeypatch.setenv("WORLD_SIZE", "1")
+    assert D.init_distributed("cpu").backend is None and not calls
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "1")
+    monkeypatch.setenv("LOCAL_RANK", "1")
+    D.init_distributed("cpu")
+    D.init_distributed("cpu", init_method="file:///tmp/x")
+    assert [c["init_method"] for c in calls] == ["env://", "file:///tmp/x"]
+    assert all(c["rank"] == 1 and c["world_size"] == 2 and c["backend"] == "gloo" for c in calls)
 
 
 def test_cli_parses_and_runs(tmp_path, samples, monkeypatch):
