@@ -131,8 +131,9 @@ def test_density_optional_and_bad_input():
 
 
 def test_cpu_two_thread_split_equals_single_launch(monkeypatch):
-    """Large inputs on CPU deposit on two threads into two grids; the sum must equal one
-    launch (up to float summation order)."""
+    """Large inputs on CPU deposit on two threads, each into its own z blocks of one grid;
+    every voxel sums its deposits in segment order, so the result equals one launch
+    bit for bit."""
     import kernels.voxelize as V
 
     g = HairGrid.default()
@@ -145,6 +146,77 @@ def test_cpu_two_thread_split_equals_single_launch(monkeypatch):
     split = voxelize(s, g, density=True)
     monkeypatch.setattr(V, "CPU_SPLIT_MIN_SEGMENTS", 10 ** 12)
     single = voxelize(s, g, density=True)
-    assert torch.equal(split.occupancy, single.occupancy) and int(single.occupancy.sum()) > 1000
-    torch.testing.assert_close(split.orientation, single.orientation, atol=1e-5, rtol=0)
-    torch.testing.assert_close(split.density, single.density, atol=1e-4, rtol=1e-5)
+    assert int(single.occupancy.sum()) > 1000
+    assert torch.equal(split.occupancy, single.occupancy)
+    assert torch.equal(split.orientation, single.orientation)
+    assert torch.equal(split.density, single.density)
+
+
+def _block_edge_strands():
+    """Strands running along and across the CPU partition's z-block planes (vz = 8k),
+    and along the grid's faces."""
+    D = GRID.D
+    rng = np.random.default_rng(11)
+    out = []
+    for z in (0.0, 0.004, 7.996, 8.0, 8.003, 16.0, 23.999, 88.0, D - 0.002, float(D)):
+        v = np.stack([np.linspace(5, 100, 40), np.linspace(3, 90, 40), np.full(40, z)], 1)
+        v[:, 2] += rng.normal(scale=0.002, size=40)  # wiggle around the plane
+        out.append(GRID.voxel_to_world(v))
+    # steep strands crossing many block planes, some ending on them
+    for k in range(6):
+        v = np.stack([np.full(20, 30.0 + k), np.full(20, 40.5), np.linspace(-2.0, D + 2.0, 20)], 1)
+        out.append(GRID.voxel_to_world(v))
+    return Strands.from_list([a.astype(np.float32) for a in out])
+
+
+def test_cpu_split_skip_margin(monkeypatch):
+    """A segment found by a random search: it ends ~1e-6 voxel above the block plane
+    vz = 56, and float32 rounding in the walk deposits a sliver into the voxel below it
+    (block 6). The split's per-thread skip test must keep it (its 0.01-voxel margin):
+    split == one launch, bit for bit. (The float64 reference has no such sliver, so this
+    one is compared with the single launch only.)"""
+    import kernels.voxelize as V
+
+    bits = np.array([[1049429572, 1071282279, 3171675793], [1049427181, 1071281511, 3171674007]], np.uint32)
+    s = Strands.from_list([bits.view(np.float32)])
+    monkeypatch.setattr(V, "CPU_SPLIT_MIN_SEGMENTS", 10 ** 12)
+    single = voxelize(s, GRID, density=True)
+    assert int(single.occupancy[55].sum()) == 1 and int(single.occupancy[56].sum()) == 1
+    monkeypatch.setattr(V, "CPU_SPLIT_MIN_SEGMENTS", 0)
+    for n in (2, 3):
+        monkeypatch.setattr(V, "CPU_THREADS", n)
+        split = voxelize(s, GRID, density=True)
+        assert torch.equal(split.occupancy, single.occupancy)
+        assert torch.equal(split.density, single.density)
+        assert torch.equal(split.orientation, single.orientation)
+
+
+@pytest.mark.parametrize("mode", ["split2", "split3", "segments"])
+def test_cpu_paths_match_reference(monkeypatch, mode):
+    """Every CPU code path on small inputs: the z-block split forced on (2 and 3 threads)
+    and the per-segment launch the CUDA path uses."""
+    import kernels.voxelize as V
+
+    if mode == "segments":
+        monkeypatch.setattr(V, "_CPU_USE_SEGMENT_PATH", True)
+    else:
+        monkeypatch.setattr(V, "CPU_SPLIT_MIN_SEGMENTS", 0)
+        monkeypatch.setattr(V, "CPU_THREADS", int(mode[-1]))
+    cases = [random_strands(150, 30, seed=0), random_strands(40, 4, seed=1, step_vox=12.0),
+             random_strands(300, 20, seed=5, step_vox=0.3), _block_edge_strands()]
+    for s in cases:
+        out = _check(s, "cpu")
+        monkeypatch.setattr(V, "_CPU_USE_SEGMENT_PATH", False)
+        monkeypatch.setattr(V, "CPU_SPLIT_MIN_SEGMENTS", 10 ** 12)
+        single = voxelize(s, GRID, density=True)
+        assert torch.equal(out.occupancy, single.occupancy)
+        # one grid, each voxel sums its deposits in segment order: bitwise one launch
+        assert torch.equal(out.orientation, single.orientation) and torch.equal(out.density, single.density)
+        if mode == "segments":
+            monkeypatch.setattr(V, "_CPU_USE_SEGMENT_PATH", True)
+        else:
+            monkeypatch.setattr(V, "CPU_SPLIT_MIN_SEGMENTS", 0)
+    with pytest.raises(ValueError, match="NaN"):
+        bad = random_strands(20, 10, seed=3)
+        bad.points[bad.num_points // 2] = np.inf
+        voxelize(bad, GRID)
