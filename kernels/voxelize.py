@@ -240,8 +240,9 @@ def _deposit_strands_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(d
         b = world_to_voxel(p1, origin, inv_s, H, D)
         # z blocks this point's voxel could fall in; the walk's z index stays within the
         # segment ends' range up to rounding, which the 0.01-voxel margin covers
-        blo1 = wp.clamp(int(wp.floor(b[2] - 0.01)), 0, D - 1) >> _PART_SHIFT
-        bhi1 = wp.clamp(int(wp.floor(b[2] + 0.01)), 0, D - 1) >> _PART_SHIFT
+        # (clamped before the int conversion: no overflow, and int() = floor() there)
+        blo1 = int(wp.clamp(b[2] - 0.01, 0.0, float(D - 1))) >> _PART_SHIFT
+        bhi1 = int(wp.clamp(b[2] + 0.01, 0.0, float(D - 1))) >> _PART_SHIFT
         if k > lo and ok0 and ok1:
             # skip a segment whose voxels all lie in one z block of another part
             one = blo0 == bhi0 and blo1 == bhi1 and blo0 == blo1
