@@ -6,6 +6,14 @@ is skipped regardless of segment length. Each crossed voxel receives the segment
 world-frame tangent (root->tip) weighted by the segment's length inside that voxel
 (voxel units), accumulated with atomics; a second pass normalises.
 
+Launches: on CUDA, a segment-mask kernel, then one thread per segment with atomics into
+one grid. On CPU (a launch runs on one thread; float atomics are plain read-modify-write,
+so concurrent launches must not share a voxel), one thread per strand walks its segments
+in order, with the segment mask and NaN/inf check fused in; large inputs run
+``CPU_THREADS`` such launches at once, launch ``p`` depositing only into the z blocks of
+8 voxels ``p, p + n, ...`` of the one grid. Each voxel then sums its deposits in segment
+order, so the CPU result is the same bit for bit whatever the thread count.
+
 Outputs (:class:`VoxelFields`):
 - ``orientation (D,H,W,3) float32``: unit world-frame tangents, zero where empty (and
   where opposite tangents cancel exactly).
