@@ -263,25 +263,41 @@ def _deposit_strands_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(d
         bhi0 = bhi1
 
 
+@wp.func
+def _normalize_voxel(acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float),
+                     orientation: wp.array3d(dtype=wp.vec3), occupancy: wp.array3d(dtype=wp.uint8),
+                     z: int, y: int, x: int):
+    """``orientation`` may alias ``acc`` (the voxel is read before it is written); it is
+    written only where a strand crossed (``acc`` is zero elsewhere). ``occupancy`` is
+    always written (it may be uninitialised)."""
+    L = length[z, y, x]
+    occ = wp.uint8(0)
+    if L > 0.0:
+        v = acc[z, y, x]
+        n = wp.length(v)
+        o = wp.vec3(0.0, 0.0, 0.0)
+        if n > 1.0e-7 * L:
+            o = v / n
+        orientation[z, y, x] = o
+        occ = wp.uint8(1)
+    occupancy[z, y, x] = occ
+
+
 @wp.kernel
 def _normalize_kernel(acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float),
                       orientation: wp.array3d(dtype=wp.vec3), occupancy: wp.array3d(dtype=wp.uint8)):
-    """One thread per voxel row (z, y). ``orientation`` may alias ``acc`` (each voxel is
-    read before it is written); only crossed voxels are written there (``acc`` is zero
-    elsewhere). Every voxel of ``occupancy`` is written (it may be uninitialised)."""
+    """One thread per voxel (CUDA)."""
+    z, y, x = wp.tid()
+    _normalize_voxel(acc, length, orientation, occupancy, z, y, x)
+
+
+@wp.kernel
+def _normalize_rows_kernel(acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float),
+                           orientation: wp.array3d(dtype=wp.vec3), occupancy: wp.array3d(dtype=wp.uint8)):
+    """One thread per voxel row (z, y) (CPU: less per-thread overhead)."""
     z, y = wp.tid()
     for x in range(length.shape[2]):
-        L = length[z, y, x]
-        occ = wp.uint8(0)
-        if L > 0.0:
-            v = acc[z, y, x]
-            n = wp.length(v)
-            o = wp.vec3(0.0, 0.0, 0.0)
-            if n > 1.0e-7 * L:
-                o = v / n
-            orientation[z, y, x] = o
-            occ = wp.uint8(1)
-        occupancy[z, y, x] = occ
+        _normalize_voxel(acc, length, orientation, occupancy, z, y, x)
 
 
 #: On CPU, inputs with at least this many segments are deposited on ``CPU_THREADS``
@@ -352,8 +368,8 @@ def _deposit_segments(pts, off, grid: HairGrid, acc, length, wdev: str) -> None:
                   outputs=[to_warp(acc, wp.vec3), to_warp(length)], device=wdev)
 
 
-#: Test hook: deposit on CPU through the per-segment (CUDA) path.
-_CPU_USE_SEGMENT_PATH = False
+#: Test hook: run the CUDA plan (per-segment deposit, per-voxel normalise) on CPU.
+_CPU_USE_CUDA_PLAN = False
 
 
 def voxelize(strands, grid: HairGrid, density: bool = False, device=None) -> VoxelFields:
@@ -369,7 +385,8 @@ def voxelize(strands, grid: HairGrid, density: bool = False, device=None) -> Vox
     D, H, W = grid.shape
     acc = torch.zeros((D, H, W, 3), dtype=torch.float32, device=dev)
     length = torch.zeros((D, H, W), dtype=torch.float32, device=dev)
-    if wdev == "cpu" and not _CPU_USE_SEGMENT_PATH:
+    cpu = wdev == "cpu" and not _CPU_USE_CUDA_PLAN
+    if cpu:
         _deposit_cpu(pts, off, grid, acc, length)
     else:
         _deposit_segments(pts, off, grid, acc, length, wdev)
@@ -377,12 +394,13 @@ def voxelize(strands, grid: HairGrid, density: bool = False, device=None) -> Vox
     occupancy = torch.empty((D, H, W), dtype=torch.uint8, device=dev)  # fully written
 
     def normalize(z0, z1):
-        return lambda: wp.launch(_normalize_kernel, dim=(z1 - z0, H),
+        return lambda: wp.launch(_normalize_rows_kernel if cpu else _normalize_kernel,
+                                 dim=(z1 - z0, H) if cpu else (z1 - z0, H, W),
                                  inputs=[to_warp(acc[z0:z1], wp.vec3), to_warp(length[z0:z1])],
                                  outputs=[to_warp(acc[z0:z1], wp.vec3), to_warp(occupancy[z0:z1], wp.uint8)],
                                  device=wdev)
 
-    n = max(1, min(int(CPU_THREADS), D)) if wdev == "cpu" else 1
+    n = max(1, min(int(CPU_THREADS), D)) if cpu else 1
     # disjoint contiguous z slabs: safe on concurrent threads
     _run_parallel([normalize(D * k // n, D * (k + 1) // n) for k in range(n)])
     return VoxelFields(orientation, occupancy, length if density else None)

@@ -193,12 +193,12 @@ def test_cpu_split_skip_margin(monkeypatch):
 
 @pytest.mark.parametrize("mode", ["split2", "split3", "segments"])
 def test_cpu_paths_match_reference(monkeypatch, mode):
-    """Every CPU code path on small inputs: the z-block split forced on (2 and 3 threads)
-    and the per-segment launch the CUDA path uses."""
+    """Every code path on CPU, small inputs: the z-block split forced on (2 and 3 threads)
+    and the CUDA plan (per-segment deposit, per-voxel normalise)."""
     import kernels.voxelize as V
 
     if mode == "segments":
-        monkeypatch.setattr(V, "_CPU_USE_SEGMENT_PATH", True)
+        monkeypatch.setattr(V, "_CPU_USE_CUDA_PLAN", True)
     else:
         monkeypatch.setattr(V, "CPU_SPLIT_MIN_SEGMENTS", 0)
         monkeypatch.setattr(V, "CPU_THREADS", int(mode[-1]))
@@ -206,14 +206,14 @@ def test_cpu_paths_match_reference(monkeypatch, mode):
              random_strands(300, 20, seed=5, step_vox=0.3), _block_edge_strands()]
     for s in cases:
         out = _check(s, "cpu")
-        monkeypatch.setattr(V, "_CPU_USE_SEGMENT_PATH", False)
+        monkeypatch.setattr(V, "_CPU_USE_CUDA_PLAN", False)
         monkeypatch.setattr(V, "CPU_SPLIT_MIN_SEGMENTS", 10 ** 12)
         single = voxelize(s, GRID, density=True)
         assert torch.equal(out.occupancy, single.occupancy)
         # one grid, each voxel sums its deposits in segment order: bitwise one launch
         assert torch.equal(out.orientation, single.orientation) and torch.equal(out.density, single.density)
         if mode == "segments":
-            monkeypatch.setattr(V, "_CPU_USE_SEGMENT_PATH", True)
+            monkeypatch.setattr(V, "_CPU_USE_CUDA_PLAN", True)
         else:
             monkeypatch.setattr(V, "CPU_SPLIT_MIN_SEGMENTS", 0)
     with pytest.raises(ValueError, match="NaN"):
