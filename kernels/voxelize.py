@@ -267,11 +267,11 @@ def _deposit_strands_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(d
 def _normalize_voxel(acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=float),
                      orientation: wp.array3d(dtype=wp.vec3), occupancy: wp.array3d(dtype=wp.uint8),
                      z: int, y: int, x: int):
-    """``orientation`` may alias ``acc`` (the voxel is read before it is written); it is
-    written only where a strand crossed (``acc`` is zero elsewhere). ``occupancy`` is
-    always written (it may be uninitialised)."""
+    """Only voxels a strand crossed are written: ``orientation`` may alias ``acc`` (the
+    voxel is read before it is written; ``acc`` is zero elsewhere) and ``occupancy`` is
+    zero-initialised. (Untouched voxels stay untouched: on CPU their zero pages are
+    never faulted in.)"""
     L = length[z, y, x]
-    occ = wp.uint8(0)
     if L > 0.0:
         v = acc[z, y, x]
         n = wp.length(v)
@@ -279,8 +279,7 @@ def _normalize_voxel(acc: wp.array3d(dtype=wp.vec3), length: wp.array3d(dtype=fl
         if n > 1.0e-7 * L:
             o = v / n
         orientation[z, y, x] = o
-        occ = wp.uint8(1)
-    occupancy[z, y, x] = occ
+        occupancy[z, y, x] = wp.uint8(1)
 
 
 @wp.kernel
@@ -368,6 +367,16 @@ def _deposit_segments(pts, off, grid: HairGrid, acc, length, wdev: str) -> None:
                   outputs=[to_warp(acc, wp.vec3), to_warp(length)], device=wdev)
 
 
+def _zeros(shape, dev, dtype=torch.float32) -> torch.Tensor:
+    """Zeros. On CPU through numpy, whose large zero arrays come from calloc: the OS hands
+    out zero pages lazily, so the grid's empty part (most of it) is never written
+    (``torch.zeros`` writes every byte: ~40 ms for the float32 grids at x2)."""
+    if dev.type == "cpu":
+        np_dtype = {torch.float32: np.float32, torch.uint8: np.uint8}[dtype]
+        return torch.from_numpy(np.zeros(shape, np_dtype))
+    return torch.zeros(shape, dtype=dtype, device=dev)
+
+
 #: Test hook: run the CUDA plan (per-segment deposit, per-voxel normalise) on CPU.
 _CPU_USE_CUDA_PLAN = False
 
@@ -383,15 +392,15 @@ def voxelize(strands, grid: HairGrid, density: bool = False, device=None) -> Vox
     dev = pts.device
     wdev = warp_device(dev)
     D, H, W = grid.shape
-    acc = torch.zeros((D, H, W, 3), dtype=torch.float32, device=dev)
-    length = torch.zeros((D, H, W), dtype=torch.float32, device=dev)
+    acc = _zeros((D, H, W, 3), dev)
+    length = _zeros((D, H, W), dev)
     cpu = wdev == "cpu" and not _CPU_USE_CUDA_PLAN
     if cpu:
         _deposit_cpu(pts, off, grid, acc, length)
     else:
         _deposit_segments(pts, off, grid, acc, length, wdev)
     orientation = acc  # normalised in place
-    occupancy = torch.empty((D, H, W), dtype=torch.uint8, device=dev)  # fully written
+    occupancy = _zeros((D, H, W), dev, torch.uint8)
 
     def normalize(z0, z1):
         return lambda: wp.launch(_normalize_rows_kernel if cpu else _normalize_kernel,
