@@ -177,7 +177,8 @@ def test_encode_field_equals_per_patch(rand_field, device, d, overlap):
     torch.manual_seed(1)
     m = GrowingNet(d, overlap).to(device)
     f = torch.from_numpy(rand_field[0]).to(device)
-    with torch.no_grad():
+    # cuDNN's default TF32 convolutions round to 10 mantissa bits (seen 2.8e-5 on an H200)
+    with torch.no_grad(), torch.backends.cudnn.flags(enabled=True, allow_tf32=False):
         lat_z, lat = m.encode_field(f, max_voxels=60_000)  # forces several slabs
         assert lat_z.shape == (int(np.prod(lat)), 128)
         idx = torch.tensor([0, 17, lat_z.shape[0] // 2, lat_z.shape[0] - 1], device=device)

@@ -89,8 +89,8 @@ def test_seed_reproduces_and_ground_truth_is_nearest_voxel(device):
     c = sample_points((pts, off), GRID, 3000, 1000, 0.005, seed=43)
     assert torch.equal(a.points, b.points) and torch.equal(a.occupancy, b.occupancy)
     assert not torch.equal(a.points, c.points)
-    vf = voxelize(s, GRID)
-    ori, occ = vf.orientation.numpy(), vf.occupancy.numpy()
+    vf = voxelize((pts, off), GRID)  # same device: CPU and CUDA fields differ in the last bit
+    ori, occ = vf.orientation.cpu().numpy(), vf.occupancy.cpu().numpy()
     p = a.points.cpu().numpy()
     idx = GRID.voxel_index(p)
     inside = GRID.contains_world(p)

@@ -73,7 +73,8 @@ def _check(strands, device, density=True):
     # voxels clipped by a sliver of hair have float32-sensitive directions
     np.testing.assert_allclose(ori, ref_o, atol=2e-3)
     solid = ref_l > 0.05
-    np.testing.assert_allclose(ori[solid], ref_o[solid], atol=1e-4)
+    # CUDA sums float32 atomics in arbitrary order and contracts to FMA: seen 3.4e-4 on an H200
+    np.testing.assert_allclose(ori[solid], ref_o[solid], atol=1e-4 if device == "cpu" else 1e-3)
     if density:
         np.testing.assert_allclose(out.density.cpu().numpy(), ref_l, atol=2e-4)
     return out
