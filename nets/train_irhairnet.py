@@ -268,7 +268,7 @@ def train_irhairnet(dataset, out_dir, *, config: Optional[IRHairNetConfig] = Non
 def _sample_columns(s, grid: HairGrid):
     from .irhairnet import column_mask_for
 
-    return column_mask_for(_t(s["mask_256"]) > 0, grid)
+    return column_mask_for(_t(s["mask_256"]) > 0, grid, occluder_depth=_t(s["bust_depth_256"]))
 
 
 def evaluate_irhairnet(model: IRHairNet, dataset, grid: Optional[HairGrid] = None, *, fine: Optional[bool] = None,

@@ -164,7 +164,8 @@ def bust_prior(grid: HairGrid, max_distance: float = BUST_PRIOR_MAX_M) -> torch.
 def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True):
     """IRHairNet fields for preprocessed inputs -> (occupancy uint8 (D,H,W), orientation (D,H,W,3)).
 
-    The prediction is restricted to the voxel columns of the hair mask and, with ``prior``,
+    The prediction is restricted to the voxel columns of the hair mask and of the bust (hair
+    hidden behind the head is in no mask) and, with ``prior``,
     to the shell around the bust where training hair lives (:func:`bust_prior`)."""
     from nets.irhairnet import (column_mask_for, direction_from_theta, encode_inputs, load_irhairnet,
                                 predict_fields)
@@ -173,7 +174,7 @@ def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True):
     enc = encode_inputs(direction_from_theta(inputs.theta_256), inputs.bust_depth_256,
                         mask=inputs.mask_256, luminance=inputs.luminance_fine)
     enc = {k: v.to(device) for k, v in enc.items()}
-    cols = column_mask_for(inputs.mask_256, grid)
+    cols = column_mask_for(inputs.mask_256, grid, occluder_depth=inputs.bust_depth_256)
     occ_prob, ori = predict_fields(model, enc, grid, device=device, column_mask=cols)
     keep = occ_prob > model.occupancy_threshold
     if prior:

@@ -261,3 +261,23 @@ def test_predict_fields_column_mask(tiny_model):
     assert torch.all(occ[:, ~cols] == 0) and torch.all(ori[:, ~cols] == 0)
     with pytest.raises(ValueError, match="column_mask"):
         predict_fields(tiny_model, ins, g1, fine=False, column_mask=torch.ones(10, 10, dtype=torch.bool))
+
+
+def test_column_mask_adds_bust_columns():
+    """Columns the bust covers join the mask's (hair hidden behind the head is in no mask);
+    checked against a plain numpy footprint test on 2x2 pixel blocks."""
+    from nets.irhairnet import column_mask_for
+
+    g = HairGrid.default()
+    mask2d = np.zeros((256, 256), bool)
+    mask2d[20:30, 40:50] = True
+    yy, xx = np.mgrid[0:256, 0:256]
+    bust = np.where((yy - 150) ** 2 + (xx - 128) ** 2 < 40 ** 2, 50.0, float(g.D)).astype(np.float32)
+    bust[0, 0] = g.D + 7.0  # beyond the grid counts as empty too
+    cols = column_mask_for(torch.from_numpy(mask2d), g, dilate_voxels=0, occluder_depth=torch.from_numpy(bust))
+    ref = (mask2d | (bust < g.D)).reshape(128, 2, 128, 2).any(axis=(1, 3))
+    np.testing.assert_array_equal(cols.numpy(), ref)
+    only_mask = column_mask_for(torch.from_numpy(mask2d), g, dilate_voxels=0)
+    assert only_mask.sum() == 25 and cols.sum() > 25 * 10
+    with pytest.raises(ValueError, match="occluder_depth"):
+        column_mask_for(torch.from_numpy(mask2d), g, occluder_depth=torch.zeros(4, 5))
