@@ -1,0 +1,88 @@
+"""Where IRHairNet's orientation error comes from, per held-out sample.
+
+    python scripts/orientation_breakdown.py --data HELD [--weights weights/irhairnet.pt] [--json FILE]
+
+Over the ground-truth hair voxels of each sample (predicted as ``pipeline.run`` does:
+Gabor input, mask + bust columns), prints the orientation L2 (the model-card metric), the
+sign-agnostic L2 ``min(|o - o^|, |o + o^|)``, the fraction of voxels whose predicted
+direction points backwards (cosine < 0), and the L2 split into voxels near the visible
+surface (within ``tau`` = 5 voxels behind the hair depth map, the loss's visibility band)
+and hidden ones. A voxel column's depth is the front-most of its 2x2 pixels of
+``depth_256``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from kernels.grid import HairGrid  # noqa: E402
+from nets.irhairnet import load_irhairnet, predict_fields  # noqa: E402
+from nets.train_irhairnet import _MAP_KEYS, _sample_columns, _t, encode_sample  # noqa: E402
+from pipeline.dataset import load_sample, sample_meta  # noqa: E402
+
+
+def breakdown(model, sample, grid: HairGrid, tau: float = 5.0) -> dict:
+    """Orientation error statistics of one sample (see the module docstring)."""
+    gt_occ = _t(sample["occupancy"]).bool()
+    gt_ori = _t(sample["orientation"]).float()
+    batch = {k: _t(v).unsqueeze(0) for k, v in sample.items() if k in _MAP_KEYS}
+    inputs = encode_sample(batch, "gabor", fine=False)
+    _, ori = predict_fields(model, inputs, grid, fine=False, mask_orientation=False,
+                            column_mask=_sample_columns(sample, grid))
+    p, q = ori[gt_occ].float(), gt_ori[gt_occ]
+    d = (p - q).norm(dim=-1)
+    d_unsigned = torch.minimum(d, (p + q).norm(dim=-1))
+    cos = (F.normalize(p, dim=-1) * q).sum(-1)
+    depth = _t(sample["depth_256"]).float()
+    front = -F.max_pool2d(-depth[None, None], 2)[0, 0]  # (H, W) front-most depth per column
+    z = torch.arange(grid.D, dtype=torch.float32).view(-1, 1, 1) + 0.5
+    visible = ((z - front[None]) < tau)[gt_occ]
+    return {
+        "hair_voxels": int(gt_occ.sum()),
+        "orientation_l2": float(d.mean()),
+        "l2_sign_agnostic": float(d_unsigned.mean()),
+        "flipped_fraction": float((cos < 0).float().mean()),
+        "l2_visible": float(d[visible].mean()) if visible.any() else float("nan"),
+        "l2_hidden": float(d[~visible].mean()) if (~visible).any() else float("nan"),
+        "visible_fraction": float(visible.float().mean()),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="folder of sample_*.npz files")
+    ap.add_argument("--weights", default=str(ROOT / "weights" / "irhairnet.pt"))
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    files = sorted(Path(a.data).glob("sample_*.npz"))
+    if not files:
+        ap.error(f"no sample_*.npz files in {a.data}")
+    grid = HairGrid.default()
+    model = load_irhairnet(a.weights, "cpu").eval()
+    rows = []
+    for f in files:
+        s = load_sample(f)
+        row = {"sample": f.name, "style": sample_meta(s).get("style"), **breakdown(model, s, grid)}
+        rows.append(row)
+        print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}))
+    keys = [k for k in rows[0] if isinstance(rows[0][k], float)]
+    mean = {k: sum(r[k] for r in rows) / len(rows) for k in keys}
+    print(json.dumps({"mean": {k: round(v, 3) for k, v in mean.items()}}))
+    if a.json:
+        from pipeline.io.atomic import atomic_write
+
+        with atomic_write(a.json, "w") as fh:
+            json.dump({"samples": rows, "mean": mean}, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
