@@ -67,6 +67,12 @@ def _fill_value(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint8),
     return ok, out
 
 
+@wp.func
+def _unflatten(c: int, H: int, W: int):
+    """(z, y, x) of the flat index ``c = (z * H + y) * W + x``."""
+    return c // (W * H), (c // W) % H, c % W
+
+
 @wp.kernel
 def _fill_eval_kernel(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint8), min_neighbors: int,
                       cand: wp.array(dtype=wp.int32),
@@ -75,11 +81,7 @@ def _fill_eval_kernel(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.u
     """Later iterations: only the candidates (empty neighbours of the voxels filled last)."""
     i = wp.tid()
     c = cand[i]
-    W = occ.shape[2]
-    H = occ.shape[1]
-    x = c % W
-    y = (c // W) % H
-    z = c // (W * H)
+    z, y, x = _unflatten(c, occ.shape[1], occ.shape[2])
     ok, v = _fill_value(ori, occ, z, y, x, min_neighbors)
     if ok:
         slot = wp.atomic_add(count, 0, 1)
@@ -92,11 +94,7 @@ def _fill_apply_kernel(index: wp.array(dtype=wp.int32), value: wp.array(dtype=wp
                        ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint8)):
     i = wp.tid()
     c = index[i]
-    W = occ.shape[2]
-    H = occ.shape[1]
-    x = c % W
-    y = (c // W) % H
-    z = c // (W * H)
+    z, y, x = _unflatten(c, occ.shape[1], occ.shape[2])
     ori[z, y, x] = value[i]
     occ[z, y, x] = wp.uint8(1)
 
@@ -112,9 +110,7 @@ def _fill_candidates_kernel(index: wp.array(dtype=wp.int32), occ: wp.array3d(dty
     D = occ.shape[0]
     H = occ.shape[1]
     W = occ.shape[2]
-    x = c % W
-    y = (c // W) % H
-    z = c // (W * H)
+    z, y, x = _unflatten(c, H, W)
     for k in range(27):
         xx = x + k % 3 - 1
         yy = y + (k // 3) % 3 - 1
