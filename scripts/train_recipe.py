@@ -6,7 +6,7 @@ cleanly at ``--time-limit`` seconds (checkpoint + exported weights written).
 
     python scripts/train_recipe.py data    --out DATA --count 600 --seed 1000 --workers 14 --device cuda
     python scripts/train_recipe.py data    --out HELD --count 16  --seed 9000 --workers 14 --device cuda
-    python scripts/train_recipe.py coarse  --data DATA --run RUN --time-limit 480 --batch 4
+    python scripts/train_recipe.py coarse  --data DATA --run RUN --time-limit 480 --batch 4 [--init weights/irhairnet.pt]
     python scripts/train_recipe.py fine    --data DATA --run RUN --time-limit 240 --batch 4
     python scripts/train_recipe.py growing --data DATA --run RUN --time-limit 240
     python scripts/train_recipe.py calibrate --data DATA --run RUN --which fine
@@ -108,7 +108,7 @@ def cmd_irhairnet(a, stage: str) -> None:
         res = train_irhairnet(ds, run, config=cfg, stage=stage, steps=target, batch_size=a.batch,
                               lr=a.lr, lr_decay_every=a.lr_decay_every, device=a.device, resume=True,
                               log_every=10, ckpt_every=10 ** 9, num_workers=a.workers,
-                              n_points=a.points, progress=False)
+                              n_points=a.points, progress=False, init_weights=a.init)
         if res["history"]:
             log.append(res["history"][-1])
         return res["step"]
@@ -227,6 +227,9 @@ def main(argv=None) -> int:
         t.add_argument("--chunk", type=int, default=200)
         t.add_argument("--workers", type=int, default=6)
         t.add_argument("--device", default=None)
+        t.add_argument("--init", default=None,
+                       help="exported IRHairNet weights to start from when RUN has no checkpoint "
+                            "yet (e.g. continue the shipped weights on a fresh machine)")
     g = sub.add_parser("growing")
     g.add_argument("--data", required=True)
     g.add_argument("--run", required=True)

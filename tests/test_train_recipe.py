@@ -64,3 +64,25 @@ def test_resume_continues_from_the_checkpoint(recipe_run, tmp_path):
     again = _run("coarse", "--data", data, "--run", run, "--config", "tiny", "--batch", 1, "--points", 512,
                  "--workers", 0, "--device", "cpu", "--time-limit", 120, "--max-steps", 5, "--chunk", 2)
     assert again["from_step"] == 3 and again["to_step"] == 5
+
+
+def test_init_starts_a_fresh_run_from_exported_weights(recipe_run, tmp_path):
+    """``--init`` warm-starts a run without a checkpoint: after 2 small steps the weights are
+    still those of the init file, which is shifted by 0.25 so that no seeded start is near it."""
+    from nets.irhairnet import export_weights, load_irhairnet
+
+    data = recipe_run["run"].parent / "data"
+    m = load_irhairnet(recipe_run["weights"] / "irhairnet.pt")
+    with torch.no_grad():
+        for p in m.parameters():
+            p.add_(0.25)
+    init = tmp_path / "shifted.pt"
+    export_weights(m, init, fp16=True)
+    run = tmp_path / "warm"
+    res = _run("coarse", "--data", data, "--run", run, "--config", "tiny", "--batch", 1, "--points", 512,
+               "--workers", 0, "--device", "cpu", "--time-limit", 120, "--max-steps", 2, "--chunk", 2,
+               "--lr", 1e-5, "--init", init)
+    assert res["from_step"] == 0 and res["to_step"] == 2
+    a = load_irhairnet(init).state_dict()
+    b = load_irhairnet(run / "irhairnet_coarse.pt").state_dict()
+    assert max(float((a[k].float() - b[k].float()).abs().max()) for k in a) < 1e-2
