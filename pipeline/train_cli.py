@@ -36,7 +36,8 @@ def _cmd_train(args) -> int:
     from nets.train_irhairnet import train_irhairnet
 
     ds = _dataset(args.data)
-    res = train_irhairnet(ds, args.out, config=IRHairNetConfig.preset(args.config), stage=args.stage,
+    res = train_irhairnet(ds, args.out, config=IRHairNetConfig.preset(args.config, vifu=not args.no_vifu),
+                          stage=args.stage,
                           steps=args.steps, batch_size=args.batch, lr=args.lr, device=args.device,
                           resume=args.resume, init_weights=args.init, n_points=args.points,
                           num_workers=args.workers, log_every=args.log_every, ckpt_every=args.ckpt_every,
@@ -81,6 +82,8 @@ def register(subparsers) -> None:
     t.add_argument("--steps", type=int, default=1000)
     t.add_argument("--batch", type=int, default=1)
     t.add_argument("--config", choices=("tiny", "small", "full"), default="full")
+    t.add_argument("--no-vifu", action="store_true",
+                   help="the paper's w/o-VIFu ablation: a plain bridge that ignores depth")
     t.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     t.add_argument("--init", default=None, help="weights to start from (fine stage: the coarse weights; "

@@ -100,7 +100,7 @@ def cmd_irhairnet(a, stage: str) -> None:
     run = Path(a.run)
     run.mkdir(parents=True, exist_ok=True)
     step0 = _latest_step(run / f"checkpoints_{stage}")
-    cfg = IRHairNetConfig.preset(a.config)
+    cfg = IRHairNetConfig.preset(a.config, vifu=not a.no_vifu)
     log = []
 
     def chunk(target):
@@ -227,6 +227,8 @@ def main(argv=None) -> int:
         t.add_argument("--chunk", type=int, default=200)
         t.add_argument("--workers", type=int, default=6)
         t.add_argument("--device", default=None)
+        t.add_argument("--no-vifu", action="store_true",
+                       help="the paper's w/o-VIFu ablation: a plain bridge that ignores depth")
         t.add_argument("--init", default=None,
                        help="exported IRHairNet weights to start from when RUN has no checkpoint "
                             "yet (e.g. continue the shipped weights on a fresh machine)")

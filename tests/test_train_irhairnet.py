@@ -280,6 +280,8 @@ def test_cli_parses_and_runs(tmp_path, samples, monkeypatch):
                            "--stage", "coarse", "--steps", "2", "--batch", "1", "--config", "tiny",
                            "--device", "cpu", "--resume", "--points", "256"])
     assert a.steps == 2 and a.config == "tiny" and a.resume and a.func is train_cli._cmd_train
+    assert not a.no_vifu
+    assert parser.parse_args(["train", "irhairnet", "--data", "d", "--out", "o", "--no-vifu"]).no_vifu
     fake = types.ModuleType("pipeline.dataset")
     fake.HairDataset = lambda root: ListDataset(samples[:1])
     monkeypatch.setitem(sys.modules, "pipeline.dataset", fake)

@@ -86,3 +86,15 @@ def test_init_starts_a_fresh_run_from_exported_weights(recipe_run, tmp_path):
     a = load_irhairnet(init).state_dict()
     b = load_irhairnet(run / "irhairnet_coarse.pt").state_dict()
     assert max(float((a[k].float() - b[k].float()).abs().max()) for k in a) < 1e-2
+
+
+def test_no_vifu_ablation_trains_and_exports_its_config(recipe_run, tmp_path):
+    from nets.irhairnet import load_irhairnet
+
+    data, run = recipe_run["run"].parent / "data", tmp_path / "novifu"
+    res = _run("coarse", "--data", data, "--run", run, "--config", "tiny", "--batch", 1, "--points", 512,
+               "--workers", 0, "--device", "cpu", "--time-limit", 120, "--max-steps", 1, "--chunk", 1,
+               "--no-vifu")
+    assert res["to_step"] == 1
+    assert load_irhairnet(run / "irhairnet_coarse.pt").config.vifu is False
+    assert load_irhairnet(recipe_run["weights"] / "irhairnet.pt").config.vifu is True
