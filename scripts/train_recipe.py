@@ -260,6 +260,8 @@ def main(argv=None) -> int:
     x.add_argument("--run", required=True)
     x.add_argument("--out", default=str(ROOT / "weights"))
     a = p.parse_args(argv)
+    if getattr(a, "time_limit", None) is not None and not a.time_limit > 0:
+        p.error(f"--time-limit must be > 0 seconds, got {a.time_limit}")
     if a.stage == "data":
         cmd_data(a)
     elif a.stage in ("coarse", "fine"):

@@ -98,3 +98,13 @@ def test_no_vifu_ablation_trains_and_exports_its_config(recipe_run, tmp_path):
     assert res["to_step"] == 1
     assert load_irhairnet(run / "irhairnet_coarse.pt").config.vifu is False
     assert load_irhairnet(recipe_run["weights"] / "irhairnet.pt").config.vifu is True
+
+
+@pytest.mark.parametrize("stage", ["data", "coarse"])
+def test_time_limit_must_be_positive(tmp_path, stage):
+    args = (["--out", tmp_path / "d", "--count", 1] if stage == "data"
+            else ["--data", tmp_path, "--run", tmp_path / "r"])
+    out = subprocess.run(RECIPE + [stage] + [str(a) for a in args] + ["--time-limit", "-1"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "--time-limit must be > 0" in out.stderr
+    assert not (tmp_path / "d").exists() and not (tmp_path / "r").exists()
