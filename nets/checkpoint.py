@@ -28,6 +28,9 @@ import torch
 __all__ = [
     "CheckpointError",
     "atomic_torch_save",
+    "inference_state_dict",
+    "read_weights_file",
+    "load_float_state",
     "capture_rng_state",
     "restore_rng_state",
     "save_checkpoint",
@@ -75,6 +78,37 @@ def atomic_torch_save(obj: Any, path) -> Path:
     with atomic_file(path) as f:
         torch.save(obj, f)
     return Path(path)
+
+
+def inference_state_dict(model: torch.nn.Module, fp16: bool = True) -> Dict[str, torch.Tensor]:
+    """Detached CPU copies of ``model``'s state (unwrapped from DDP); floating tensors as
+    float16 when ``fp16``. What the exported weights files hold."""
+    return {k: (v.detach().half() if fp16 and v.is_floating_point() else v.detach()).cpu().clone()
+            for k, v in unwrap(model).state_dict().items()}
+
+
+def read_weights_file(path, what: str) -> Dict[str, Any]:
+    """``torch.load(path, weights_only=True)`` of a weights dict, with errors that name
+    ``what`` and the file: FileNotFoundError if missing, ValueError if unreadable or not a dict."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} weights not found: {path}")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise ValueError(f"cannot read {what} weights {path}: {exc}") from exc
+    if not isinstance(obj, dict):
+        raise ValueError(f"{path} is not a {what} weights file")
+    return obj
+
+
+def load_float_state(model: torch.nn.Module, state: Dict[str, torch.Tensor], path) -> None:
+    """Load a (possibly float16) state into ``model`` as float32; a mismatch with the
+    model's architecture is a ValueError naming ``path``."""
+    try:
+        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
+    except RuntimeError as exc:
+        raise ValueError(f"{path}: weights do not match the model config: {exc}") from exc
 
 
 def capture_rng_state() -> Dict[str, Any]:

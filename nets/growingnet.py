@@ -474,30 +474,20 @@ def _prune(strands: Strands, occupancy, grid: HairGrid, min_points: int) -> Stra
 def export_weights(model: GrowingNet, path, fp16: bool = True):
     """Write inference weights ``{"format", "version", "config", "state_dict"}`` atomically
     (floating tensors as float16 when ``fp16``); returns the path."""
-    from nets.checkpoint import atomic_torch_save, unwrap
+    from nets.checkpoint import atomic_torch_save, inference_state_dict, unwrap
 
     model = unwrap(model)
     if not isinstance(model, GrowingNet):
         raise ValueError(f"export_weights needs a GrowingNet, got {type(model).__name__}")
-    sd = {k: (v.detach().cpu().half() if fp16 and v.is_floating_point() else v.detach().cpu())
-          for k, v in model.state_dict().items()}
-    return atomic_torch_save({"format": WEIGHTS_FORMAT, "version": 1,
-                              "config": dict(model.config), "state_dict": sd}, path)
+    return atomic_torch_save({"format": WEIGHTS_FORMAT, "version": 1, "config": dict(model.config),
+                              "state_dict": inference_state_dict(model, fp16)}, path)
 
 
 def load_growingnet(path, device=None) -> GrowingNet:
     """Load :func:`export_weights` output or a training checkpoint (``weights_only=True``)."""
-    from pathlib import Path
+    from nets.checkpoint import load_float_state, read_weights_file
 
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"GrowingNet weights not found: {path}")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise ValueError(f"cannot read GrowingNet weights {path}: {exc}") from exc
-    if not isinstance(obj, dict):
-        raise ValueError(f"{path}: not a GrowingNet weights dict")
+    obj = read_weights_file(path, "GrowingNet")
     sd = obj.get("state_dict", obj.get("model"))
     cfg = obj.get("config")
     if not isinstance(sd, dict) or not isinstance(cfg, dict):
@@ -507,9 +497,6 @@ def load_growingnet(path, device=None) -> GrowingNet:
                            step_size=float(cfg["step_size"]))
     except KeyError as exc:
         raise ValueError(f"{path}: config lacks {exc}") from exc
-    try:
-        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
-    except RuntimeError as exc:
-        raise ValueError(f"{path}: weights do not match the config {cfg}: {exc}") from exc
+    load_float_state(model, sd, path)
     model.eval()
     return model.to(device if device is not None else "cpu")

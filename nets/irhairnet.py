@@ -31,7 +31,8 @@ import torch.nn.functional as F
 
 from kernels.grid import HairGrid
 
-from .checkpoint import atomic_torch_save, unwrap
+from .checkpoint import (atomic_torch_save, inference_state_dict, load_float_state, read_weights_file,
+                         unwrap)
 from .hourglass import StackedHourglass
 from .vifu import CoarseUNet
 
@@ -417,23 +418,14 @@ def export_weights(model: IRHairNet, path, fp16: bool = True, occupancy_threshol
     t = float(getattr(m, "occupancy_threshold", 0.5) if occupancy_threshold is None else occupancy_threshold)
     if not 0.0 < t < 1.0:
         raise ValueError(f"occupancy_threshold must be in (0, 1), got {t}")
-    sd = {k: (v.detach().half() if fp16 and v.is_floating_point() else v.detach()).cpu().clone()
-          for k, v in m.state_dict().items()}
+    sd = inference_state_dict(m, fp16)
     return atomic_torch_save({"format": WEIGHTS_FORMAT, "config": m.config.to_dict(), "state_dict": sd,
                               "fp16": bool(fp16), "stage": m.stage, "occupancy_threshold": t}, path)
 
 
 def load_irhairnet(path, device=None) -> IRHairNet:
     """Load exported weights (or a training checkpoint) with ``weights_only=True``; eval mode."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"IRHairNet weights not found: {path}")
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise ValueError(f"cannot read IRHairNet weights {path}: {exc}") from exc
-    if not isinstance(blob, dict):
-        raise ValueError(f"{path} is not an IRHairNet weights file")
+    blob = read_weights_file(path, "IRHairNet")
     if blob.get("format") == WEIGHTS_FORMAT:
         sd = blob["state_dict"]
     elif "model" in blob:  # a training checkpoint from nets.checkpoint
@@ -443,7 +435,7 @@ def load_irhairnet(path, device=None) -> IRHairNet:
     if not blob.get("config"):
         raise ValueError(f"{path} has no model config")
     model = IRHairNet(IRHairNetConfig.from_dict(blob["config"]))
-    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
+    load_float_state(model, sd, path)
     if model.config.fine and blob.get("stage", "fine") == "fine":
         model.set_stage("fine")
     t = blob.get("occupancy_threshold", 0.5)

@@ -193,6 +193,13 @@ def test_export_load_roundtrip(tmp_path, tiny_model):
     (tmp_path / "junk.pt").write_bytes(b"\x00junk")
     with pytest.raises(ValueError, match="junk.pt"):
         load_irhairnet(tmp_path / "junk.pt")
+    blob = torch.load(path, weights_only=True)
+    blob["state_dict"].pop(next(iter(blob["state_dict"])))
+    torch.save(blob, tmp_path / "short.pt")
+    with pytest.raises(ValueError, match="do not match"):
+        load_irhairnet(tmp_path / "short.pt")
+    with pytest.raises(FileNotFoundError, match="IRHairNet"):
+        load_irhairnet(tmp_path / "missing.pt")
 
 
 def _np_bce(x, y, w, lam):
