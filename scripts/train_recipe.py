@@ -44,8 +44,8 @@ def _data_worker(args_tuple):
     cv2.setNumThreads(1)
     from pipeline.dataset import build_dataset
 
-    return len(build_dataset(out, count, seed=seed, shard=(shard, n), progress=False,
-                             n_strands=n_strands, device=device, deadline=deadline))
+    build_dataset(out, count, seed=seed, shard=(shard, n), progress=False, n_strands=n_strands,
+                  device=device, deadline=deadline)
 
 
 def cmd_data(a) -> None:
