@@ -32,8 +32,10 @@ monohair        1 voxel       256       36.87 deg  none        yes        5
 (MonoHair's stop rule is ``dot < 0.8``; DeepSketchHair treats the field as directed so
 a reversal can be detected.) ``max_steps`` counts steps in each direction.
 
-On CPU the seeds are split into chunks traced by two Python threads (a Warp CPU launch
-runs on one OS thread and releases the GIL; each chunk writes its own buffers).
+Each seed is traced by two Warp threads, one per direction (half the dependent chain of
+lookups per thread, which is what bounds the GPU time). On CPU the seeds are split into
+chunks traced by two Python threads (a Warp CPU launch runs on one OS thread and releases
+the GIL; each chunk writes its own buffers).
 """
 from __future__ import annotations
 
@@ -135,26 +137,33 @@ def _trace_kernel(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint8
                   seeds: wp.array(dtype=wp.vec3), h: float, max_steps: int,
                   cos_stop: float, cos_blend: float, align: int, rk2: int, occ_mode: int,
                   origin: wp.vec3, inv_s: float, D: int, H: int, W: int,
-                  out: wp.array2d(dtype=wp.vec3), start: wp.array(dtype=wp.int32),
-                  count: wp.array(dtype=wp.int32)):
-    i = wp.tid()
+                  out: wp.array2d(dtype=wp.vec3), half: wp.array(dtype=wp.int32)):
+    """Thread t < K marches seed t backward, thread K + t marches it forward.
+
+    Row t of ``out`` holds the strand with the seed at column M; ``half[t]`` /
+    ``half[K + t]`` get the backward / forward point counts, -1 for a seed outside the
+    volume. Two threads per seed halve the dependent chain of lookups (GPU latency).
+    """
+    t = wp.tid()
+    K = seeds.shape[0]
+    i = t
+    sign = -1.0
+    if t >= K:
+        i = t - K
+        sign = 1.0
     s = seeds[i]
     M = max_steps
-    start[i] = M
-    count[i] = 0
+    half[t] = -1
     if not _inside(occ, s, occ_mode, origin, inv_s, D, H, W):
         return
-    out[i, M] = s
+    half[t] = 0
+    if sign > 0.0:
+        out[i, M] = s
     d0 = _field_dir(ori, s, wp.vec3(0.0, 0.0, 0.0), 1.0, 0, origin, inv_s, D, H, W)
     if wp.length(d0) == 0.0:
-        count[i] = 1
         return
-    nb = _march(ori, occ, s, d0, -1.0, h, M, cos_stop, cos_blend, align, rk2, occ_mode,
-                origin, inv_s, D, H, W, out, i, M, -1)
-    nf = _march(ori, occ, s, d0, 1.0, h, M, cos_stop, cos_blend, align, rk2, occ_mode,
-                origin, inv_s, D, H, W, out, i, M, 1)
-    start[i] = M - nb
-    count[i] = nb + 1 + nf
+    half[t] = _march(ori, occ, s, d0, sign, h, M, cos_stop, cos_blend, align, rk2, occ_mode,
+                     origin, inv_s, D, H, W, out, i, M, int(sign))
 
 
 @wp.kernel
@@ -242,11 +251,13 @@ def trace_strands(orientation, occupancy, seeds, grid: HairGrid, step: Optional[
     def run_chunk(a, b):
         n = int(b - a)
         buf = torch.empty((n, L, 3), dtype=torch.float32, device=dev)
-        start = torch.empty(n, dtype=torch.int32, device=dev)
-        count = torch.empty(n, dtype=torch.int32, device=dev)
+        half = torch.empty(2 * n, dtype=torch.int32, device=dev)
         with torch_stream_scope(dev):
-            wp.launch(_trace_kernel, dim=n, inputs=[w_ori, w_occ, to_warp(sd[a:b], wp.vec3)] + scalars,
-                      outputs=[to_warp(buf, wp.vec3), to_warp(start), to_warp(count)], device=wdev)
+            wp.launch(_trace_kernel, dim=2 * n, inputs=[w_ori, w_occ, to_warp(sd[a:b], wp.vec3)] + scalars,
+                      outputs=[to_warp(buf, wp.vec3), to_warp(half)], device=wdev)
+        nb, nf = half[:n], half[n:]
+        start = (M - nb).to(torch.int32)
+        count = torch.where(nb >= 0, nb + 1 + nf, torch.zeros_like(nb))
         keep = count >= max(min_pts, 1)
         cnt = torch.where(keep, count.to(torch.int64), torch.zeros_like(count, dtype=torch.int64))
         ends = torch.cumsum(cnt, 0)
