@@ -133,8 +133,22 @@ def field_slices(occupancy, orientation, grid: HairGrid, upscale: int = 3) -> np
     return np.concatenate(tiles, axis=1)
 
 
+def visible_points(points: np.ndarray, bust_depth: np.ndarray, grid: HairGrid, tol_voxels: float = 1.0) -> np.ndarray:
+    """(P,) bool: world points (P,3) not hidden behind the bust as seen by the camera.
+
+    ``bust_depth`` is the (S,S) bust depth in voxel units (``Preprocessed.bust_depth_256``,
+    ``grid.D`` where the bust is absent); a point is hidden when it lies more than
+    ``tol_voxels`` behind the bust surface at its pixel."""
+    size = bust_depth.shape[0]
+    q = grid.world_to_pixel(np.asarray(points, np.float64), size)
+    ix = np.clip(np.floor(q[:, 0]).astype(np.int64), 0, size - 1)
+    iy = np.clip(np.floor(q[:, 1]).astype(np.int64), 0, size - 1)
+    return q[:, 2] <= bust_depth[iy, ix] + tol_voxels
+
+
 def overlay_on_photo(strands: Strands, inputs, max_strands: int = 3000, seed: int = 0) -> np.ndarray:
-    """The strands projected into the original photo through the inverse alignment."""
+    """The strands projected into the original photo through the inverse alignment; the
+    parts hidden behind the head and body (``inputs.bust_depth_256``) are not drawn."""
     photo = np.ascontiguousarray(inputs.photo.copy())
     grid = HairGrid.default()
     if strands.num_strands == 0:
@@ -146,14 +160,19 @@ def overlay_on_photo(strands: Strands, inputs, max_strands: int = 3000, seed: in
     sub = strands.subset(idx)
     q = grid.world_to_pixel(sub.points.astype(np.float64), 256)[:, :2]
     xy = np.asarray(inputs.to_photo(q), np.float64)
+    vis = visible_points(sub.points, np.asarray(inputs.bust_depth_256, np.float64), grid)
     cols = (strand_colors(strands.num_strands)[idx] * 255).astype(int)
     scale = max(1, int(round(max(photo.shape[:2]) / 512)))
     for k in range(sub.num_strands):
-        a, b = sub.offsets[k], sub.offsets[k + 1]
-        if b - a < 2:
-            continue
-        pts = np.round(xy[a:b] * 4).astype(np.int32).reshape(-1, 1, 2)  # 2 fractional bits
-        cv2.polylines(photo, [pts], False, tuple(int(c) for c in cols[k]), scale, cv2.LINE_AA, shift=2)
+        a, b = int(sub.offsets[k]), int(sub.offsets[k + 1])
+        v = vis[a:b]
+        # runs of consecutive visible points; each run of 2+ points is one polyline
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], v.astype(np.int8), [0]])))
+        for r0, r1 in zip(edges[0::2], edges[1::2]):
+            if r1 - r0 < 2:
+                continue
+            pts = np.round(xy[a + r0:a + r1] * 4).astype(np.int32).reshape(-1, 1, 2)  # 2 fractional bits
+            cv2.polylines(photo, [pts], False, tuple(int(c) for c in cols[k]), scale, cv2.LINE_AA, shift=2)
     return photo
 
 

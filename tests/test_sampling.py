@@ -89,7 +89,9 @@ def test_seed_reproduces_and_ground_truth_is_nearest_voxel(device):
     c = sample_points((pts, off), GRID, 3000, 1000, 0.005, seed=43)
     assert torch.equal(a.points, b.points) and torch.equal(a.occupancy, b.occupancy)
     assert not torch.equal(a.points, c.points)
-    vf = voxelize((pts, off), GRID)  # same device: CPU and CUDA fields differ in the last bit
+    # same device: CPU and CUDA fields differ in the last bit; on CUDA the voxelizer's float
+    # atomics add in launch order, so two calls may also differ in the last bit
+    vf = voxelize((pts, off), GRID)
     ori, occ = vf.orientation.cpu().numpy(), vf.occupancy.cpu().numpy()
     p = a.points.cpu().numpy()
     idx = GRID.voxel_index(p)
@@ -100,12 +102,16 @@ def test_seed_reproduces_and_ground_truth_is_nearest_voxel(device):
     ref_o[inside] = occ[iz, iy, ix]
     ref_d[inside] = ori[iz, iy, ix]
     np.testing.assert_array_equal(a.occupancy.cpu().numpy(), ref_o)
-    np.testing.assert_array_equal(a.orientation.cpu().numpy(), ref_d)
+    if device == "cpu":
+        np.testing.assert_array_equal(a.orientation.cpu().numpy(), ref_d)
+    else:
+        np.testing.assert_allclose(a.orientation.cpu().numpy(), ref_d, rtol=0, atol=1e-6)
     assert ref_o[:3000].mean() > 5 * ref_o[3000:].mean() + 0.1  # near points land in hair far more often
-    # explicit fields give the same answer
+    # explicit fields: the answer is exactly their nearest-voxel lookup, on every device
     e = sample_points((pts, off), GRID, 3000, 1000, 0.005, seed=42,
                       orientation=vf.orientation.to(device), occupancy=vf.occupancy.to(device))
-    assert torch.equal(e.orientation, a.orientation)
+    assert torch.equal(e.points, a.points)
+    np.testing.assert_array_equal(e.orientation.cpu().numpy(), ref_d)
 
 
 def test_random_occupied_seeds(device):
