@@ -1,4 +1,4 @@
-"""Traditional strand tracer (baseline), one Warp thread per seed.
+"""Traditional strand tracer (baseline): one Warp thread per seed and direction.
 
 From each seed the tracer marches backward (following ``-orientation``) and forward
 (following ``+orientation``) with a fixed step, then joins both halves at the seed into

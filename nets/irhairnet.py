@@ -323,6 +323,10 @@ def _unit(v: torch.Tensor) -> torch.Tensor:
 
 
 # ---------------------------------------------------------------------- dense prediction
+#: query points per :func:`predict_fields` chunk on CUDA / on CPU
+CHUNK_CUDA = 262144
+CHUNK_CPU = 16384
+
 @torch.no_grad()
 def column_mask_for(mask_2d, grid: HairGrid, dilate_voxels: int = 2, occluder_depth=None) -> torch.Tensor:
     """(H, W) bool voxel columns of ``grid`` whose pixel footprint touches the 2-D hair
@@ -350,13 +354,16 @@ def column_mask_for(mask_2d, grid: HairGrid, dilate_voxels: int = 2, occluder_de
 
 
 @torch.no_grad()
-def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: HairGrid, chunk: int = 262144,
+def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: HairGrid, chunk: Optional[int] = None,
                    device=None, fine: Optional[bool] = None, mask_orientation: bool = True,
-                   threshold: Optional[float] = None, column_mask=None) -> Tuple[torch.Tensor, torch.Tensor]:
+                   threshold: Optional[float] = None, column_mask=None,
+                   voxel_mask=None) -> Tuple[torch.Tensor, torch.Tensor]:
     """Dense fields at the voxel centres of ``grid`` (any HairGrid scale: x1, x2, x4).
 
     Queries run in chunks of ``chunk`` points, so memory is bounded by the features plus
-    one chunk. ``fine``: use the fine module (default: when the model has one).
+    one chunk (default :data:`CHUNK_CUDA` on CUDA, :data:`CHUNK_CPU` on CPU, where
+    per-chunk buffers under glibc's 32 MB mmap limit are reused instead of page-faulted
+    in afresh: 1.6x faster). ``fine``: use the fine module (default: when the model has one).
     With ``mask_orientation`` the orientation is decoded only where the occupancy
     probability is >= ``threshold`` (default: the model's calibrated
     ``occupancy_threshold``) and is zero elsewhere (the field convention).
@@ -364,11 +371,15 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
     (world-frame unit vectors), contiguous, on ``device`` (default: the model's).
     ``column_mask`` (H, W) bool (see :func:`column_mask_for`): only voxels in those columns
     are queried; the others are empty (hair projects inside its 2-D mask), which makes
-    CPU prediction an order of magnitude cheaper."""
-    if chunk <= 0:
-        raise ValueError(f"chunk must be positive, got {chunk}")
+    CPU prediction an order of magnitude cheaper. ``voxel_mask`` (D, H, W) bool restricts
+    the queries further to those voxels (e.g. a prior shell around the bust); with both,
+    a voxel is queried when it is in both."""
     model = unwrap(model)
     dev = torch.device(device) if device is not None else next(model.parameters()).device
+    if chunk is None:
+        chunk = CHUNK_CUDA if dev.type == "cuda" else CHUNK_CPU
+    if chunk <= 0:
+        raise ValueError(f"chunk must be positive, got {chunk}")
     fine = model.uses_fine if fine is None else bool(fine)
     threshold = float(getattr(model, "occupancy_threshold", 0.5) if threshold is None else threshold)
     was_training = model.training
@@ -382,14 +393,18 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
         total = d * h * w
         occ = torch.zeros(total, dtype=torch.float32, device=dev)
         ori = torch.zeros(total, 3, dtype=torch.float32, device=dev)
+        sel = None
         if column_mask is not None:
             cm = torch.as_tensor(column_mask, device=dev).bool()
             if tuple(cm.shape) != (h, w):
                 raise ValueError(f"column_mask must be {(h, w)} for {grid}, got {tuple(cm.shape)}")
-            cols = torch.nonzero(cm.reshape(-1))[:, 0]
-            all_idx = (torch.arange(d, device=dev)[:, None] * (h * w) + cols[None, :]).reshape(-1)
-        else:
-            all_idx = None
+            sel = cm.unsqueeze(0).expand(d, h, w)
+        if voxel_mask is not None:
+            vm = torch.as_tensor(voxel_mask, device=dev).bool()
+            if tuple(vm.shape) != (d, h, w):
+                raise ValueError(f"voxel_mask must be {(d, h, w)} for {grid}, got {tuple(vm.shape)}")
+            sel = vm if sel is None else sel & vm
+        all_idx = None if sel is None else torch.nonzero(sel.reshape(-1))[:, 0]
         n_query = total if all_idx is None else all_idx.numel()
         for s in range(0, n_query, chunk):
             idx = torch.arange(s, min(s + chunk, n_query), device=dev)

@@ -272,7 +272,7 @@ def _sample_columns(s, grid: HairGrid):
 
 
 def evaluate_irhairnet(model: IRHairNet, dataset, grid: Optional[HairGrid] = None, *, fine: Optional[bool] = None,
-                       device=None, max_samples: Optional[int] = None, chunk: int = 262144,
+                       device=None, max_samples: Optional[int] = None, chunk: Optional[int] = None,
                        threshold: Optional[float] = None, orientation_source: str = "gabor",
                        columns: bool = True) -> Dict:
     """Dense field metrics averaged over the dataset (GT ``occupancy``/``orientation`` at
@@ -315,7 +315,7 @@ def evaluate_irhairnet(model: IRHairNet, dataset, grid: Optional[HairGrid] = Non
 @torch.no_grad()
 def calibrate_threshold(model: IRHairNet, dataset, grid: Optional[HairGrid] = None, *, device=None,
                         max_samples: int = 8, thresholds=None, orientation_source: str = "gabor",
-                        chunk: int = 262144) -> Dict:
+                        chunk: Optional[int] = None) -> Dict:
     """Pick the occupancy threshold with the best mean IoU on ``dataset`` (training
     samples; the sampled-point loss does not give calibrated dense probabilities).
     Sets ``model.occupancy_threshold`` and returns ``{"threshold", "iou", "table"}``."""

@@ -175,10 +175,9 @@ def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True):
                         mask=inputs.mask_256, luminance=inputs.luminance_fine)
     enc = {k: v.to(device) for k, v in enc.items()}
     cols = column_mask_for(inputs.mask_256, grid, occluder_depth=inputs.bust_depth_256)
-    occ_prob, ori = predict_fields(model, enc, grid, device=device, column_mask=cols)
+    shell = bust_prior(grid) if prior else None  # voxels outside it are never queried
+    occ_prob, ori = predict_fields(model, enc, grid, device=device, column_mask=cols, voxel_mask=shell)
     keep = occ_prob > model.occupancy_threshold
-    if prior:
-        keep &= bust_prior(grid).to(keep.device)
     occ = keep.to(torch.uint8).contiguous()
     ori = torch.where(keep[..., None], ori, torch.zeros_like(ori)).contiguous()
     return occ, ori

@@ -268,6 +268,21 @@ def test_predict_fields_column_mask(tiny_model):
     assert torch.all(occ[:, ~cols] == 0) and torch.all(ori[:, ~cols] == 0)
     with pytest.raises(ValueError, match="column_mask"):
         predict_fields(tiny_model, ins, g1, fine=False, column_mask=torch.ones(10, 10, dtype=torch.bool))
+    # a voxel mask on top: only voxels in both are queried, with the dense values
+    vm = torch.zeros(g1.shape, dtype=torch.bool)
+    vm[10:50, 20:40, :] = True
+    both = vm & cols[None]
+    occ2, ori2 = predict_fields(tiny_model, ins, g1, fine=False, mask_orientation=False, column_mask=cols,
+                                voxel_mask=vm)
+    assert 0 < int(both.sum()) < int(cols.sum()) * g1.D
+    torch.testing.assert_close(occ2[both], dense[both])
+    torch.testing.assert_close(ori2[both], dense_o[both])
+    assert torch.all(occ2[~both] == 0) and torch.all(ori2[~both] == 0)
+    occ3, _ = predict_fields(tiny_model, ins, g1, fine=False, mask_orientation=False, voxel_mask=vm)
+    torch.testing.assert_close(occ3[vm], dense[vm])
+    assert torch.all(occ3[~vm] == 0)
+    with pytest.raises(ValueError, match="voxel_mask"):
+        predict_fields(tiny_model, ins, g1, fine=False, voxel_mask=torch.ones(4, 4, 4, dtype=torch.bool))
 
 
 def test_column_mask_adds_bust_columns():
