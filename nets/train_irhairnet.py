@@ -88,6 +88,11 @@ def _subsample_points(batch, n_points, gen, device):
     return (torch.stack(pts).to(device), torch.stack(occ).to(device), torch.stack(ori).to(device))
 
 
+#: columns of ``log_<stage>.csv``: ``sec_per_step`` is the step's own time (points,
+#: inputs, forward, backward, update), ``sec_data`` the wait for the data loader before it
+LOG_COLUMNS = ["step", "epoch", "lr", "loss", "loss_occ", "loss_ori", "sec_per_step", "sec_data"]
+
+
 def _make_loader(dataset, indices, batch_size, num_workers):
     from torch.utils.data import DataLoader
 
@@ -196,10 +201,15 @@ def train_irhairnet(dataset, out_dir, *, config: Optional[IRHairNetConfig] = Non
     log_file = writer = tb = None
     if main:
         new = not log_path.exists() or step == 0
+        if not new:
+            with open(log_path, newline="") as f:
+                if next(csv.reader(f), None) != LOG_COLUMNS:  # an older log layout: keep it aside
+                    os.replace(log_path, log_path.with_suffix(".old.csv"))
+                    new = True
         log_file = open(log_path, "w" if new else "a", newline="")
         writer = csv.writer(log_file)
         if new:
-            writer.writerow(["step", "epoch", "lr", "loss", "loss_occ", "loss_ori", "sec_per_step"])
+            writer.writerow(LOG_COLUMNS)
         tb = _tb_writer(out_dir / "tb")
     bar = None
     if main and progress:
@@ -212,10 +222,12 @@ def train_irhairnet(dataset, out_dir, *, config: Optional[IRHairNetConfig] = Non
         while step < steps:
             epoch, skip = divmod(step, steps_per_epoch)
             idx = epoch_indices(len(dataset), epoch, seed, rank, world)[skip * batch_size:]
+            t_ready = time.perf_counter()
             for batch in _make_loader(dataset, idx, batch_size, num_workers):
                 if step >= steps:
                     break
                 t0 = time.perf_counter()
+                t_data = t0 - t_ready  # waiting for the loader (0 when it keeps up)
                 gen = torch.Generator().manual_seed(int(seed) * 1_000_003 + step * 8191 + rank)
                 pts, occ, ori = _subsample_points(batch, n_points, gen, dev)
                 inputs = {k: v.to(dev) for k, v in
@@ -232,12 +244,11 @@ def train_irhairnet(dataset, out_dir, *, config: Optional[IRHairNetConfig] = Non
                 step += 1
                 vals = {k: float(dist_utils.all_reduce_mean(v.detach()).item()) for k, v in losses.items()}
                 rec = {"step": step, "epoch": epoch, "lr": opt.param_groups[0]["lr"], **vals,
-                       "sec_per_step": time.perf_counter() - t0}
+                       "sec_per_step": time.perf_counter() - t0, "sec_data": t_data}
                 history.append(rec)
                 if main:
                     if step % log_every == 0 or step == steps:
-                        writer.writerow([rec[k] for k in ("step", "epoch", "lr", "loss", "loss_occ",
-                                                          "loss_ori", "sec_per_step")])
+                        writer.writerow([rec[k] for k in LOG_COLUMNS])
                         log_file.flush()
                         if tb is not None:
                             for k in ("loss", "loss_occ", "loss_ori", "lr"):
@@ -250,6 +261,7 @@ def train_irhairnet(dataset, out_dir, *, config: Optional[IRHairNetConfig] = Non
                                         epoch=step // steps_per_epoch, config=config.to_dict(),
                                         extra={"stage": stage}, scaler=scaler if use_amp else None)
                         _prune_old(ckpt_dir, keep_checkpoints)
+                t_ready = time.perf_counter()
         weights = None
         if main:
             weights = export_weights(model, out_dir / f"irhairnet_{stage}.pt", fp16=True)

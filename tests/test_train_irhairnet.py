@@ -1,5 +1,6 @@
 """IRHairNet training: overfit, StepLR, checkpoints/resume, fine stage, DDP (gloo), CLI."""
 import argparse
+import csv
 import json
 import math
 import os
@@ -11,7 +12,7 @@ import torch
 from kernels.grid import HairGrid
 from nets.checkpoint import CheckpointError, load_checkpoint, resume, save_checkpoint
 from nets.irhairnet import IRHairNet, IRHairNetConfig, load_irhairnet
-from nets.train_irhairnet import collate_samples, epoch_indices, evaluate_irhairnet, train_irhairnet
+from nets.train_irhairnet import LOG_COLUMNS, collate_samples, epoch_indices, evaluate_irhairnet, train_irhairnet
 
 HEAD_C = np.array([0.0, 1.62, -0.01])
 R_IN, R_OUT = 0.085, 0.13
@@ -150,7 +151,18 @@ def test_resume_matches_uninterrupted(tmp_path, samples):
     full = train_irhairnet(ds, tmp_path / "a", steps=6, **kw)
     part = train_irhairnet(ds, tmp_path / "b", steps=3, **kw)
     assert part["step"] == 3
+    # a log in an older layout is kept aside, and the resumed run starts a new one
+    log_b = tmp_path / "b" / "log_coarse.csv"
+    old_text = "step,epoch,lr,loss,loss_occ,loss_ori,sec_per_step\n1,0,0.001,1.0,0.5,0.5,0.1\n"
+    log_b.write_text(old_text)
     rest = train_irhairnet(ds, tmp_path / "b", steps=6, **kw)
+    assert (tmp_path / "b" / "log_coarse.old.csv").read_text() == old_text
+    rows_a = list(csv.DictReader(open(tmp_path / "a" / "log_coarse.csv")))
+    rows_b = list(csv.DictReader(open(log_b)))
+    assert list(rows_a[0].keys()) == LOG_COLUMNS and list(rows_b[0].keys()) == LOG_COLUMNS
+    assert [int(r["step"]) for r in rows_a] == list(range(1, 7)) and [int(r["step"]) for r in rows_b] == [4, 5, 6]
+    assert all(float(r["sec_data"]) >= 0 and float(r["sec_per_step"]) > 0 for r in rows_a + rows_b)
+    assert [r["loss"] for r in rows_a[3:]] == [r["loss"] for r in rows_b]
     assert rest["step"] == 6 and [h["step"] for h in rest["history"]] == [4, 5, 6]
     la = [h["loss"] for h in full["history"][3:]]
     lb = [h["loss"] for h in rest["history"]]
