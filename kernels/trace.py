@@ -138,10 +138,10 @@ def _trace_kernel(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint8
                   cos_stop: float, cos_blend: float, align: int, rk2: int, occ_mode: int,
                   origin: wp.vec3, inv_s: float, D: int, H: int, W: int,
                   out: wp.array2d(dtype=wp.vec3), half: wp.array(dtype=wp.int32)):
-    """Thread t < K marches seed t backward, thread K + t marches it forward.
+    """Thread i < K marches seed i backward, thread K + i marches it forward.
 
-    Row t of ``out`` holds the strand with the seed at column M; ``half[t]`` /
-    ``half[K + t]`` get the backward / forward point counts, -1 for a seed outside the
+    Row i of ``out`` holds seed i's strand with the seed at column M; ``half[i]`` /
+    ``half[K + i]`` get the backward / forward point counts, -1 for a seed outside the
     volume. Two threads per seed halve the dependent chain of lookups (GPU latency).
     """
     t = wp.tid()
