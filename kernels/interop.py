@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import os
 import threading
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, List, Optional, Sequence
 
 import torch
 import warp as wp
@@ -101,3 +103,15 @@ def torch_stream_scope(device):
     import contextlib
 
     return contextlib.nullcontext()
+
+
+def run_threads(jobs: Sequence[Callable[[], object]], max_workers: Optional[int] = None) -> List[object]:
+    """Run ``jobs`` (callables) on up to ``max_workers`` threads (default: one each) and
+    return their results in order; the first exception is re-raised here. A Warp CPU
+    launch runs on its calling thread and releases the GIL, so this is how the CPU
+    wrappers use both cores. The pool lives for this call only, so no idle thread is left
+    behind for a ``fork`` (data loader workers) to lose."""
+    if len(jobs) <= 1:
+        return [j() for j in jobs]
+    with ThreadPoolExecutor(max_workers=max_workers or len(jobs)) as pool:
+        return list(pool.map(lambda j: j(), jobs))

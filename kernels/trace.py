@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import math
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from typing import Optional
 
 import numpy as np
@@ -50,7 +49,7 @@ import warp as wp
 
 from .field import check_field, check_points, grid_args, nearest_u8, trilinear_u8, trilinear_vec3, world_to_voxel
 from .grid import HairGrid
-from .interop import to_warp, torch_stream_scope, warp_device
+from .interop import run_threads, to_warp, torch_stream_scope, warp_device
 from .strands import Strands
 
 wp.set_module_options({"enable_backward": False})
@@ -275,8 +274,7 @@ def trace_strands(orientation, occupancy, seeds, grid: HairGrid, step: Optional[
     chunks = [(int(bounds[c]), int(bounds[c + 1])) for c in range(n_chunks) if bounds[c + 1] > bounds[c]]
     if dev.type == "cpu" and len(chunks) > 1:
         wp.load_module(sys.modules[__name__], device=wdev)  # compile once before threading
-        with ThreadPoolExecutor(max_workers=2) as pool:
-            results = list(pool.map(lambda ab: run_chunk(*ab), chunks))
+        results = run_threads([lambda ab=ab: run_chunk(*ab) for ab in chunks], max_workers=2)
     else:
         results = [run_chunk(a, b) for a, b in chunks]
     if results:

@@ -26,7 +26,6 @@ nothing; zero-length segments are ignored.
 """
 from __future__ import annotations
 
-import threading
 from typing import NamedTuple, Optional, Tuple
 
 import numpy as np
@@ -35,7 +34,7 @@ import warp as wp
 
 from .field import grid_args, inside_index, world_to_voxel
 from .grid import HairGrid
-from .interop import as_tensor, to_warp, warp_device
+from .interop import as_tensor, run_threads, to_warp, warp_device
 from .strands import Strands
 
 wp.set_module_options({"enable_backward": False})
@@ -306,30 +305,6 @@ CPU_SPLIT_MIN_SEGMENTS = 20000
 CPU_THREADS = 2
 
 
-def _run_parallel(jobs) -> None:
-    """Run ``jobs[0]`` on this thread and the others on their own threads (a Warp CPU
-    launch runs on its calling thread and releases the GIL). Plain threads per call, no
-    pool: a pool's idle threads do not survive ``fork`` (data loader workers)."""
-    errors = []
-
-    def guarded(job):
-        try:
-            job()
-        except BaseException as e:  # re-raised on the calling thread
-            errors.append(e)
-
-    threads = [threading.Thread(target=guarded, args=(j,), daemon=True) for j in jobs[1:]]
-    for t in threads:
-        t.start()
-    try:
-        jobs[0]()
-    finally:
-        for t in threads:
-            t.join()
-    if errors:
-        raise errors[0]
-
-
 def _deposit_cpu(pts, off, grid: HairGrid, acc, length) -> None:
     """CPU deposit: per-strand launches (segment mask and NaN check fused). With
     ``n`` threads, thread ``p`` deposits every segment's length only into the voxels of z
@@ -350,7 +325,7 @@ def _deposit_cpu(pts, off, grid: HairGrid, acc, length) -> None:
                                  inputs=[w_pts, w_off, origin, inv_s, D, H, W, p, n_parts],
                                  outputs=[w_acc, w_len, w_bad], device="cpu")
 
-    _run_parallel([part(p) for p in range(n_parts)])
+    run_threads([part(p) for p in range(n_parts)])
     if int(bad[0]):
         raise ValueError("strand points contain NaN or infinite coordinates")
 
@@ -411,5 +386,5 @@ def voxelize(strands, grid: HairGrid, density: bool = False, device=None) -> Vox
 
     n = max(1, min(int(CPU_THREADS), D)) if cpu else 1
     # disjoint contiguous z slabs: safe on concurrent threads
-    _run_parallel([normalize(D * k // n, D * (k + 1) // n) for k in range(n)])
+    run_threads([normalize(D * k // n, D * (k + 1) // n) for k in range(n)])
     return VoxelFields(orientation, occupancy, length if density else None)

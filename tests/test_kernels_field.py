@@ -89,3 +89,19 @@ def test_warp_view_shares_memory(device):
     assert torch.equal(t.cpu(), torch.tensor([[1.0, 2.0, 3.0]]).repeat(7, 1))
     back = to_torch(a)
     assert back.data_ptr() == t.data_ptr()
+
+
+def test_run_threads_keeps_order_and_reraises():
+    from kernels.interop import run_threads
+
+    def job(i):
+        return lambda: i * i
+
+    assert run_threads([job(i) for i in range(5)], max_workers=2) == [0, 1, 4, 9, 16]
+    assert run_threads([job(3)]) == [9]
+
+    def boom():
+        raise ValueError("job failed")
+
+    with pytest.raises(ValueError, match="job failed"):
+        run_threads([job(1), boom])
