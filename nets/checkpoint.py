@@ -20,7 +20,7 @@ import os
 import random
 import tempfile
 from pathlib import Path
-from typing import Any, Dict, Optional
+from typing import Any, Dict, Iterator, Optional
 
 import numpy as np
 import torch
@@ -52,25 +52,38 @@ def unwrap(model: torch.nn.Module) -> torch.nn.Module:
 
 
 @contextlib.contextmanager
-def atomic_file(path, mode: str = "wb", **kwargs):
-    """Open a temp file next to ``path`` for writing; it replaces ``path`` (with normal
-    permissions) when the block ends without error and is deleted otherwise."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
+def atomic_path(path) -> Iterator[str]:
+    """Yield a temp path next to ``path`` (same extension: some libraries choose the
+    format from it); when the block ends without error it replaces ``path`` with normal
+    permissions, otherwise it is deleted. The project's one atomic-write mechanism
+    (``pipeline.io.atomic`` adds strand-file checks on top). The folder must exist."""
+    d, name = os.path.split(os.path.abspath(os.fspath(path)))
+    stem, ext = os.path.splitext(name)
+    fd, tmp = tempfile.mkstemp(prefix=f".{stem}.", suffix=f".tmp{ext}", dir=d)
+    os.close(fd)
     try:
-        with os.fdopen(fd, mode, **kwargs) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
+        yield tmp
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600
         os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+@contextlib.contextmanager
+def atomic_file(path, mode: str = "wb", **kwargs):
+    """Open a temp file next to ``path`` for writing (parent folders are created); it
+    replaces ``path`` when the block ends without error (flushed and fsynced) and is
+    deleted otherwise."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        with open(tmp, mode, **kwargs) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
 
 
 def atomic_torch_save(obj: Any, path) -> Path:
