@@ -3,7 +3,7 @@
     python scripts/orientation_breakdown.py --data HELD [--weights weights/irhairnet.pt] [--json FILE]
 
 Over the ground-truth hair voxels of each sample (predicted as ``pipeline.run`` does:
-Gabor input, mask + bust columns), prints the orientation L2 (the model-card metric), the
+Gabor input, mask + bust columns, the fine module when the weights are in the fine stage), prints the orientation L2 (the model-card metric), the
 sign-agnostic L2 ``min(|o - o^|, |o + o^|)``, the fraction of voxels whose predicted
 direction points backwards (cosine < 0), and the L2 split into voxels near the visible
 surface (within ``tau`` = 5 voxels behind the hair depth map, the loss's visibility band)
@@ -34,8 +34,9 @@ def breakdown(model, sample, grid: HairGrid, tau: float = 5.0) -> dict:
     gt_occ = _t(sample["occupancy"]).bool()
     gt_ori = _t(sample["orientation"]).float()
     batch = {k: _t(v).unsqueeze(0) for k, v in sample.items() if k in _MAP_KEYS}
-    inputs = encode_sample(batch, "gabor", fine=False)
-    _, ori = predict_fields(model, inputs, grid, fine=False, mask_orientation=False,
+    fine = model.uses_fine  # the fine module when the weights have a trained one, as pipeline.run
+    inputs = encode_sample(batch, "gabor", fine=fine)
+    _, ori = predict_fields(model, inputs, grid, fine=fine, mask_orientation=False,
                             column_mask=_sample_columns(sample, grid))
     p, q = ori[gt_occ].float(), gt_ori[gt_occ]
     d = (p - q).norm(dim=-1)
