@@ -374,11 +374,17 @@ def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=No
 class HairDataset(torch.utils.data.Dataset):
     """Samples of a directory as dicts of float32 tensors (masks and occupancy 0/1,
     angles in radians). ``keys``: which sample keys to load (default: every fixed-shape
-    key, i.e. all but ``meta`` and the ragged ``strands_*``)."""
+    key, i.e. all but ``meta`` and the ragged ``strands_*``).
+
+    ``cache``: a dict shared by the caller (it may outlive this object, e.g. across a
+    re-listing of a folder that is still being filled) that keeps each loaded sample's
+    arrays in their stored dtypes (about 2.3 MB a sample for the IRHairNet training keys),
+    so every sample is read from disk once. Use it with ``num_workers=0``: a DataLoader
+    worker fills its own copy of the dict, not the caller's."""
 
     DEFAULT_KEYS = tuple(k for k in SAMPLE_KEYS if k not in ("meta", "strands_points", "strands_offsets"))
 
-    def __init__(self, root, keys: Optional[Sequence[str]] = None):
+    def __init__(self, root, keys: Optional[Sequence[str]] = None, cache: Optional[dict] = None):
         self.root = Path(root)
         if not self.root.is_dir():
             raise ValueError(f"HairDataset: {self.root} is not a directory")
@@ -387,17 +393,42 @@ class HairDataset(torch.utils.data.Dataset):
         bad = [k for k in self.keys if k not in SAMPLE_KEYS or k == "meta"]
         if bad:
             raise ValueError(f"HairDataset: unknown or non-array keys {bad}")
+        self.cache = cache
 
     def __len__(self) -> int:
         return len(self.files)
 
-    def __getitem__(self, idx: int) -> Dict[str, torch.Tensor]:
-        path = self.files[idx]
+    def _read(self, path: Path) -> Dict[str, np.ndarray]:
         try:
             with np.load(path, allow_pickle=False) as z:
-                return {k: torch.from_numpy(np.asarray(z[k]).astype(np.float32)) for k in self.keys}
+                return {k: np.asarray(z[k]) for k in self.keys}
         except KeyError as e:
             raise ValueError(f"{path}: missing key {e}") from None
+
+    def _arrays(self, path: Path) -> Dict[str, np.ndarray]:
+        if self.cache is None:
+            return self._read(path)
+        key = (str(path), self.keys)
+        hit = self.cache.get(key)
+        if hit is None:
+            hit = self.cache[key] = self._read(path)
+        return hit
+
+    def __getitem__(self, idx: int) -> Dict[str, torch.Tensor]:
+        return {k: torch.from_numpy(v.astype(np.float32)) for k, v in self._arrays(self.files[idx]).items()}
+
+    def preload(self, threads: int = 8) -> int:
+        """Read every sample not yet in ``cache`` with ``threads`` threads (zlib releases
+        the GIL). Returns the bytes the cache holds for this folder's files and keys."""
+        if self.cache is None:
+            raise ValueError("HairDataset.preload needs a cache dict (HairDataset(..., cache={}))")
+        from concurrent.futures import ThreadPoolExecutor
+
+        missing = [p for p in self.files if (str(p), self.keys) not in self.cache]
+        with ThreadPoolExecutor(max(1, int(threads))) as pool:
+            for p, arrays in zip(missing, pool.map(self._read, missing)):
+                self.cache[(str(p), self.keys)] = arrays
+        return sum(v.nbytes for p in self.files for v in self.cache[(str(p), self.keys)].values())
 
 
 # ----------------------------------------------------------------------------- CLI

@@ -102,12 +102,19 @@ def cmd_irhairnet(a, stage: str) -> None:
     step0 = _latest_step(run / f"checkpoints_{stage}")
     cfg = IRHairNetConfig.preset(a.config, vifu=not a.no_vifu)
     log = []
+    cache = {} if a.preload else None  # kept across chunks: each sample is read once
 
     def chunk(target):
-        ds = HairDataset(a.data, keys=IRHAIRNET_KEYS)  # re-listed: samples still being built join
+        ds = HairDataset(a.data, keys=IRHAIRNET_KEYS, cache=cache)  # re-listed: samples still being built join
+        if cache is not None:
+            t_load = time.time()
+            held = ds.preload(threads=max(1, a.workers))
+            print(json.dumps({"stage": "preload", "samples": len(ds), "megabytes": round(held / 1e6, 1),
+                              "seconds": round(time.time() - t_load, 1)}), flush=True)
         res = train_irhairnet(ds, run, config=cfg, stage=stage, steps=target, batch_size=a.batch,
                               lr=a.lr, lr_decay_every=a.lr_decay_every, device=a.device, resume=True,
-                              log_every=10, ckpt_every=10 ** 9, num_workers=a.workers,
+                              log_every=10, ckpt_every=10 ** 9,
+                              num_workers=0 if cache is not None else a.workers,
                               n_points=a.points, progress=False, init_weights=a.init)
         if res["history"]:
             log.append(res["history"][-1])
@@ -225,7 +232,12 @@ def main(argv=None) -> int:
         t.add_argument("--time-limit", type=float, default=480)
         t.add_argument("--max-steps", type=int, default=100000)
         t.add_argument("--chunk", type=int, default=200)
-        t.add_argument("--workers", type=int, default=6)
+        t.add_argument("--workers", type=int, default=6,
+                       help="data-loader processes (with --preload: threads that read the samples)")
+        t.add_argument("--preload", action="store_true",
+                       help="hold the samples in memory (read once, by --workers threads) and train "
+                            "with no loader processes: on the H100 the steps ran 0.08 s while the "
+                            "loader processes were idle and about 0.18 s while they were reading")
         t.add_argument("--device", default=None)
         t.add_argument("--no-vifu", action="store_true",
                        help="the paper's w/o-VIFu ablation: a plain bridge that ignores depth")

@@ -193,6 +193,28 @@ def test_build_dataset_shards_resume_and_torch(tmp_path, strands):
     np.testing.assert_array_equal(item["mask_256"].numpy(), DS.load_sample(ds.files[1])["mask_256"])
     batch = next(iter(torch.utils.data.DataLoader(DS.HairDataset(out, keys=["mask_256", "points"]), batch_size=2)))
     assert batch["mask_256"].shape == (2, 256, 256) and batch["points"].shape == (2, 5000, 3)
+    # in-memory cache: the same tensors, each file read once, shared across re-listings
+    keys = ("mask_256", "depth_256", "points", "points_ori")
+    cache = {}
+    cached = DS.HairDataset(out, keys=keys, cache=cache)
+    held = cached.preload(threads=2)
+    ref = [DS.load_sample(f) for f in cached.files]
+    assert held == sum(ref[i][k].nbytes for i in range(3) for k in keys)
+    assert len(cache) == 3
+    with pytest.raises(ValueError, match="cache"):
+        DS.HairDataset(out).preload()
+    (out / "sample_000000.npz").rename(out / "sample_000000.npz.aside")  # no longer readable by name
+    try:
+        again = DS.HairDataset(out, keys=keys, cache=cache)
+        assert len(again) == 2 and again.preload() == held - sum(ref[0][k].nbytes for k in keys)
+        first = cached[0]  # listed before the move: served from the cache
+        assert all(v.dtype == torch.float32 for v in first.values())
+        for k in keys:
+            np.testing.assert_array_equal(first[k].numpy(), ref[0][k].astype(np.float32))
+        first["points"] += 1.0  # callers get copies: the cache stays as read
+        np.testing.assert_array_equal(cached[0]["points"].numpy(), ref[0]["points"].astype(np.float32))
+    finally:
+        (out / "sample_000000.npz.aside").rename(out / "sample_000000.npz")
 
 
 def test_register_synth_parses():

@@ -108,3 +108,22 @@ def test_time_limit_must_be_positive(tmp_path, stage):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "--time-limit must be > 0" in out.stderr
     assert not (tmp_path / "d").exists() and not (tmp_path / "r").exists()
+
+
+def test_preload_trains_the_same_steps_as_the_loader(recipe_run, tmp_path):
+    """--preload (samples held in memory, no loader processes) feeds the same batches."""
+    from nets.irhairnet import load_irhairnet
+
+    data = recipe_run["run"].parent / "data"
+    common = ["--data", data, "--config", "tiny", "--batch", 1, "--points", 512, "--device", "cpu",
+              "--time-limit", 120, "--max-steps", 2, "--chunk", 1]
+    out = subprocess.run(RECIPE + [str(a) for a in ["coarse", "--run", tmp_path / "pre", "--workers", 2,
+                                                     "--preload", *common]],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    pre = [json.loads(l) for l in out.stdout.splitlines() if l.startswith('{"stage": "preload"')]
+    assert [p["samples"] for p in pre] == [2, 2] and pre[0]["megabytes"] > 1  # one line per chunk
+    _run("coarse", "--run", tmp_path / "plain", "--workers", 0, *common)
+    a = load_irhairnet(tmp_path / "pre" / "irhairnet_coarse.pt").state_dict()
+    b = load_irhairnet(tmp_path / "plain" / "irhairnet_coarse.pt").state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
