@@ -378,7 +378,7 @@ class HairDataset(torch.utils.data.Dataset):
 
     ``cache``: a dict shared by the caller (it may outlive this object, e.g. across a
     re-listing of a folder that is still being filled) that keeps each loaded sample's
-    arrays in their stored dtypes (about 2.3 MB a sample for the IRHairNet training keys),
+    arrays in their stored dtypes (about 2.6 MB a sample for the IRHairNet training keys),
     so every sample is read from disk once. Use it with ``num_workers=0``: a DataLoader
     worker fills its own copy of the dict, not the caller's."""
 

@@ -9,6 +9,12 @@ direction points backwards (cosine < 0), and the L2 split into voxels near the v
 surface (within ``tau`` = 5 voxels behind the hair depth map, the loss's visibility band)
 and hidden ones. A voxel column's depth is the front-most of its 2x2 pixels of
 ``depth_256``.
+
+It also measures how noisy the ground truth itself is: the sample's strands split into
+two halves (even and odd strands), each voxelized on its own; ``gt_half_split_l2`` is the
+orientation L2 between the two halves' fields on the voxels both occupy. If the halves
+had independent noise of equal size, the 10k-strand GT would be off its noise-free
+field by about half that number: a floor no predictor can go below on average.
 """
 from __future__ import annotations
 
@@ -24,9 +30,30 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from kernels.grid import HairGrid  # noqa: E402
+from kernels.voxelize import voxelize  # noqa: E402
 from nets.irhairnet import load_irhairnet, predict_fields  # noqa: E402
 from nets.train_irhairnet import _MAP_KEYS, _sample_columns, _t, encode_sample  # noqa: E402
 from pipeline.dataset import load_sample, sample_meta  # noqa: E402
+
+
+def half_split_l2(points, offsets, grid: HairGrid) -> float:
+    """Orientation L2 between the voxel fields of the even and the odd strands of
+    ``(points (P, 3) world m, offsets (S+1,))``, on the voxels both halves occupy (NaN if
+    none)."""
+    points = torch.as_tensor(points, dtype=torch.float32)
+    offsets = torch.as_tensor(offsets, dtype=torch.int64)
+    lengths = offsets[1:] - offsets[:-1]
+    fields = []
+    for half in (0, 1):
+        keep = torch.arange(len(lengths)) % 2 == half
+        idx = torch.cat([torch.arange(int(a), int(b)) for a, b in zip(offsets[:-1][keep], offsets[1:][keep])])
+        off = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum(lengths[keep], 0)])
+        vf = voxelize((points[idx], off), grid)
+        fields.append((torch.as_tensor(vf.occupancy).bool(), torch.as_tensor(vf.orientation).float()))
+    both = fields[0][0] & fields[1][0]
+    if not both.any():
+        return float("nan")
+    return float((fields[0][1][both] - fields[1][1][both]).norm(dim=-1).mean())
 
 
 def breakdown(model, sample, grid: HairGrid, tau: float = 5.0) -> dict:
@@ -54,6 +81,7 @@ def breakdown(model, sample, grid: HairGrid, tau: float = 5.0) -> dict:
         "l2_visible": float(d[visible].mean()) if visible.any() else float("nan"),
         "l2_hidden": float(d[~visible].mean()) if (~visible).any() else float("nan"),
         "visible_fraction": float(visible.float().mean()),
+        "gt_half_split_l2": half_split_l2(sample["strands_points"], sample["strands_offsets"], grid),
     }
 
 

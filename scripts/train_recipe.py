@@ -6,8 +6,8 @@ cleanly at ``--time-limit`` seconds (checkpoint + exported weights written).
 
     python scripts/train_recipe.py data    --out DATA --count 600 --seed 1000 --workers 14 --device cuda
     python scripts/train_recipe.py data    --out HELD --count 16  --seed 9000 --workers 14 --device cuda
-    python scripts/train_recipe.py coarse  --data DATA --run RUN --time-limit 480 --batch 4 [--init weights/irhairnet.pt]
-    python scripts/train_recipe.py fine    --data DATA --run RUN --time-limit 240 --batch 4
+    python scripts/train_recipe.py coarse  --data DATA --run RUN --time-limit 480 --batch 4 --preload [--init weights/irhairnet.pt]
+    python scripts/train_recipe.py fine    --data DATA --run RUN --time-limit 240 --batch 4 --preload
     python scripts/train_recipe.py growing --data DATA --run RUN --time-limit 240
     python scripts/train_recipe.py calibrate --data DATA --run RUN --which fine
     python scripts/train_recipe.py eval    --data HELD --run RUN --json RUN/eval.json

@@ -1,0 +1,54 @@
+"""scripts/orientation_breakdown.py: the ground truth's half-split noise measure."""
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kernels.grid import HairGrid
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def ob():
+    spec = importlib.util.spec_from_file_location("orientation_breakdown", ROOT / "scripts" / "orientation_breakdown.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _strands(directions, grid, n_points=20):
+    """Straight strands on a 4x4 lattice of roots in the grid's middle, all of one length;
+    strand k runs along ``directions[k % len(directions)]``."""
+    c = np.asarray(grid.voxel_to_world(np.array([[64.0, 64.0, 48.0]])), dtype=np.float64)[0]
+    h = grid.voxel_size
+    pts, off = [], [0]
+    k = 0
+    for i in range(4):
+        for j in range(4):
+            for _ in range(2):  # two strands per root: one of each half
+                d = np.asarray(directions[k % len(directions)], dtype=np.float64)
+                root = c + h * np.array([0.0, 3.0 * i, 3.0 * j]) - 5 * h * d
+                pts.append(root + np.outer(np.arange(n_points) * 0.5 * h, d))
+                off.append(off[-1] + n_points)
+                k += 1
+    return np.concatenate(pts).astype(np.float32), np.array(off, dtype=np.int64)
+
+
+def test_parallel_strands_have_no_sampling_noise(ob):
+    g = HairGrid.default()
+    p, o = _strands([(1.0, 0.0, 0.0)], g)
+    assert ob.half_split_l2(p, o, g) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_opposed_halves_differ_by_two(ob):
+    g = HairGrid.default()
+    p, o = _strands([(1.0, 0.0, 0.0), (-1.0, 0.0, 0.0)], g)  # even strands +x, odd -x
+    assert ob.half_split_l2(p, o, g) == pytest.approx(2.0, abs=1e-5)
+
+
+def test_perpendicular_halves_differ_by_sqrt2(ob):
+    g = HairGrid.default()
+    p, o = _strands([(1.0, 0.0, 0.0), (0.0, 1.0, 0.0)], g)
+    assert ob.half_split_l2(p, o, g) == pytest.approx(np.sqrt(2.0), abs=1e-5)
