@@ -111,7 +111,8 @@ def test_time_limit_must_be_positive(tmp_path, stage):
 
 
 def test_preload_trains_the_same_steps_as_the_loader(recipe_run, tmp_path):
-    """--preload (samples held in memory, no loader processes) feeds the same batches."""
+    """--preload (samples held in memory, no loader processes) trains exactly as reading each
+    batch from disk does."""
     from nets.irhairnet import load_irhairnet
 
     data = recipe_run["run"].parent / "data"
