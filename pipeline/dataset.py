@@ -406,13 +406,13 @@ class HairDataset(torch.utils.data.Dataset):
             raise ValueError(f"{path}: missing key {e}") from None
 
     def _arrays(self, path: Path) -> Dict[str, np.ndarray]:
+        """The sample's arrays: from ``cache`` when there, else read (and cached)."""
         if self.cache is None:
             return self._read(path)
         key = (str(path), self.keys)
-        hit = self.cache.get(key)
-        if hit is None:
-            hit = self.cache[key] = self._read(path)
-        return hit
+        if key not in self.cache:
+            self.cache[key] = self._read(path)
+        return self.cache[key]
 
     def __getitem__(self, idx: int) -> Dict[str, torch.Tensor]:
         return {k: torch.from_numpy(v.astype(np.float32)) for k, v in self._arrays(self.files[idx]).items()}
@@ -422,13 +422,10 @@ class HairDataset(torch.utils.data.Dataset):
         the GIL). Returns the bytes the cache holds for this folder's files and keys."""
         if self.cache is None:
             raise ValueError("HairDataset.preload needs a cache dict (HairDataset(..., cache={}))")
-        from concurrent.futures import ThreadPoolExecutor
+        from kernels.interop import run_threads
 
-        missing = [p for p in self.files if (str(p), self.keys) not in self.cache]
-        with ThreadPoolExecutor(max(1, int(threads))) as pool:
-            for p, arrays in zip(missing, pool.map(self._read, missing)):
-                self.cache[(str(p), self.keys)] = arrays
-        return sum(v.nbytes for p in self.files for v in self.cache[(str(p), self.keys)].values())
+        held = run_threads([lambda p=p: self._arrays(p) for p in self.files], max_workers=max(1, int(threads)))
+        return sum(v.nbytes for arrays in held for v in arrays.values())
 
 
 # ----------------------------------------------------------------------------- CLI

@@ -23,6 +23,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -30,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from kernels.grid import HairGrid  # noqa: E402
+from kernels.strands import Strands  # noqa: E402
 from kernels.voxelize import voxelize  # noqa: E402
 from nets.irhairnet import load_irhairnet, predict_fields  # noqa: E402
 from nets.train_irhairnet import _MAP_KEYS, _sample_columns, _t, encode_sample  # noqa: E402
@@ -40,15 +42,10 @@ def half_split_l2(points, offsets, grid: HairGrid) -> float:
     """Orientation L2 between the voxel fields of the even and the odd strands of
     ``(points (P, 3) world m, offsets (S+1,))``, on the voxels both halves occupy (NaN if
     none)."""
-    points = torch.as_tensor(points, dtype=torch.float32)
-    offsets = torch.as_tensor(offsets, dtype=torch.int64)
-    lengths = offsets[1:] - offsets[:-1]
+    strands = Strands(points, offsets)
     fields = []
     for half in (0, 1):
-        keep = torch.arange(len(lengths)) % 2 == half
-        idx = torch.cat([torch.arange(int(a), int(b)) for a, b in zip(offsets[:-1][keep], offsets[1:][keep])])
-        off = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum(lengths[keep], 0)])
-        vf = voxelize((points[idx], off), grid)
+        vf = voxelize(strands.subset(np.arange(half, strands.num_strands, 2)), grid)
         fields.append((torch.as_tensor(vf.occupancy).bool(), torch.as_tensor(vf.orientation).float()))
     both = fields[0][0] & fields[1][0]
     if not both.any():
