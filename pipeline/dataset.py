@@ -8,7 +8,8 @@ vertical axis through it; then points that ended up inside the bust are pushed 0
 out) -> :func:`kernels.voxelize.voxelize` + :func:`kernels.fill.fill_holes` -> strand
 renders at 256 and 512 (:func:`kernels.raster.rasterize_strands`, hair behind the bust
 hidden by starting the z-buffer from the bust depth) -> undirected Gabor
-orientation of the shaded 256 render (:func:`pipeline.orientation.orientation_map`) ->
+orientation of the shaded 512 render pooled to 256
+(:func:`pipeline.orientation.pooled_orientation_map`, as for photos) ->
 query points (:func:`kernels.sampling.sample_points` on the filled fields).
 
 Determinism: sample ``k`` of a dataset with seed ``s`` uses :func:`sample_seed(s, k)`;
@@ -28,7 +29,8 @@ import torch
 from kernels.grid import HairGrid
 from kernels.strands import Strands
 
-DATASET_VERSION = 2
+#: 3: the Gabor map is filtered on the 512 render and pooled to 256 (2: on the 256 render)
+DATASET_VERSION = 3
 #: default query-point counts and the Gaussian offset (metres) of near-strand points
 N_NEAR = 40000
 N_UNIFORM = 10000
@@ -125,7 +127,7 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
     from kernels.sampling import sample_points
     from kernels.voxelize import voxelize
     from pipeline.bust import BUST_VERSION, bust_depth_map, head_center
-    from pipeline.orientation import orientation_map
+    from pipeline.orientation import pooled_orientation_map
     from pipeline.preprocess import normalize_luminance
 
     grid = HairGrid.default() if grid is None else grid
@@ -158,9 +160,9 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
     r256 = rasterize_strands(pts, off, grid, 256, seed=seed, occluder_depth=bust_depth)
     r512 = rasterize_strands(pts, off, grid, 512, seed=seed, occluder_depth=bust_depth_512)
     lap("raster")
-    lum256 = r256.luminance.cpu().numpy()
     mask256 = r256.mask.cpu().numpy()
-    theta, conf = orientation_map(lum256, mask256, n_orient=n_orient)
+    theta, conf = pooled_orientation_map(r512.luminance.cpu().numpy(), mask256, r512.mask.cpu().numpy(),
+                                         n_orient=n_orient)
     lap("gabor")
     sp = sample_points((pts, off), grid, n_near, n_uniform, sigma, seed, orientation=ori, occupancy=occ)
     q_pts, q_occ, q_ori = sp.points, sp.occupancy, sp.orientation

@@ -29,6 +29,13 @@ the DoG runs on the whole image and the bank and refinement on the mask's boundi
 plus the filters' reach, which gives the same values inside the mask.
 
 Filtering is one batched FFT convolution in torch (CPU, or CUDA with ``device``).
+
+The network's orientation input (:func:`pooled_orientation_map`, used by both the photo
+preprocessing and the training renders) is filtered at twice its resolution (the grid
+frame's 512 px for the 256 px input) and pooled 2x2: at 256 px a strand is sub-pixel and
+the 17 px bank sees clumps, not strands. On 7 held-out synthetic renders (seed 9000) the
+median error against the true projected strand direction fell from 4.9-35 deg (by style)
+at 256 px to 3.5-16.8 deg this way.
 """
 from __future__ import annotations
 
@@ -45,6 +52,8 @@ GABOR_LAMBDA = 4.0
 DOG_SIGMAS = (0.4, 10.0)
 _PAD = GABOR_KSIZE // 2
 REFINE_SIGMA = 1.5
+#: the network's orientation input is filtered at this many times its resolution
+POOL_FACTOR = 2
 
 
 def _as_gray(image) -> np.ndarray:
@@ -214,6 +223,61 @@ def orientation_map(image, mask=None, *, n_orient: int = 180, refine: int = 2, d
     if mask is not None:
         theta[~mask] = 0.0
         conf[~mask] = 0.0
+    return theta, conf
+
+
+def pool_orientation(theta, confidence, factor: int):
+    """Pool an undirected orientation map by ``factor`` x ``factor`` blocks.
+
+    Each block's angle is that of the confidence-weighted mean of ``exp(2i theta)``; its
+    confidence is the length of that mean (1 = the block agrees and is confident).
+    theta / confidence (fH, fW) float -> (H, W) float32 each; blocks of zero weight give
+    theta 0 and confidence 0."""
+    theta = np.asarray(theta, np.float32)
+    c = np.asarray(confidence, np.float32)
+    f = int(factor)
+    if f < 1:
+        raise ValueError(f"factor must be >= 1, got {factor}")
+    if theta.shape != c.shape or theta.ndim != 2 or theta.shape[0] % f or theta.shape[1] % f:
+        raise ValueError(f"theta {theta.shape} and confidence {c.shape} must be one 2-D shape divisible by {f}")
+    h, w = theta.shape[0] // f, theta.shape[1] // f
+    re_ = (c * np.cos(2 * theta)).reshape(h, f, w, f).mean(axis=(1, 3))
+    im_ = (c * np.sin(2 * theta)).reshape(h, f, w, f).mean(axis=(1, 3))
+    out = np.mod(0.5 * np.arctan2(im_, re_), np.pi).astype(np.float32)
+    out[out >= np.float32(np.pi)] = 0.0  # float32 rounding of values just below pi
+    return out, np.hypot(re_, im_).astype(np.float32)
+
+
+def pooled_orientation_map(image_fine, mask, mask_fine=None, *, factor: int = POOL_FACTOR,
+                           n_orient: int = 180, refine: int = 2, device=None):
+    """The network's orientation input: :func:`orientation_map` of ``image_fine`` (fH, fW)
+    (gray or RGB), with the refinement radius scaled by ``factor`` (the same radius in
+    the scene as ``REFINE_SIGMA`` at the output resolution), pooled to the (H, W) grid of
+    ``mask`` by :func:`pool_orientation`.
+
+    ``mask`` (H, W) bool is the output's hair mask; ``mask_fine`` (fH, fW) the fine
+    image's (default: ``mask`` upsampled). Filtering covers both masks, so every output
+    mask pixel has ``factor**2`` filtered pixels. Returns theta (H, W) float32 in
+    [0, pi) and confidence (H, W) float32 in [0, 1], both zero outside ``mask``."""
+    mask = np.asarray(mask).astype(bool)
+    f = int(factor)
+    if mask.ndim != 2:
+        raise ValueError(f"mask must be (H, W), got shape {mask.shape}")
+    fine_shape = (mask.shape[0] * f, mask.shape[1] * f)
+    if np.asarray(image_fine).shape[:2] != fine_shape:
+        raise ValueError(f"image_fine must be {factor}x the mask's size {mask.shape}, "
+                         f"got {np.asarray(image_fine).shape[:2]}")
+    cover = np.repeat(np.repeat(mask, f, axis=0), f, axis=1)
+    if mask_fine is not None:
+        mask_fine = np.asarray(mask_fine).astype(bool)
+        if mask_fine.shape != fine_shape:
+            raise ValueError(f"mask_fine must be {fine_shape}, got {mask_fine.shape}")
+        cover = cover | mask_fine
+    theta, conf = orientation_map(image_fine, cover, n_orient=n_orient, refine=refine, device=device,
+                                  refine_sigma=REFINE_SIGMA * f)
+    theta, conf = pool_orientation(theta, conf, f)
+    theta[~mask] = 0.0
+    conf[~mask] = 0.0
     return theta, conf
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from kernels.grid import HairGrid
 from pipeline.face import FaceBox, NoFaceError, alignment_transform, find_face
 from pipeline.hairmask import auto_hair_mask
-from pipeline.orientation import encode_orientation, orientation_map
+from pipeline.orientation import encode_orientation, pooled_orientation_map
 
 FRAME_SIZE = 256
 MIN_SIDE = 64
@@ -282,7 +282,13 @@ def preprocess(image, mask=None, *, transform=None, aligned: bool = False, face_
     if not mask_256.any():
         raise MaskError("the hair mask is empty after alignment (it lies outside the grid frame)")
 
-    theta, conf = orientation_map(image_256, mask_256, device=device)
+    # the orientation input is filtered at 2x (pipeline.orientation.pooled_orientation_map)
+    if fine_size == 2 * FRAME_SIZE:
+        image_2x, mask_2x = image_fine, mask_fine
+    else:
+        image_2x = _warp(photo, M * 2.0, 2 * FRAME_SIZE)
+        mask_2x = _warp_mask(user_mask, M * 2.0, 2 * FRAME_SIZE)
+    theta, conf = pooled_orientation_map(image_2x, mask_256, mask_2x, device=device)
     from pipeline.bust import bust_depth_map
 
     depth, bmask = bust_depth_map(FRAME_SIZE, grid)

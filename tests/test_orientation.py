@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from pipeline.orientation import (DOG_SIGMAS, GABOR_LAMBDA, dog, encode_orientation, gabor_bank,
-                                  orientation_map, orientation_to_rgb)
+                                  orientation_map, orientation_to_rgb, pool_orientation,
+                                  pooled_orientation_map)
 
 
 def _display_xy(n):
@@ -154,3 +155,72 @@ def test_encode_and_colour_map():
     # theta and theta + pi (same undirected line) share a colour
     diff = orientation_to_rgb(theta + np.pi).astype(int) - orientation_to_rgb(theta).astype(int)
     assert np.abs(diff).max() <= 1
+
+
+def test_pool_orientation_matches_loop_reference():
+    rng = np.random.default_rng(3)
+    theta = rng.uniform(0, np.pi, (8, 12)).astype(np.float32)
+    conf = rng.uniform(0, 1, (8, 12)).astype(np.float32)
+    t, c = pool_orientation(theta, conf, 2)
+    assert t.shape == c.shape == (4, 6)
+    for i in range(4):
+        for j in range(6):
+            z = sum(conf[2 * i + a, 2 * j + b] * np.exp(2j * theta[2 * i + a, 2 * j + b])
+                    for a in range(2) for b in range(2)) / 4
+            assert abs(c[i, j] - abs(z)) < 1e-6
+            assert angle_error_deg(t[i, j], 0.5 * np.angle(z)) < 1e-3
+    assert np.all((t >= 0) & (t < np.pi))
+
+
+def test_pool_orientation_exact_cases():
+    # a block that agrees keeps its angle and mean confidence; perpendicular halves cancel
+    th = np.array([[0.3, 0.3 + np.pi - 1e-7], [0.3, 0.3]], np.float32)
+    t, c = pool_orientation(th, np.full((2, 2), 0.8, np.float32), 2)
+    assert angle_error_deg(t[0, 0], 0.3) < 1e-3 and abs(c[0, 0] - 0.8) < 1e-5
+    th = np.array([[0.2, 0.2 + np.pi / 2], [0.2, 0.2 + np.pi / 2]], np.float32)
+    _, c = pool_orientation(th, np.ones((2, 2), np.float32), 2)
+    assert c[0, 0] < 1e-5
+    with pytest.raises(ValueError, match="divisible"):
+        pool_orientation(np.zeros((5, 4)), np.zeros((5, 4)), 2)
+
+
+def hair_like(theta, n=256, pitch=2.0, seed=0):
+    """Strands ``pitch`` px apart at display angle theta, each of its own random
+    brightness, shaded slowly along its length: hair as a photo shows it."""
+    rng = np.random.default_rng(seed)
+    x, y = _display_xy(n)
+    across = -np.sin(theta) * x + np.cos(theta) * y
+    along = np.cos(theta) * x + np.sin(theta) * y
+    k = np.floor(across / pitch).astype(int)
+    bright = rng.uniform(0.2, 1.0, k.max() - k.min() + 1)[k - k.min()]
+    return (bright * (0.7 + 0.3 * np.cos(along / 9.0 + k))).astype(np.float32)
+
+
+@pytest.mark.parametrize("theta", ANGLES[::3])
+def test_pooled_map_on_fine_strands_beats_the_coarse_map(theta):
+    """Strands 2 px apart at 256 px are 1 px apart at 128 px. Filtering the 256 px image
+    and pooling to 128 px finds their angle to within a degree; filtering the 128 px
+    image (the same picture at the output size) is off by 5-7 deg."""
+    fine = hair_like(theta)
+    coarse = fine.reshape(128, 2, 128, 2).mean(axis=(1, 3))
+    mask = np.ones((128, 128), bool)
+    t_pool, c_pool = pooled_orientation_map(fine, mask)
+    t_direct, _ = orientation_map(coarse, mask)
+    inner = (slice(10, -10), slice(10, -10))
+    e_pool = np.median(angle_error_deg(t_pool[inner], theta))
+    assert e_pool < 1.5
+    assert np.median(c_pool[inner]) > 0.5
+    assert np.median(angle_error_deg(t_direct[inner], theta)) > 3 * e_pool
+
+
+def test_pooled_map_masks_and_validates():
+    img = stripes(0.4, n=128)
+    mask = np.zeros((64, 64), bool)
+    mask[10:50, 20:40] = True
+    t, c = pooled_orientation_map(img, mask)
+    assert np.all(t[~mask] == 0) and np.all(c[~mask] == 0)
+    assert np.median(angle_error_deg(t[mask], 0.4)) < 2.0
+    with pytest.raises(ValueError, match="2x the mask"):
+        pooled_orientation_map(img[:100], mask)
+    with pytest.raises(ValueError, match="mask_fine"):
+        pooled_orientation_map(img, mask, np.ones((64, 64), bool))

@@ -1,7 +1,14 @@
-# Next call on the same warm machine: fine stage on the new coarse part, calibrate, eval
-# on the held-out set, and the weights back in 15 MB parts.   TRAIN_SECONDS (default 200)
+# Next call on the same warm machine: optionally more coarse steps (COARSE_SECONDS, default
+# 0: resumes the run's coarse checkpoint), the fine stage on the new coarse part, calibrate,
+# eval on the held-out set, and the weights back in 15 MB parts.  TRAIN_SECONDS (default 200)
 set -e
 source scripts/lease/env.sh
+if [ "${COARSE_SECONDS:-0}" != 0 ]; then
+  python3 scripts/train_recipe.py coarse --data $D --run $R --config full --batch 4 --points 16384 \
+    --lr ${COARSE_LR:-1e-4} --lr-decay-every ${COARSE_DECAY:-1500} --time-limit $COARSE_SECONDS --chunk 500 \
+    --workers 14 --preload --device cuda 2>&1 | grep '"stage"' | cut -c1-400
+  cp $R/log_coarse.csv $OUT/
+fi
 python3 scripts/train_recipe.py fine --data $D --run $R --config full --batch 4 --points 16384 \
   --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-800} --time-limit ${TRAIN_SECONDS:-200} --chunk 500 \
   --workers 14 --preload --device cuda 2>&1 | grep '"stage"' | cut -c1-400
