@@ -96,6 +96,9 @@ def auto_hair_mask(image, face) -> np.ndarray:
     bgd = np.zeros((1, 65), np.float64)
     fgd = np.zeros((1, 65), np.float64)
     bgr = cv2.cvtColor(work, cv2.COLOR_RGB2BGR)
+    # GrabCut's GMM initialisation draws from OpenCV's thread RNG; reseeding it makes the
+    # mask a function of the photo alone (seed 0 restores OpenCV's start state)
+    cv2.setRNGSeed(0)
     cv2.grabCut(bgr, gc, None, bgd, fgd, GRABCUT_ITERS, cv2.GC_INIT_WITH_MASK)
     m = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
 

@@ -33,9 +33,10 @@ Filtering is one batched FFT convolution in torch (CPU, or CUDA with ``device``)
 The network's orientation input (:func:`pooled_orientation_map`, used by both the photo
 preprocessing and the training renders) is filtered at twice its resolution (the grid
 frame's 512 px for the 256 px input) and pooled 2x2: at 256 px a strand is sub-pixel and
-the 17 px bank sees clumps, not strands. On 7 held-out synthetic renders (seed 9000) the
-median error against the true projected strand direction fell from 4.9-35 deg (by style)
-at 256 px to 3.5-16.8 deg this way.
+the 17 px bank sees clumps, not strands. On the 7 held-out synthetic renders (seed 9000)
+the median error against the true projected strand direction fell from 4.9-34.8 deg by
+style (18.9 on average) at 256 px to 3.6-17.2 deg (11.8) this way
+(``input_angle_error_deg`` of ``scripts/orientation_breakdown.py``).
 """
 from __future__ import annotations
 

@@ -15,6 +15,10 @@ two halves (even and odd strands), each voxelized on its own; ``gt_half_split_l2
 orientation L2 between the two halves' fields on the voxels both occupy. If the halves
 had independent noise of equal size, the 10k-strand GT would be off its noise-free
 field by about half that number: a floor no predictor can go below on average.
+
+``input_angle_error_deg`` is the median undirected angle between the network's Gabor
+input (``gabor_theta_256``) and the true projected strand direction (``dir2d_256``) over
+the hair mask: how noisy the 2-D input is.
 """
 from __future__ import annotations
 
@@ -53,6 +57,20 @@ def half_split_l2(points, offsets, grid: HairGrid) -> float:
     return float((fields[0][1][both] - fields[1][1][both]).norm(dim=-1).mean())
 
 
+def input_angle_error_deg(theta, dir2d, mask) -> float:
+    """Median undirected angle (deg) between an orientation map ``theta`` (S, S) radians
+    (as :func:`nets.irhairnet.direction_from_theta` reads it) and directions ``dir2d``
+    (S, S, 2), over ``mask`` pixels where ``dir2d`` is non-zero (NaN if none)."""
+    theta = np.asarray(theta, np.float64)
+    d = np.asarray(dir2d, np.float64)
+    n = np.linalg.norm(d, axis=-1)
+    m = np.asarray(mask).astype(bool) & (n > 0.5)
+    if not m.any():
+        return float("nan")
+    c = np.abs(np.cos(theta[m]) * d[m, 0] + np.sin(theta[m]) * d[m, 1]) / n[m]
+    return float(np.median(np.degrees(np.arccos(np.clip(c, 0.0, 1.0)))))
+
+
 def breakdown(model, sample, grid: HairGrid, tau: float = 5.0) -> dict:
     """Orientation error statistics of one sample (see the module docstring)."""
     gt_occ = _t(sample["occupancy"]).bool()
@@ -79,6 +97,8 @@ def breakdown(model, sample, grid: HairGrid, tau: float = 5.0) -> dict:
         "l2_hidden": float(d[~visible].mean()) if (~visible).any() else float("nan"),
         "visible_fraction": float(visible.float().mean()),
         "gt_half_split_l2": half_split_l2(sample["strands_points"], sample["strands_offsets"], grid),
+        "input_angle_error_deg": input_angle_error_deg(sample["gabor_theta_256"], sample["dir2d_256"],
+                                                       sample["mask_256"]),
     }
 
 

@@ -1,4 +1,5 @@
-"""scripts/orientation_breakdown.py: the ground truth's half-split noise measure."""
+"""scripts/orientation_breakdown.py: the ground truth's half-split noise measure and the
+Gabor input's angle error."""
 import importlib.util
 from pathlib import Path
 
@@ -52,3 +53,21 @@ def test_perpendicular_halves_differ_by_sqrt2(ob):
     g = HairGrid.default()
     p, o = _strands([(1.0, 0.0, 0.0), (0.0, 1.0, 0.0)], g)
     assert ob.half_split_l2(p, o, g) == pytest.approx(np.sqrt(2.0), abs=1e-5)
+
+
+def test_input_angle_error_is_undirected_and_masked(ob):
+    rng = np.random.default_rng(1)
+    a = rng.uniform(-np.pi, np.pi, (16, 16))
+    dir2d = np.stack([np.cos(a), np.sin(a)], -1)
+    mask = np.ones((16, 16), bool)
+    theta = np.mod(a, np.pi)  # same lines, sign dropped
+    assert ob.input_angle_error_deg(theta, dir2d, mask) == pytest.approx(0.0, abs=1e-5)
+    assert ob.input_angle_error_deg(np.mod(a + np.radians(10), np.pi), dir2d, mask) == pytest.approx(10.0, abs=1e-4)
+    off = np.mod(a + np.pi / 2, np.pi)
+    off[:, :8] = theta[:, :8]  # left half exact, right half perpendicular
+    assert ob.input_angle_error_deg(off, dir2d, mask) == pytest.approx(45.0, abs=1e-4)  # median of 0s and 90s
+    left = np.zeros((16, 16), bool)
+    left[:, :8] = True
+    assert ob.input_angle_error_deg(off, dir2d, left) == pytest.approx(0.0, abs=1e-5)
+    dir2d[:, :] = 0
+    assert np.isnan(ob.input_angle_error_deg(theta, dir2d, mask))

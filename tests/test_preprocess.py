@@ -103,6 +103,32 @@ def test_fields(inputs, photo):
     assert np.abs(r.image_256[90, 128].astype(int) - photo[int(py), int(px)].astype(int)).max() < 40
 
 
+def test_orientation_is_filtered_at_512_whatever_the_fine_size(photo, inputs):
+    """theta_256 is the 512 px warp's Gabor map pooled to 256 (pooled_orientation_map),
+    the same for every fine_size, and equals that function on the 512 px inputs."""
+    from pipeline.orientation import pooled_orientation_map
+
+    t_ref, c_ref = pooled_orientation_map(inputs.image_fine, inputs.mask_256, inputs.mask_fine)
+    np.testing.assert_array_equal(inputs.theta_256, t_ref)
+    np.testing.assert_array_equal(inputs.confidence_256, c_ref)
+    for size in (256, 1024):
+        r = preprocess(photo, fine_size=size)
+        assert r.image_fine.shape[0] == size
+        d = np.abs(np.mod(r.theta_256 - inputs.theta_256, np.pi))
+        d = np.minimum(d, np.pi - d)  # undirected: theta near 0 and near pi are one line
+        assert d.max() < 1e-3
+        np.testing.assert_allclose(r.confidence_256, inputs.confidence_256, atol=1e-4)
+
+
+def test_auto_mask_is_a_function_of_the_photo(photo, inputs):
+    """GrabCut draws from OpenCV's RNG; the mask must not depend on earlier calls."""
+    from pipeline.hairmask import auto_hair_mask
+
+    first = auto_hair_mask(photo, inputs.face)
+    for _ in range(2):
+        np.testing.assert_array_equal(auto_hair_mask(photo, inputs.face), first)
+
+
 def test_user_mask_wins_and_transform(photo, inputs):
     user = np.zeros(photo.shape[:2], np.uint8)
     user[20:120, 150:300] = 255
