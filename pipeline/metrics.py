@@ -114,12 +114,17 @@ def image_orientation_l1(strands: Strands, theta: np.ndarray, mask: np.ndarray,
     return float(l1.mean())
 
 
-def angle_between_maps(theta_a: np.ndarray, theta_b: np.ndarray, mask: np.ndarray) -> float:
-    """Mean undirected angle in degrees ([0, 90]) between two angle maps over ``mask``."""
+def angle_between_maps(theta_a: np.ndarray, theta_b: np.ndarray, mask: np.ndarray,
+                       median: bool = False) -> float:
+    """Mean (or ``median``) undirected angle in degrees ([0, 90]) between two angle maps
+    over ``mask``; NaN for an empty mask."""
     d = np.abs(np.asarray(theta_a, np.float64) - np.asarray(theta_b, np.float64)) % np.pi
     d = np.minimum(d, np.pi - d)
     mask = np.asarray(mask, bool)
-    return float(np.degrees(d[mask]).mean()) if mask.any() else float("nan")
+    if not mask.any():
+        return float("nan")
+    deg = np.degrees(d[mask])
+    return float(np.median(deg) if median else deg.mean())
 
 
 def image_angle_error(strands: Strands, theta: np.ndarray, mask: np.ndarray,

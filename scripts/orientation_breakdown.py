@@ -40,6 +40,7 @@ from kernels.voxelize import voxelize  # noqa: E402
 from nets.irhairnet import load_irhairnet, predict_fields  # noqa: E402
 from nets.train_irhairnet import _MAP_KEYS, _sample_columns, _t, encode_sample  # noqa: E402
 from pipeline.dataset import load_sample, sample_meta  # noqa: E402
+from pipeline.metrics import angle_between_maps  # noqa: E402
 
 
 def half_split_l2(points, offsets, grid: HairGrid) -> float:
@@ -61,14 +62,9 @@ def input_angle_error_deg(theta, dir2d, mask) -> float:
     """Median undirected angle (deg) between an orientation map ``theta`` (S, S) radians
     (as :func:`nets.irhairnet.direction_from_theta` reads it) and directions ``dir2d``
     (S, S, 2), over ``mask`` pixels where ``dir2d`` is non-zero (NaN if none)."""
-    theta = np.asarray(theta, np.float64)
     d = np.asarray(dir2d, np.float64)
-    n = np.linalg.norm(d, axis=-1)
-    m = np.asarray(mask).astype(bool) & (n > 0.5)
-    if not m.any():
-        return float("nan")
-    c = np.abs(np.cos(theta[m]) * d[m, 0] + np.sin(theta[m]) * d[m, 1]) / n[m]
-    return float(np.median(np.degrees(np.arccos(np.clip(c, 0.0, 1.0)))))
+    m = np.asarray(mask).astype(bool) & (np.linalg.norm(d, axis=-1) > 0.5)
+    return angle_between_maps(theta, np.arctan2(d[..., 1], d[..., 0]), m, median=True)
 
 
 def breakdown(model, sample, grid: HairGrid, tau: float = 5.0) -> dict:
