@@ -401,10 +401,15 @@ class Strands:
 
     # ------------------------------------------------------------------ torch
     def to_torch(self, device="cpu"):
-        """-> ``(points (P, 3) float32 tensor, offsets (S+1,) int64 tensor)`` on ``device``."""
+        """-> ``(points (P, 3) float32 tensor, offsets (S+1,) int64 tensor)`` on ``device``.
+        Shares memory with the arrays on the CPU when they are writable; read-only arrays
+        (e.g. memory-mapped from a file) are copied, since torch tensors are always writable."""
         import torch
 
-        return (torch.from_numpy(self.points).to(device), torch.from_numpy(self.offsets).to(device))
+        def _t(a):
+            return torch.from_numpy(a if a.flags.writeable else a.copy()).to(device)
+
+        return _t(self.points), _t(self.offsets)
 
     @classmethod
     def from_torch(cls, points, offsets) -> "Strands":

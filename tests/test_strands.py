@@ -141,3 +141,23 @@ def test_torch_round_trip():
     p, o = s.to_torch("cpu")
     assert p.dtype == torch.float32 and o.dtype == torch.int64
     assert Strands.from_torch(p, o).equals(s)
+
+
+def test_to_torch_shares_writable_arrays_and_copies_read_only_ones():
+    import warnings
+
+    rng = np.random.default_rng(5)
+    s, _ = random_strands(rng)
+    p, _ = s.to_torch("cpu")
+    p[0, 0] = 123.0  # zero-copy: the tensor is a view of s.points
+    assert s.points[0, 0] == 123.0
+    ro = Strands(s.points.copy(), s.offsets.copy())
+    ro.points.flags.writeable = False
+    ro.offsets.flags.writeable = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # torch warns on non-writable numpy arrays
+        q, o = ro.to_torch("cpu")
+    np.testing.assert_array_equal(q.numpy(), s.points)
+    np.testing.assert_array_equal(o.numpy(), s.offsets)
+    q[0, 0] = -1.0
+    assert ro.points[0, 0] == 123.0
