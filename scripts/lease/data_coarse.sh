@@ -1,7 +1,7 @@
 # One call (about 9.5 minutes): held-out set, fresh training data, then the coarse stage
 # continued from the shipped weights with the samples held in memory.
 #   GEN_SECONDS (default 150), TRAIN_SECONDS (default 330), SEED (dataset seed, default 3000)
-set -e
+set -eo pipefail
 source scripts/lease/env.sh
 python3 scripts/train_recipe.py data --out $H --count 8 --seed 9000 --workers 8 --device cpu | tee $OUT/gen_held.json
 python3 scripts/train_recipe.py data --out $D --count 3000 --seed ${SEED:-3000} --workers 14 --device cpu \
