@@ -1,10 +1,11 @@
 # One call (about 9.5 minutes): held-out set, fresh training data, then the coarse stage
 # continued from the shipped weights with the samples held in memory.
-#   GEN_SECONDS (default 150), TRAIN_SECONDS (default 330), SEED (dataset seed, default 3000)
+#   GEN_SECONDS (default 150), TRAIN_SECONDS (default 330), SEED (dataset seed, default
+#   6000: 1000, 2000 and 3000 trained the shipped weights, 9000 is the held-out set)
 set -eo pipefail
 source scripts/lease/env.sh
 python3 scripts/train_recipe.py data --out $H --count 8 --seed 9000 --workers 8 --device cpu | tee $OUT/gen_held.json
-python3 scripts/train_recipe.py data --out $D --count 3000 --seed ${SEED:-3000} --workers 14 --device cpu \
+python3 scripts/train_recipe.py data --out $D --count 3000 --seed ${SEED:-6000} --workers 14 --device cpu \
   --time-limit ${GEN_SECONDS:-150} | tee $OUT/gen_train.json
 python3 scripts/train_recipe.py coarse --data $D --run $R --config full --batch 4 --points 16384 \
   --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-2000} --time-limit ${TRAIN_SECONDS:-330} --chunk 1000 \

@@ -1,11 +1,11 @@
 # One call on a fresh machine when the coarse stage is already done (its exported weights
 # are weights/irhairnet.pt): fresh training data, the fine stage from those weights,
 # calibrate, and the weights back in 15 MB parts. Evaluate on the CPU afterwards.
-#   GEN_SECONDS (default 100), TRAIN_SECONDS (default 200), SEED (dataset seed, default 5000)
+#   GEN_SECONDS (default 100), TRAIN_SECONDS (default 200), SEED (dataset seed, default 7000)
 set -eo pipefail
 source scripts/lease/env.sh
 python3 -c "import warp" || { echo "warp is not installed: run .device/warp/install.sh first"; exit 1; }
-python3 scripts/train_recipe.py data --out $D --count 3000 --seed ${SEED:-5000} --workers 14 --device cpu \
+python3 scripts/train_recipe.py data --out $D --count 3000 --seed ${SEED:-7000} --workers 14 --device cpu \
   --time-limit ${GEN_SECONDS:-100} | tee $OUT/gen_train.json
 python3 scripts/train_recipe.py fine --data $D --run $R --config full --batch 4 --points 16384 \
   --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-800} --time-limit ${TRAIN_SECONDS:-200} --chunk 500 \
