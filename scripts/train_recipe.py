@@ -70,19 +70,21 @@ def cmd_data(a) -> None:
 
 
 def _time_boxed(train_chunk, current_step, chunk, time_limit, max_steps):
-    """Call ``train_chunk(target_step)`` in chunks until the time or step budget ends."""
+    """Call ``train_chunk(target_step)`` in chunks until the time or step budget ends.
+    The first chunk always runs; a later one only when 1.3 times the last chunk's time is
+    left. Returns ``(step, stopped_by)``, ``stopped_by`` "max-steps" or "time-limit"."""
     t0 = time.time()
     step = current_step
     per_chunk = None
     while step < max_steps:
         left = time_limit - (time.time() - t0)
         if per_chunk is not None and left < 1.3 * per_chunk:
-            break
+            return step, "time-limit"
         target = min(max_steps, step + chunk)
         c0 = time.time()
         step = train_chunk(target)
         per_chunk = time.time() - c0
-    return step
+    return step, "max-steps"
 
 
 def _latest_step(ckpt_dir: Path) -> int:
@@ -121,9 +123,9 @@ def cmd_irhairnet(a, stage: str) -> None:
         return res["step"]
 
     t0 = time.time()
-    step = _time_boxed(chunk, step0, a.chunk, a.time_limit, a.max_steps)
-    print(json.dumps({"stage": stage, "from_step": step0, "to_step": step, "seconds": round(time.time() - t0, 1),
-                      "last": log[-1] if log else None}))
+    step, stopped_by = _time_boxed(chunk, step0, a.chunk, a.time_limit, a.max_steps)
+    print(json.dumps({"stage": stage, "from_step": step0, "to_step": step, "stopped_by": stopped_by,
+                      "seconds": round(time.time() - t0, 1), "last": log[-1] if log else None}))
 
 
 def cmd_growing(a) -> None:
@@ -141,8 +143,8 @@ def cmd_growing(a) -> None:
                          device=a.device, resume=True, log_every=50, ckpt_every=10 ** 9, progress=False)
         return target
 
-    step = _time_boxed(chunk, step0, a.chunk, a.time_limit, a.max_steps)
-    print(json.dumps({"stage": "growing", "from_step": step0, "to_step": step,
+    step, stopped_by = _time_boxed(chunk, step0, a.chunk, a.time_limit, a.max_steps)
+    print(json.dumps({"stage": "growing", "from_step": step0, "to_step": step, "stopped_by": stopped_by,
                       "seconds": round(time.time() - t0, 1)}))
 
 
@@ -229,7 +231,9 @@ def main(argv=None) -> int:
         t.add_argument("--points", type=int, default=8192)
         t.add_argument("--lr", type=float, default=1e-4)
         t.add_argument("--lr-decay-every", type=int, default=1500)
-        t.add_argument("--time-limit", type=float, default=480)
+        t.add_argument("--time-limit", type=float, default=480,
+                       help="seconds (default 480, one device call); the first chunk always runs, a "
+                            "later one only if it fits; the output's stopped_by says which budget ended")
         t.add_argument("--max-steps", type=int, default=100000)
         t.add_argument("--chunk", type=int, default=200)
         t.add_argument("--workers", type=int, default=6,

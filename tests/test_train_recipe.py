@@ -41,6 +41,7 @@ def recipe_run(tmp_path_factory):
 def test_stages_reach_their_step_budgets(recipe_run):
     assert recipe_run["coarse"]["to_step"] == 3 and recipe_run["fine"]["to_step"] == 2
     assert recipe_run["growing"]["to_step"] == 4
+    assert {recipe_run[k]["stopped_by"] for k in ("coarse", "fine", "growing")} == {"max-steps"}
     assert 0 < recipe_run["calibrate"]["threshold"] < 1
 
 
@@ -128,3 +129,32 @@ def test_preload_trains_the_same_steps_as_the_loader(recipe_run, tmp_path):
     a = load_irhairnet(tmp_path / "pre" / "irhairnet_coarse.pt").state_dict()
     b = load_irhairnet(tmp_path / "plain" / "irhairnet_coarse.pt").state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def _recipe_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("train_recipe_mod", ROOT / "scripts" / "train_recipe.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("time_limit, max_steps, expect", [
+    (25.0, 100, (4, "time-limit")),   # chunks end at t=10, 20; 5 s left < 1.3 * 10 s
+    (1.0, 100, (2, "time-limit")),    # the first chunk runs even past the limit
+    (1000.0, 5, (5, "max-steps")),    # 2 + 2 + 1 steps
+])
+def test_time_box_says_which_budget_ended(monkeypatch, time_limit, max_steps, expect):
+    mod = _recipe_module()
+    clock = [0.0]
+    monkeypatch.setattr(mod.time, "time", lambda: clock[0])
+    calls = []
+
+    def chunk(target):  # each chunk takes 10 fake seconds
+        calls.append(target)
+        clock[0] += 10.0
+        return target
+
+    assert mod._time_boxed(chunk, 0, 2, time_limit, max_steps) == expect
+    assert calls[-1] == expect[0]
