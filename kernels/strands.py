@@ -403,7 +403,7 @@ class Strands:
     def to_torch(self, device="cpu"):
         """-> ``(points (P, 3) float32 tensor, offsets (S+1,) int64 tensor)`` on ``device``.
         Shares memory with the arrays on the CPU when they are writable; read-only arrays
-        (e.g. memory-mapped from a file) are copied, since torch tensors are always writable."""
+        (as ``load_strands`` returns them) are copied, since torch tensors are always writable."""
         import torch
 
         def _t(a):
