@@ -11,10 +11,8 @@
 # each only 300 steps (docs/bench/train_log_h100_side_by_side_novifu.csv, fourth lease).
 set -eo pipefail
 source scripts/lease/env.sh
-python3 -c "import warp" || { echo "warp is not installed: run .device/warp/install.sh first"; exit 1; }
 if [ ! -d $D ]; then
-  python3 scripts/train_recipe.py data --out $D --count 3000 --seed ${SEED:-5000} --workers 14 --device cpu \
-    --time-limit ${GEN_SECONDS:-90} | tee $OUT/gen_train.json
+  build_train_data ${SEED:-5000} ${GEN_SECONDS:-90}
 fi
 for v in ${VARIANTS:-vifu novifu}; do
   flag=""; [ $v = novifu ] && flag="--no-vifu"

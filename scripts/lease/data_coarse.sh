@@ -5,8 +5,7 @@
 set -eo pipefail
 source scripts/lease/env.sh
 python3 scripts/train_recipe.py data --out $H --count 8 --seed 9000 --workers 8 --device cpu | tee $OUT/gen_held.json
-python3 scripts/train_recipe.py data --out $D --count 3000 --seed ${SEED:-6000} --workers 14 --device cpu \
-  --time-limit ${GEN_SECONDS:-150} | tee $OUT/gen_train.json
+build_train_data ${SEED:-6000} ${GEN_SECONDS:-150}
 python3 scripts/train_recipe.py coarse --data $D --run $R --config full --batch 4 --points 16384 \
   --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-2000} --time-limit ${TRAIN_SECONDS:-330} --chunk 1000 \
   --workers 14 --preload --device cuda --init weights/irhairnet.pt 2>&1 | grep '"stage"' | cut -c1-400

@@ -4,9 +4,7 @@
 #   GEN_SECONDS (default 100), TRAIN_SECONDS (default 200), SEED (dataset seed, default 7000)
 set -eo pipefail
 source scripts/lease/env.sh
-python3 -c "import warp" || { echo "warp is not installed: run .device/warp/install.sh first"; exit 1; }
-python3 scripts/train_recipe.py data --out $D --count 3000 --seed ${SEED:-7000} --workers 14 --device cpu \
-  --time-limit ${GEN_SECONDS:-100} | tee $OUT/gen_train.json
+build_train_data ${SEED:-7000} ${GEN_SECONDS:-100}
 python3 scripts/train_recipe.py fine --data $D --run $R --config full --batch 4 --points 16384 \
   --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-800} --time-limit ${TRAIN_SECONDS:-200} --chunk 500 \
   --workers 14 --preload --device cuda --init weights/irhairnet.pt 2>&1 | grep '"stage"' | cut -c1-400

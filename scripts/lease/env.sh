@@ -6,3 +6,11 @@ export WARP_CACHE_PATH=$HOME/warpcache
 mkdir -p "$WARP_CACHE_PATH"
 [ -d .device/warpcache ] && cp -rn .device/warpcache/. "$WARP_CACHE_PATH"/ 2>/dev/null
 D=$HOME/data; H=$HOME/held; R=$HOME/run
+# Every job needs Warp (data, kernels): stop at once on a machine where the install is incomplete.
+python3 -c "import warp" 2>/dev/null || { echo "warp is not installed: run .device/warp/install.sh first"; exit 1; }
+
+# build_train_data SEED SECONDS: training samples into $D for at most SECONDS (14 CPU processes).
+build_train_data() {
+  python3 scripts/train_recipe.py data --out $D --count 3000 --seed $1 --workers 14 --device cpu \
+    --time-limit $2 | tee $OUT/gen_train.json
+}
