@@ -306,12 +306,27 @@ def _parse_shard(shard) -> Tuple[int, int]:
     return i, n
 
 
+def _check_resumed(path: Path, meta: Dict, seed: int, k: int, synth: bool) -> None:
+    """A file kept on resume must be the sample this build would write: same dataset seed
+    and index, and from the same kind of source (generator or strand files). Otherwise the
+    folder holds another dataset, and mixing them (a held-out set among training samples,
+    say) must not pass silently."""
+    got = (meta.get("dataset_seed"), meta.get("index"), meta.get("source") == "synth")
+    if got != (int(seed), int(k), synth):
+        kind = "the generator" if synth else "strand files"
+        raise ValueError(
+            f"{path} belongs to another dataset (dataset seed {got[0]}, index {got[1]}, source "
+            f"{meta.get('source')!r}); this build writes sample {k} of seed {seed} from {kind}: "
+            f"use an empty output folder or the seed that folder was built with")
+
+
 def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=None,
                   progress: bool = True, n_strands: int = 10000,
                   styles: Optional[Sequence[str]] = None, deadline: Optional[float] = None,
                   **sample_kw) -> List[Path]:
     """Write samples ``k in range(count)`` with ``k % N == I`` for ``shard=(I, N)`` into
-    ``out_dir`` as ``sample_XXXXXX.npz``. Resumable: an existing file that loads is kept.
+    ``out_dir`` as ``sample_XXXXXX.npz``. Resumable: an existing file that loads is kept
+    (ValueError if it is another dataset's: another seed, index or kind of source).
 
     Strands: sample ``k`` is ``pipeline.synth.generate(styles[k % len(styles)],
     sample_seed(seed, k), n_strands)`` (styles default ``synth.STYLES``), or with
@@ -343,11 +358,13 @@ def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=No
         p = sample_path(out, k)
         if p.exists():
             try:
-                load_sample(p)
+                kept = load_sample(p)
+            except ValueError:
+                kept = None  # damaged: rebuild
+            if kept is not None:
+                _check_resumed(p, sample_meta(kept), seed, k, files is None)
                 paths.append(p)
                 continue
-            except ValueError:
-                pass  # damaged: rebuild
         if deadline is not None and time.time() >= deadline:
             continue  # past the deadline: list what exists, build nothing more
         sk = sample_seed(seed, k)

@@ -183,6 +183,13 @@ def test_build_dataset_shards_resume_and_torch(tmp_path, strands):
     assert [p.name for p in left] == ["sample_000000.npz", "sample_000002.npz"]
     assert not (out / "sample_000001.npz").exists()
     DS.build_dataset(out, 3, seed=2, **kw)
+    # resuming into a folder of another dataset fails and changes nothing
+    mt = {p.name: p.stat().st_mtime_ns for p in out.glob("sample_*.npz")}
+    with pytest.raises(ValueError, match="dataset seed 2.*seed 3"):
+        DS.build_dataset(out, 4, seed=3, **kw)
+    with pytest.raises(ValueError, match="from the generator"):
+        DS.build_dataset(out, 4, seed=2, progress=False, **KW)
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("sample_*.npz")} == mt
     # torch dataset
     ds = DS.HairDataset(out)
     assert len(ds) == 3
