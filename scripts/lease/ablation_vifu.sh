@@ -10,9 +10,10 @@
 # a median 0.59 s a step each (0.078 s alone), with 0.18 s of batch assembly, so 220 s gave
 # each only 300 steps (docs/bench/train_log_h100_side_by_side_novifu.csv, fourth lease).
 set -eo pipefail
+SEED=${SEED:-5000}
 source scripts/lease/env.sh
-if [ ! -d $D ]; then
-  build_train_data ${SEED:-5000} ${GEN_SECONDS:-90}
+if [ ! -d $D ]; then   # built once: the second variant trains on the same samples
+  build_train_data ${GEN_SECONDS:-90}
 fi
 for v in ${VARIANTS:-vifu novifu}; do
   flag=""; [ $v = novifu ] && flag="--no-vifu"

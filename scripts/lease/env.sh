@@ -5,12 +5,16 @@ export PYTHONPATH=$HOME/.warp-site:$PWD:$PYTHONPATH PYTHONUNBUFFERED=1
 export WARP_CACHE_PATH=$HOME/warpcache
 mkdir -p "$WARP_CACHE_PATH"
 [ -d .device/warpcache ] && cp -rn .device/warpcache/. "$WARP_CACHE_PATH"/ 2>/dev/null
-D=$HOME/data; H=$HOME/held; R=$HOME/run
+# One training-data folder per dataset seed (SEED, set by the job before sourcing this):
+# two jobs on one warm machine never share a folder, and the builder refuses to resume
+# into a folder of another seed.
+D=$HOME/data_s${SEED:?set SEED before sourcing env.sh}; H=$HOME/held; R=$HOME/run
 # Every job needs Warp (data, kernels): stop at once on a machine where the install is incomplete.
 python3 -c "import warp" 2>/dev/null || { echo "warp is not installed: run .device/warp/install.sh first"; exit 1; }
 
-# build_train_data SEED SECONDS: training samples into $D for at most SECONDS (14 CPU processes).
+# build_train_data SECONDS: training samples of seed $SEED into $D for at most SECONDS
+# (14 CPU processes); resumes what $D holds.
 build_train_data() {
-  python3 scripts/train_recipe.py data --out $D --count 3000 --seed $1 --workers 14 --device cpu \
-    --time-limit $2 | tee $OUT/gen_train.json
+  python3 scripts/train_recipe.py data --out $D --count 3000 --seed $SEED --workers 14 --device cpu \
+    --time-limit $1 | tee $OUT/gen_train.json
 }

@@ -1,7 +1,9 @@
 # Next call on the same warm machine: optionally more coarse steps (COARSE_SECONDS, default
 # 0: resumes the run's coarse checkpoint), the fine stage on the new coarse part, calibrate,
-# eval on the held-out set, and the weights back in 15 MB parts.  TRAIN_SECONDS (default 200)
+# eval on the held-out set, and the weights back in 15 MB parts.  TRAIN_SECONDS (default 200),
+# SEED (default 6000) as given to data_coarse.sh
 set -eo pipefail
+SEED=${SEED:-6000}   # the training data of data_coarse.sh (same SEED)
 source scripts/lease/env.sh
 if [ "${COARSE_SECONDS:-0}" != 0 ]; then
   python3 scripts/train_recipe.py coarse --data $D --run $R --config full --batch 4 --points 16384 \
