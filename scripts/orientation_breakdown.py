@@ -16,6 +16,11 @@ orientation L2 between the two halves' fields on the voxels both occupy. If the 
 had independent noise of equal size, the 10k-strand GT would be off its noise-free
 field by about half that number: a floor no predictor can go below on average.
 
+``gt_smoothed_l2_s1`` / ``_s2`` measure how much of the ground truth is voxel-scale
+detail: the orientation L2 between the ground truth and its own Gaussian blur (sigma 1 or
+2 voxels, occupancy-masked, renormalised) on the hair voxels. A predictor that recovers
+the field only up to that blur scores about this much even with everything else right.
+
 ``input_angle_error_deg`` is the median undirected angle between the network's Gabor
 input (``gabor_theta_256``) and the true projected strand direction (``dir2d_256``) over
 the hair mask: how noisy the 2-D input is.
@@ -58,6 +63,35 @@ def half_split_l2(points, offsets, grid: HairGrid) -> float:
     return float((fields[0][1][both] - fields[1][1][both]).norm(dim=-1).mean())
 
 
+def _gaussian_blur3d(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """(C, D, H, W) -> same, separable Gaussian of ``sigma`` voxels, truncated at 4 sigma,
+    zero outside the grid."""
+    r = int(4.0 * sigma + 0.5)
+    t = torch.arange(-r, r + 1, dtype=torch.float64)
+    k = torch.exp(-0.5 * (t / sigma) ** 2)
+    k = (k / k.sum()).to(x.dtype)
+    y = x[:, None]  # (C, 1, D, H, W): each channel on its own
+    for axis in range(3):
+        shape = [1, 1, 1, 1, 1]
+        shape[2 + axis] = 2 * r + 1
+        pad = [0, 0, 0]
+        pad[axis] = r
+        y = F.conv3d(y, k.view(shape), padding=tuple(pad))
+    return y[:, 0]
+
+
+def smoothed_gt_l2(orientation, occupancy, sigma: float) -> float:
+    """Orientation L2 between ``orientation`` (D, H, W, 3) and its occupancy-masked
+    Gaussian blur of ``sigma`` voxels (renormalised to unit length), over the voxels where
+    ``occupancy`` (D, H, W) >= 0.5 (NaN if none)."""
+    occ = torch.as_tensor(np.asarray(occupancy)).float() >= 0.5
+    ori = torch.as_tensor(np.asarray(orientation)).float()
+    if not occ.any():
+        return float("nan")
+    blurred = _gaussian_blur3d((ori * occ[..., None]).permute(3, 0, 1, 2).contiguous(), sigma).permute(1, 2, 3, 0)
+    return float((F.normalize(blurred[occ], dim=-1) - ori[occ]).norm(dim=-1).mean())
+
+
 def input_angle_error_deg(theta, dir2d, mask) -> float:
     """Median undirected angle (deg) between an orientation map ``theta`` (S, S) radians
     (as :func:`nets.irhairnet.direction_from_theta` reads it) and directions ``dir2d``
@@ -93,6 +127,8 @@ def breakdown(model, sample, grid: HairGrid, tau: float = 5.0) -> dict:
         "l2_hidden": float(d[~visible].mean()) if (~visible).any() else float("nan"),
         "visible_fraction": float(visible.float().mean()),
         "gt_half_split_l2": half_split_l2(sample["strands_points"], sample["strands_offsets"], grid),
+        "gt_smoothed_l2_s1": smoothed_gt_l2(gt_ori, gt_occ, 1.0),
+        "gt_smoothed_l2_s2": smoothed_gt_l2(gt_ori, gt_occ, 2.0),
         "input_angle_error_deg": input_angle_error_deg(sample["gabor_theta_256"], sample["dir2d_256"],
                                                        sample["mask_256"]),
     }

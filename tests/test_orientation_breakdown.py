@@ -71,3 +71,30 @@ def test_input_angle_error_is_undirected_and_masked(ob):
     assert ob.input_angle_error_deg(off, dir2d, left) == pytest.approx(0.0, abs=1e-5)
     dir2d[:, :] = 0
     assert np.isnan(ob.input_angle_error_deg(theta, dir2d, mask))
+
+
+def test_gaussian_blur_matches_scipy(ob):
+    ndimage = pytest.importorskip("scipy.ndimage")
+    torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((2, 9, 11, 13)).astype(np.float32)
+    for sigma in (1.0, 1.5):
+        got = ob._gaussian_blur3d(torch.from_numpy(x), sigma).numpy()
+        want = np.stack([ndimage.gaussian_filter(c, sigma, mode="constant", truncate=4.0) for c in x])
+        np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_smoothed_gt_l2(ob):
+    occ = np.zeros((12, 12, 12), np.uint8)
+    occ[3:9, 3:9, 3:9] = 1
+    ori = np.zeros((12, 12, 12, 3), np.float32)
+    ori[occ.astype(bool)] = (0.0, 0.6, 0.8)
+    assert ob.smoothed_gt_l2(ori, occ, 1.0) == pytest.approx(0.0, abs=1e-6)  # a uniform field keeps
+    # two slabs at right angles: only voxels near their interface move; each moves by less than
+    # the sqrt(2) of a full turn, and the interface voxels (half way) by about 2 sin(22.5 deg)
+    ori[3:6][occ[3:6].astype(bool)] = (1.0, 0.0, 0.0)
+    ori[6:9][occ[6:9].astype(bool)] = (0.0, 1.0, 0.0)
+    l2 = ob.smoothed_gt_l2(ori, occ, 1.0)
+    assert 0.1 < l2 < 2 * np.sin(np.radians(22.5))
+    assert ob.smoothed_gt_l2(ori, occ, 2.0) > l2  # a wider blur reaches further
+    assert np.isnan(ob.smoothed_gt_l2(ori, np.zeros_like(occ), 1.0))
