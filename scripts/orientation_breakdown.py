@@ -20,6 +20,8 @@ field by about half that number: a floor no predictor can go below on average.
 detail: the orientation L2 between the ground truth and its own Gaussian blur (sigma 1 or
 2 voxels, occupancy-masked, renormalised) on the hair voxels. A predictor that recovers
 the field only up to that blur scores about this much even with everything else right.
+A yardstick, not a floor: where hair is a thin shell a blur mixes in directions from
+across it, and a network can do better.
 
 ``input_angle_error_deg`` is the median undirected angle between the network's Gabor
 input (``gabor_theta_256``) and the true projected strand direction (``dir2d_256``) over

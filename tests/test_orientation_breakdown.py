@@ -85,16 +85,22 @@ def test_gaussian_blur_matches_scipy(ob):
 
 
 def test_smoothed_gt_l2(ob):
+    ndimage = pytest.importorskip("scipy.ndimage")
     occ = np.zeros((12, 12, 12), np.uint8)
     occ[3:9, 3:9, 3:9] = 1
     ori = np.zeros((12, 12, 12, 3), np.float32)
     ori[occ.astype(bool)] = (0.0, 0.6, 0.8)
     assert ob.smoothed_gt_l2(ori, occ, 1.0) == pytest.approx(0.0, abs=1e-6)  # a uniform field keeps
-    # two slabs at right angles: only voxels near their interface move; each moves by less than
-    # the sqrt(2) of a full turn, and the interface voxels (half way) by about 2 sin(22.5 deg)
-    ori[3:6][occ[3:6].astype(bool)] = (1.0, 0.0, 0.0)
-    ori[6:9][occ[6:9].astype(bool)] = (0.0, 1.0, 0.0)
-    l2 = ob.smoothed_gt_l2(ori, occ, 1.0)
-    assert 0.1 < l2 < 2 * np.sin(np.radians(22.5))
-    assert ob.smoothed_gt_l2(ori, occ, 2.0) > l2  # a wider blur reaches further
+    # a random unit field on a random occupancy against a scipy reference of the same recipe
+    rng = np.random.default_rng(5)
+    occ = (rng.random((12, 14, 10)) < 0.4).astype(np.uint8)
+    v = rng.standard_normal((12, 14, 10, 3)).astype(np.float32)
+    ori = v / np.linalg.norm(v, axis=-1, keepdims=True) * occ[..., None]
+    for sigma in (1.0, 2.0):
+        blur = np.stack([ndimage.gaussian_filter(ori[..., c], sigma, mode="constant", truncate=4.0)
+                         for c in range(3)], -1)[occ.astype(bool)]
+        blur /= np.linalg.norm(blur, axis=-1, keepdims=True)
+        want = np.linalg.norm(blur - ori[occ.astype(bool)], axis=-1).mean()
+        assert ob.smoothed_gt_l2(ori, occ, sigma) == pytest.approx(want, rel=1e-4)
+    assert ob.smoothed_gt_l2(ori, occ, 2.0) > ob.smoothed_gt_l2(ori, occ, 1.0)  # a wider blur moves more
     assert np.isnan(ob.smoothed_gt_l2(ori, np.zeros_like(occ), 1.0))
