@@ -86,8 +86,8 @@ def smoothed_gt_l2(orientation, occupancy, sigma: float) -> float:
     """Orientation L2 between ``orientation`` (D, H, W, 3) and its occupancy-masked
     Gaussian blur of ``sigma`` voxels (renormalised to unit length), over the voxels where
     ``occupancy`` (D, H, W) >= 0.5 (NaN if none)."""
-    occ = torch.as_tensor(np.asarray(occupancy)).float() >= 0.5
-    ori = torch.as_tensor(np.asarray(orientation)).float()
+    occ = torch.as_tensor(occupancy).float() >= 0.5
+    ori = torch.as_tensor(orientation).float()
     if not occ.any():
         return float("nan")
     blurred = _gaussian_blur3d((ori * occ[..., None]).permute(3, 0, 1, 2).contiguous(), sigma).permute(1, 2, 3, 0)

@@ -3,27 +3,18 @@ folder holding a GrowingNet local-16 file, a corrupt GrowingNet file and a tiny
 IRHairNet, so every path runs: weights found by config, in-bench training of the local-8
 model, random-init growers, the IRHairNet field. Checks the JSON against plain numpy
 recomputation of its medians, throughputs and F1 values."""
-import importlib.util
 import json
 import math
-import pathlib
 
 import numpy as np
 import pytest
 import torch
+from script_loader import load_script
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
 COUNT = 48
 
 
-def _load_bench():
-    spec = importlib.util.spec_from_file_location("bench_growth", ROOT / "bench" / "bench_growth.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-bg = _load_bench()
+bg = load_script("bench/bench_growth.py")
 
 
 @pytest.fixture(scope="module")

@@ -1,22 +1,15 @@
 """scripts/orientation_breakdown.py: the ground truth's half-split noise measure and the
 Gabor input's angle error."""
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
+from script_loader import load_script
 
 from kernels.grid import HairGrid
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def ob():
-    spec = importlib.util.spec_from_file_location("orientation_breakdown", ROOT / "scripts" / "orientation_breakdown.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("scripts/orientation_breakdown.py")
 
 
 def _strands(directions, grid, n_points=20):

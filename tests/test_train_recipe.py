@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from script_loader import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = [sys.executable, str(ROOT / "scripts" / "train_recipe.py")]
@@ -131,22 +132,13 @@ def test_preload_trains_the_same_steps_as_the_loader(recipe_run, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
-def _recipe_module():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("train_recipe_mod", ROOT / "scripts" / "train_recipe.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.mark.parametrize("time_limit, max_steps, expect", [
     (25.0, 100, (4, "time-limit")),   # chunks end at t=10, 20; 5 s left < 1.3 * 10 s
     (1.0, 100, (2, "time-limit")),    # the first chunk runs even past the limit
     (1000.0, 5, (5, "max-steps")),    # 2 + 2 + 1 steps
 ])
 def test_time_box_says_which_budget_ended(monkeypatch, time_limit, max_steps, expect):
-    mod = _recipe_module()
+    mod = load_script("scripts/train_recipe.py", "train_recipe_mod")
     clock = [0.0]
     monkeypatch.setattr(mod.time, "time", lambda: clock[0])
     calls = []

@@ -5,7 +5,7 @@
 set -eo pipefail
 SEED=${SEED:-6000}
 source scripts/lease/env.sh
-python3 scripts/train_recipe.py data --out $H --count 8 --seed 9000 --workers 8 --device cpu | tee $OUT/gen_held.json
+build_held_data
 build_train_data ${GEN_SECONDS:-150}
 python3 scripts/train_recipe.py coarse --data $D --run $R --config full --batch 4 --points 16384 \
   --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-2000} --time-limit ${TRAIN_SECONDS:-330} --chunk 1000 \

@@ -18,3 +18,8 @@ build_train_data() {
   python3 scripts/train_recipe.py data --out $D --count 3000 --seed $SEED --workers 14 --device cpu \
     --time-limit $1 | tee $OUT/gen_train.json
 }
+
+# build_held_data: the held-out set (8 samples of seed 9000, never trained on) into $H.
+build_held_data() {
+  python3 scripts/train_recipe.py data --out $H --count 8 --seed 9000 --workers 8 --device cpu | tee $OUT/gen_held.json
+}

@@ -12,7 +12,7 @@ set -eo pipefail
 SEED=${SEED:-11000}
 source scripts/lease/env.sh
 RUN=$HOME/novifu
-[ -d $H ] || python3 scripts/train_recipe.py data --out $H --count 8 --seed 9000 --workers 8 --device cpu | tee $OUT/gen_held.json
+[ -d $H ] || build_held_data
 [ "${GEN_SECONDS:-150}" = 0 ] || build_train_data ${GEN_SECONDS:-150}
 init=""; [ -n "$INIT" ] && init="--init $INIT"   # ignored once $RUN has a checkpoint
 python3 scripts/train_recipe.py coarse --data $D --run $RUN --config full --no-vifu --batch 4 \
