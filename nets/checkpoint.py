@@ -243,3 +243,29 @@ def resume(folder_or_file, model: torch.nn.Module, optimizer=None, scheduler=Non
     if restore_rng and "rng" in ckpt:
         restore_rng_state(ckpt["rng"])
     return ckpt
+
+
+def set_step_schedule(optimizer, scheduler, lr: float, step_size: int, gamma: float, step: int) -> bool:
+    """Put a resumed ``StepLR`` run on the schedule given now: ``lr * gamma ** (step // step_size)``.
+
+    A checkpoint stores the optimizer's and scheduler's state, so without this a resumed run
+    would silently keep the learning rate and decay interval it was started with. With the
+    same values as before nothing changes (returns False); otherwise the current learning
+    rate and the scheduler's base rate, interval and factor are replaced (returns True)."""
+    step_size, step = int(step_size), int(step)
+    if step_size < 1:
+        raise ValueError(f"step_size must be >= 1, got {step_size}")
+    now = float(lr) * float(gamma) ** (step // step_size)
+    groups = optimizer.param_groups
+    same = (scheduler.step_size == step_size and scheduler.gamma == gamma
+            and all(b == lr for b in scheduler.base_lrs)
+            and all(abs(g["lr"] - now) <= 1e-12 * max(1.0, now) for g in groups))
+    if same:
+        return False
+    scheduler.step_size, scheduler.gamma = step_size, float(gamma)
+    scheduler.base_lrs = [float(lr)] * len(groups)
+    for g in groups:
+        g["lr"] = now
+        g["initial_lr"] = float(lr)
+    scheduler._last_lr = [now] * len(groups)
+    return True

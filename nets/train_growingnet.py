@@ -136,7 +136,9 @@ def train_growingnet(data, out_dir, *, local_size: int = 8, overlap: bool = True
         steps: total optimisation steps (resuming continues up to this count).
         batch_points: pairs per step (per process under DDP).
         lr, lr_decay, lr_decay_every: Adam learning rate multiplied by ``lr_decay`` every
-            ``lr_decay_every`` steps (default: a quarter of ``steps``).
+            ``lr_decay_every`` steps (default: a quarter of ``steps``). A resumed run follows
+            the values of this call (``lr * lr_decay ** (step // lr_decay_every)``), not the
+            checkpoint's; without ``lr_decay_every`` it keeps the checkpoint's interval.
         resume: continue from ``out_dir/latest.pt`` when present (config must match).
     """
     n_items = len(data)
@@ -171,6 +173,10 @@ def train_growingnet(data, out_dir, *, local_size: int = 8, overlap: bool = True
                 f"checkpoint in {out} has config {c.get('config')}, expected {model.config}")
         c = ckpt_mod.resume(out, model, opt, sched, map_location=dev)
         start = int(c["step"])
+        # the lr (and the interval, when given) of this call win over the checkpoint's; the
+        # default interval depends on ``steps``, so a resumed run keeps its own
+        ckpt_mod.set_step_schedule(opt, sched, lr, every if lr_decay_every else sched.step_size,
+                                   lr_decay, start)
     log_path = out / "log.csv"
     rows = _read_csv(log_path, start + 1) if main else []
 

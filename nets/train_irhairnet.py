@@ -30,7 +30,8 @@ import torch
 from kernels.grid import HairGrid
 
 from . import distributed as dist_utils
-from .checkpoint import latest_checkpoint, load_checkpoint, resume as resume_ckpt, save_checkpoint, unwrap
+from .checkpoint import (latest_checkpoint, load_checkpoint, resume as resume_ckpt, save_checkpoint,
+                         set_step_schedule, unwrap)
 from .irhairnet import (IRHairNet, IRHairNetConfig, encode_sample, export_weights, load_irhairnet,
                         predict_fields)
 from .losses import irhairnet_loss
@@ -133,8 +134,10 @@ def train_irhairnet(dataset, out_dir, *, config: Optional[IRHairNetConfig] = Non
     ``stage="coarse"`` trains the U-Net + decoders; ``stage="fine"`` freezes them and
     trains the hourglass + fine MLPs, initialised from ``init_weights`` (exported weights
     or a checkpoint) or ``out_dir/irhairnet_coarse.pt``. ``lr_decay_every`` is in steps
-    (default: 20 epochs). Writes ``out_dir/checkpoints_<stage>/``, ``out_dir/log_<stage>.csv``
-    and the exported fp16 weights ``out_dir/irhairnet_<stage>.pt`` (rank 0).
+    (default: 20 epochs); a resumed run follows this call's ``lr`` and ``lr_decay_every`` (the
+    checkpoint's interval when it is not given), not the values it was started with.
+    Writes ``out_dir/checkpoints_<stage>/``, ``out_dir/log_<stage>.csv`` and the exported
+    fp16 weights ``out_dir/irhairnet_<stage>.pt`` (rank 0).
     Returns ``{"model", "history" (list of per-step dicts), "step", "weights"}``."""
     if stage not in ("coarse", "fine"):
         raise ValueError(f"stage must be 'coarse' or 'fine', got {stage!r}")
@@ -193,6 +196,10 @@ def train_irhairnet(dataset, out_dir, *, config: Optional[IRHairNetConfig] = Non
     if ck is not None:
         resume_ckpt(existing, model, opt, sched, scaler=scaler if use_amp else None, map_location=dev)
         step = int(ck["step"])
+        # the lr (and the interval, when given) of this call win over the checkpoint's; the
+        # default interval depends on the dataset size, so a resumed run keeps its own
+        set_step_schedule(opt, sched, lr, decay if lr_decay_every is not None else sched.step_size,
+                          lr_gamma, step)
     ddp = dist_utils.wrap_ddp(model, dev)
     model.train()
 

@@ -94,6 +94,20 @@ def test_train_resume_equals_uninterrupted(items, tmp_path):
         train_growingnet(items, tmp_path / "part", steps=9, **{**kw, "local_size": 8})
 
 
+def test_resume_follows_the_schedule_given_now(items, tmp_path):
+    """Resumed with another lr and interval, the run decays as if it had started with them."""
+    kw = dict(local_size=4, overlap=True, batch_points=64, log_every=1, ckpt_every=3, progress=False, seed=7)
+    train_growingnet(items, tmp_path / "r", steps=3, lr=1e-3, lr_decay_every=3, **kw)
+    train_growingnet(items, tmp_path / "r", steps=5, lr=4e-4, lr_decay_every=2, **kw)
+    rows = {int(r["step"]): float(r["lr"]) for r in csv.DictReader(open(tmp_path / "r" / "log.csv"))}
+    train_growingnet(items, tmp_path / "ref", steps=5, lr=4e-4, lr_decay_every=2, **kw)
+    ref_rows = {int(r["step"]): float(r["lr"]) for r in csv.DictReader(open(tmp_path / "ref" / "log.csv"))}
+    # the logged lr of step k is the rate after that step: lr * 0.5 ** (k // every)
+    assert rows[3] == pytest.approx(1e-3 * 0.5)  # first call: 1e-3, halved every 3
+    assert [rows[s] for s in (4, 5)] == pytest.approx([4e-4 * 0.25] * 2)
+    assert [rows[s] for s in (4, 5)] == pytest.approx([ref_rows[s] for s in (4, 5)])
+
+
 def test_training_lowers_loss(items, tmp_path):
     train_growingnet(items, tmp_path, local_size=4, overlap=False, steps=60, batch_points=128,
                      lr=3e-3, log_every=10, ckpt_every=1000, progress=False)

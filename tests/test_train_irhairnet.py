@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from kernels.grid import HairGrid
-from nets.checkpoint import CheckpointError, load_checkpoint, resume, save_checkpoint
+from nets.checkpoint import CheckpointError, load_checkpoint, resume, save_checkpoint, set_step_schedule
 from nets.irhairnet import IRHairNet, IRHairNetConfig, load_irhairnet
 from nets.train_irhairnet import LOG_COLUMNS, collate_samples, epoch_indices, evaluate_irhairnet, train_irhairnet
 
@@ -170,6 +170,39 @@ def test_resume_matches_uninterrupted(tmp_path, samples):
     sa, sb = full["model"].state_dict(), rest["model"].state_dict()
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert rest["history"][-1]["lr"] == full["history"][-1]["lr"]
+
+
+def test_resume_follows_the_schedule_given_now(tmp_path, samples):
+    """A run resumed with another lr and interval logs the lrs of a run started with them."""
+    ds = ListDataset(samples)
+    ref = train_irhairnet(ds, tmp_path / "ref", steps=5, lr=4e-4, lr_decay_every=2, seed=5, **FAST)
+    train_irhairnet(ds, tmp_path / "b", steps=3, lr=1e-3, lr_decay_every=3, seed=5, **FAST)
+    got = train_irhairnet(ds, tmp_path / "b", steps=5, lr=4e-4, lr_decay_every=2, seed=5, **FAST)
+    want = [h["lr"] for h in ref["history"][3:]]
+    assert [h["lr"] for h in got["history"]] == pytest.approx(want)
+    assert want == pytest.approx([4e-4 * 0.25, 4e-4 * 0.25])  # closed form at steps 4, 5
+    # resumed without an interval: the checkpoint's (2) is kept, the lr is this call's
+    more = train_irhairnet(ds, tmp_path / "b", steps=7, lr=8e-4, lr_decay_every=None, seed=5, **FAST)
+    assert [h["lr"] for h in more["history"]] == pytest.approx([8e-4 * 0.125, 8e-4 * 0.125])
+
+
+def test_set_step_schedule_closed_form():
+    m = torch.nn.Linear(2, 2)
+    opt = torch.optim.Adam(m.parameters(), lr=1e-3)
+    sch = torch.optim.lr_scheduler.StepLR(opt, 4, 0.5)
+    for _ in range(6):
+        opt.step()
+        sch.step()
+    assert not set_step_schedule(opt, sch, 1e-3, 4, 0.5, 6)  # same schedule: unchanged
+    assert set_step_schedule(opt, sch, 3e-4, 2, 0.5, 6)
+    lrs = []
+    for _ in range(4):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sch.step()
+    assert lrs == pytest.approx([3e-4 * 0.5 ** (s // 2) for s in range(6, 10)])
+    with pytest.raises(ValueError, match="step_size"):
+        set_step_schedule(opt, sch, 1e-3, 0, 0.5, 6)
 
 
 def test_checkpoint_roundtrip_and_errors(tmp_path):
