@@ -4,10 +4,16 @@
 # the coarse stage without VIFu, calibration, evaluation, the weights back in 15 MB parts.
 # Call it again on the warm machine to go on: the run resumes its checkpoint, and more
 # data is built first unless GEN_SECONDS=0.
-#   SEED (dataset seed, default 11000: unused so far), GEN_SECONDS (default 150),
+#   SEED (dataset seed, default 11000, the sixth lease's: pass another for new data),
+#   GEN_SECONDS (default 150),
 #   TRAIN_SECONDS (default 300), INIT (exported weights to start from when the run has no
 #   checkpoint yet, e.g. the carried ablation weights; default: from scratch),
-#   LR / DECAY (default 3e-4 halved every 1,500 steps from scratch; pass a lower LR with INIT)
+#   LR / DECAY (default 3e-4 halved every 1,500 steps from scratch; pass a lower LR with INIT;
+#   a resumed call follows the LR / DECAY it is given: lr = LR * 0.5 ** (step // DECAY))
+# Sixth lease (weights/README.md, "Sixth lease"): INIT=abl_novifu LR=1.5e-4 DECAY=2000 to
+# 7,500 run steps (10,000 from scratch) in two calls on 765 samples, then 3,500 more from those weights in a fresh run
+# (lr 6e-5, halved every 2,500) on 1,189: held-out L2 0.264 against the shipped 0.268, but a
+# worse real-image metric on the example portrait and its variants, so not shipped.
 set -eo pipefail
 SEED=${SEED:-11000}
 source scripts/lease/env.sh
