@@ -15,6 +15,7 @@ run leaves nothing half-written.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -192,6 +193,16 @@ def dilate_occupancy(occupancy: torch.Tensor, voxels: int = 1) -> torch.Tensor:
     return (o[0, 0] > 0).to(torch.uint8).contiguous()
 
 
+#: How far growth may go from a seed in each direction, in voxels, for both growers
+#: (GrowingNet: 100 steps of its trained 1-voxel step; the tracer: 200 of its 0.5-voxel
+#: step). 100 voxels is 0.57 m; a strand grows both ways from its seed, so up to 1.13 m.
+#: With the tracer's own default (100 half-voxel steps) long hair was cut: on the
+#: voxelized long wavy style (ground truth mean 0.69 m, max 1.0 m) 18 % of traced strands
+#: ended at that 0.57 m cap and the mean length was 0.42 m; with this reach none does
+#: and the mean is 0.57 m.
+GROWTH_REACH_VOXELS = 100.0
+
+
 def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int, seed: int,
          device, weights=None, dilate: int = 1) -> Strands:
     """Seeds in the occupied volume -> strands by GrowingNet or the Warp tracer, pruned.
@@ -211,11 +222,13 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
         from nets.growingnet import load_growingnet
 
         net = load_growingnet(_weights_path(weights, "growingnet.pt"), device)
-        strands = net.grow(orientation, occupancy, seeds, grid)
+        steps = int(math.ceil(GROWTH_REACH_VOXELS / float(net.step_size)))
+        strands = net.grow(orientation, occupancy, seeds, grid, steps=steps)
     else:
-        from kernels.trace import trace_strands
+        from kernels.trace import RULES, trace_strands
 
-        strands = trace_strands(orientation, occupancy, seeds, grid)
+        steps = int(math.ceil(GROWTH_REACH_VOXELS / RULES["default"]["step"]))
+        strands = trace_strands(orientation, occupancy, seeds, grid, max_steps=steps)
     strands = prune_strands(strands, occupancy, grid, min_points=3)
     return orient_roots(strands)
 

@@ -134,3 +134,27 @@ def test_bust_prior_is_a_shell_around_the_bust():
     inside_shell = (d >= 0) & (d <= BUST_PRIOR_MAX_M)
     np.testing.assert_array_equal(prior.reshape(-1)[pick], inside_shell)
     assert 0.05 < prior.mean() < 0.9
+
+
+@pytest.mark.parametrize("grower", ["trace", "net"])
+def test_growers_reach_the_length_of_long_hair(grower):
+    """On the voxelized ground truth of a long style, strands grown by the pipeline are as
+    long as the ground truth's: both growers get GROWTH_REACH_VOXELS each way. (The tracer
+    used to stop at 100 half-voxel steps each way, 0.57 m in all, and its strands averaged
+    80 % of the ground truth's length.)"""
+    from kernels.fill import fill_holes
+    from kernels.voxelize import voxelize
+    from pipeline.run import GROWTH_REACH_VOXELS, grow
+    from pipeline.synth import generate
+
+    grid = HairGrid(1)
+    gt = generate("long_straight", seed=0, n_strands=4000, points_per_strand=100)
+    vf = voxelize(gt.to_torch("cpu"), grid)
+    ori, occ = fill_holes(vf.orientation, vf.occupancy)
+    strands = grow(ori, occ, grid, grower=grower, n_strands=3000, seed=0, device="cpu")
+    lg, ls = gt.lengths(), strands.lengths()
+    old_cap = 2 * 100 * 0.5 * grid.voxel_size
+    assert lg.max() > old_cap  # the style is long enough to tell
+    assert ls.mean() == pytest.approx(lg.mean(), rel=0.12)
+    assert (ls > old_cap).mean() > 0.05
+    assert ls.max() <= 2 * GROWTH_REACH_VOXELS * grid.voxel_size + 2 * grid.voxel_size
