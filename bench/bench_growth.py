@@ -8,7 +8,9 @@ GrowingNet w/o overlap 0.25 s; local sizes 4/8/16/32: 5.75/1.21/1.13/1.04 s, 10k
 
 Fields: (a) a procedural hairstyle (fixed style and seed), voxelized and hole-filled;
 (b) when ``DIR/irhairnet.pt`` exists, the fields IRHairNet predicts from that sample's
-rendered inputs (``pipeline.dataset.build_sample`` without augmentation). On each field and
+rendered inputs (``pipeline.dataset.build_sample`` without augmentation), thresholded at
+the weights' calibrated ``occupancy_threshold`` as in ``pipeline.run`` (before the sixth
+lease's session the bench used 0.5, so older tables count a few more voxels). On each field and
 for each strand count, every grower starts from the same random occupied seeds
 (``kernels.sampling.random_occupied_seeds``) and grows ``--steps`` steps of 1 voxel each
 way; timings are one warm-up round then the median of ``--runs`` rounds in this process,
@@ -138,8 +140,10 @@ def irhairnet_field(path: pathlib.Path, gt: Strands, seed: int, grid: HairGrid, 
     sample = build_sample(gt, grid=grid, seed=seed, augment=False, n_near=1, n_uniform=1,
                           n_orient=n_orient)
     occ_p, ori = predict_fields(model, encode_sample(sample), grid, device=device)
-    occ = (occ_p >= 0.5).to(torch.uint8)
-    return {"source": f"IRHairNet {path} on the synthetic sample's rendered inputs (gabor)",
+    occ = (occ_p > model.occupancy_threshold).to(torch.uint8)  # the weights' calibrated threshold, as pipeline.run
+    ori = torch.where(occ[..., None].bool(), ori, torch.zeros_like(ori))
+    return {"source": f"IRHairNet {path} on the synthetic sample's rendered inputs (gabor), "
+                      f"occupancy > {model.occupancy_threshold:g}",
             "gt": gt, "orientation": ori.contiguous(), "occupancy": occ.contiguous(),
             "build_s": time.perf_counter() - t0}
 
