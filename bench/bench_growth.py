@@ -140,7 +140,7 @@ def irhairnet_field(path: pathlib.Path, gt: Strands, seed: int, grid: HairGrid, 
     sample = build_sample(gt, grid=grid, seed=seed, augment=False, n_near=1, n_uniform=1,
                           n_orient=n_orient)
     occ_p, ori = predict_fields(model, encode_sample(sample), grid, device=device)
-    occ = (occ_p > model.occupancy_threshold).to(torch.uint8)  # the weights' calibrated threshold, as pipeline.run
+    occ = (occ_p > model.occupancy_threshold).to(torch.uint8)  # calibrated threshold, as pipeline.run
     ori = torch.where(occ[..., None].bool(), ori, torch.zeros_like(ori))
     return {"source": f"IRHairNet {path} on the synthetic sample's rendered inputs (gabor), "
                       f"occupancy > {model.occupancy_threshold:g}",

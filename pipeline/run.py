@@ -193,14 +193,19 @@ def dilate_occupancy(occupancy: torch.Tensor, voxels: int = 1) -> torch.Tensor:
     return (o[0, 0] > 0).to(torch.uint8).contiguous()
 
 
-#: How far growth may go from a seed in each direction, in voxels, for both growers
-#: (GrowingNet: 100 steps of its trained 1-voxel step; the tracer: 200 of its 0.5-voxel
-#: step). 100 voxels is 0.57 m; a strand grows both ways from its seed, so up to 1.13 m.
-#: With the tracer's own default (100 half-voxel steps) long hair was cut: on the
-#: voxelized long wavy style (ground truth mean 0.69 m, max 1.0 m) 18 % of traced strands
-#: ended at that 0.57 m cap and the mean length was 0.42 m; with this reach none does
-#: and the mean is 0.57 m.
-GROWTH_REACH_VOXELS = 100.0
+#: How far growth may go from a seed in each direction, in metres, for both growers and
+#: at every resolution: 100 voxels of the base grid (GrowingNet: 100 steps of its trained
+#: 1-voxel step; the tracer: 200 of its 0.5-voxel step; twice as many at resolution 2). A
+#: strand grows both ways from its seed, so it can reach 1.13 m. With the tracer's own
+#: default (100 half-voxel steps) long hair was cut: on the voxelized long wavy style
+#: (ground truth mean 0.69 m, max 1.0 m) 18 % of traced strands ended at that 0.57 m cap
+#: and the mean length was 0.42 m; with this reach none does and the mean is 0.57 m.
+GROWTH_REACH_M = 100 * HairGrid(1).voxel_size
+
+
+def growth_steps(grid: HairGrid, step_voxels: float) -> int:
+    """Steps of ``step_voxels`` voxels of ``grid`` that cover :data:`GROWTH_REACH_M`."""
+    return int(math.ceil(GROWTH_REACH_M / (float(step_voxels) * grid.voxel_size) - 1e-9))
 
 
 def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int, seed: int,
@@ -222,13 +227,12 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
         from nets.growingnet import load_growingnet
 
         net = load_growingnet(_weights_path(weights, "growingnet.pt"), device)
-        steps = int(math.ceil(GROWTH_REACH_VOXELS / float(net.step_size)))
-        strands = net.grow(orientation, occupancy, seeds, grid, steps=steps)
+        strands = net.grow(orientation, occupancy, seeds, grid, steps=growth_steps(grid, net.step_size))
     else:
         from kernels.trace import RULES, trace_strands
 
-        steps = int(math.ceil(GROWTH_REACH_VOXELS / RULES["default"]["step"]))
-        strands = trace_strands(orientation, occupancy, seeds, grid, max_steps=steps)
+        strands = trace_strands(orientation, occupancy, seeds, grid,
+                                max_steps=growth_steps(grid, RULES["default"]["step"]))
     strands = prune_strands(strands, occupancy, grid, min_points=3)
     return orient_roots(strands)
 

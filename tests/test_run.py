@@ -139,12 +139,12 @@ def test_bust_prior_is_a_shell_around_the_bust():
 @pytest.mark.parametrize("grower", ["trace", "net"])
 def test_growers_reach_the_length_of_long_hair(grower):
     """On the voxelized ground truth of a long style, strands grown by the pipeline are as
-    long as the ground truth's: both growers get GROWTH_REACH_VOXELS each way. (The tracer
+    long as the ground truth's: both growers get GROWTH_REACH_M each way. (The tracer
     used to stop at 100 half-voxel steps each way, 0.57 m in all, and its strands averaged
     80 % of the ground truth's length.)"""
     from kernels.fill import fill_holes
     from kernels.voxelize import voxelize
-    from pipeline.run import GROWTH_REACH_VOXELS, grow
+    from pipeline.run import GROWTH_REACH_M, grow, growth_steps
     from pipeline.synth import generate
 
     grid = HairGrid(1)
@@ -157,4 +157,7 @@ def test_growers_reach_the_length_of_long_hair(grower):
     assert lg.max() > old_cap  # the style is long enough to tell
     assert ls.mean() == pytest.approx(lg.mean(), rel=0.12)
     assert (ls > old_cap).mean() > 0.05
-    assert ls.max() <= 2 * GROWTH_REACH_VOXELS * grid.voxel_size + 2 * grid.voxel_size
+    assert ls.max() <= 2 * GROWTH_REACH_M + 2 * grid.voxel_size
+    # the reach is in metres: finer grids take proportionally more steps
+    assert [growth_steps(HairGrid(r), 0.5) for r in (1, 2, 4)] == [200, 400, 800]
+    assert [growth_steps(HairGrid(r), 1.0) for r in (1, 2, 4)] == [100, 200, 400]
