@@ -82,7 +82,7 @@ def run_bench(weights, image=None, variants=None, grower: str = "net", n_strands
     """Real-image metrics of every weight folder on every variant -> JSON-ready dict."""
     from kernels.grid import HairGrid
     from pipeline.preprocess import preprocess
-    from pipeline.run import EXAMPLE_IMAGE, _resolve_device, grow, make_report, predict
+    from pipeline.run import EXAMPLE_IMAGE, _resolve_device, _weights_path, grow, make_report, predict
 
     weights = [str(w) for w in weights]
     if not weights:
@@ -95,6 +95,9 @@ def run_bench(weights, image=None, variants=None, grower: str = "net", n_strands
             raise ValueError(f"unknown variant {n!r}; choose from {', '.join(VARIANTS)}")
     if grower not in ("net", "trace"):
         raise ValueError(f"grower must be 'net' or 'trace', got {grower!r}")
+    for w in weights:  # a missing file is named before any photo is processed
+        for name in ("irhairnet.pt",) + (("growingnet.pt",) if grower == "net" else ()):
+            _weights_path(w, name)
     photo = pathlib.Path(image) if image is not None else EXAMPLE_IMAGE
     base = read_rgb(photo)
     dev = _resolve_device(device)
@@ -174,7 +177,7 @@ def main(argv=None) -> int:
     variants = None if a.variants is None else [v.strip() for v in a.variants.split(",") if v.strip()]
     try:
         res = run_bench(weights, a.image, variants, a.grower, a.strands, a.seed, a.device)
-    except ValueError as e:
+    except ValueError as e:  # pipeline.run.RunError is one too
         p.error(str(e))
     text = json.dumps(res, indent=1)
     if a.json:

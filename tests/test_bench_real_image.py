@@ -65,6 +65,10 @@ def test_bad_variant_and_bad_image_are_named():
         bench.read_rgb("/nonexistent/photo.png")
     with pytest.raises(SystemExit):
         bench.main(["--variants", "orig,sepia"])
+    from pipeline.run import RunError
+
+    with pytest.raises(RunError, match="weights file not found"):
+        bench.run_bench(["/nonexistent/weights"], variants=["orig"], progress=False)
 
 
 def test_bench_reports_what_the_pipeline_reports(tmp_path):
