@@ -140,8 +140,9 @@ def irhairnet_field(path: pathlib.Path, gt: Strands, seed: int, grid: HairGrid, 
     sample = build_sample(gt, grid=grid, seed=seed, augment=False, n_near=1, n_uniform=1,
                           n_orient=n_orient)
     occ_p, ori = predict_fields(model, encode_sample(sample), grid, device=device)
-    occ = (occ_p > model.occupancy_threshold).to(torch.uint8)  # calibrated threshold, as pipeline.run
-    ori = torch.where(occ[..., None].bool(), ori, torch.zeros_like(ori))
+    # occupancy at the calibrated threshold, as pipeline.run; predict_fields already zeroes
+    # the orientation below it
+    occ = (occ_p > model.occupancy_threshold).to(torch.uint8)
     return {"source": f"IRHairNet {path} on the synthetic sample's rendered inputs (gabor), "
                       f"occupancy > {model.occupancy_threshold:g}",
             "gt": gt, "orientation": ori.contiguous(), "occupancy": occ.contiguous(),

@@ -151,10 +151,12 @@ def to_markdown(res: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _atomic_write(path: pathlib.Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def _write_text(path: pathlib.Path, text: str) -> None:
+    from pipeline.io.atomic import atomic_write
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path, "w") as f:
+        f.write(text)
 
 
 def main(argv=None) -> int:
@@ -181,9 +183,9 @@ def main(argv=None) -> int:
         p.error(str(e))
     text = json.dumps(res, indent=1)
     if a.json:
-        _atomic_write(pathlib.Path(a.json), text + "\n")
+        _write_text(pathlib.Path(a.json), text + "\n")
     if a.markdown:
-        _atomic_write(pathlib.Path(a.markdown), to_markdown(res))
+        _write_text(pathlib.Path(a.markdown), to_markdown(res))
     print(to_markdown(res))
     return 0
 

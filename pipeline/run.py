@@ -28,7 +28,7 @@ from typing import Dict, Sequence
 import numpy as np
 import torch
 
-from kernels.grid import HairGrid
+from kernels.grid import BASE_VOXEL_SIZE, HairGrid
 from kernels.strands import Strands
 
 #: Folder of the shipped weights.
@@ -200,7 +200,7 @@ def dilate_occupancy(occupancy: torch.Tensor, voxels: int = 1) -> torch.Tensor:
 #: default (100 half-voxel steps) long hair was cut: on the voxelized long wavy style
 #: (ground truth mean 0.69 m, max 1.0 m) 18 % of traced strands ended at that 0.57 m cap
 #: and the mean length was 0.42 m; with this reach none does and the mean is 0.57 m.
-GROWTH_REACH_M = 100 * HairGrid(1).voxel_size
+GROWTH_REACH_M = 100 * BASE_VOXEL_SIZE
 
 
 def growth_steps(grid: HairGrid, step_voxels: float) -> int:

@@ -11,9 +11,10 @@
 #   LR / DECAY (default 3e-4 halved every 1,500 steps from scratch; pass a lower LR with INIT;
 #   a resumed call follows the LR / DECAY it is given: lr = LR * 0.5 ** (step // DECAY))
 # Sixth lease (weights/README.md, "Sixth lease"): INIT=abl_novifu LR=1.5e-4 DECAY=2000 to
-# 7,500 run steps (10,000 from scratch) in two calls on 765 samples, then 3,500 more from those weights in a fresh run
-# (lr 6e-5, halved every 2,500) on 1,189: held-out L2 0.264 against the shipped 0.268, but a
-# worse real-image metric on the example portrait and its variants, so not shipped.
+# 7,500 run steps (10,000 from scratch) in two calls on 765 samples, then 3,500 more from
+# those weights in a fresh run (lr 6e-5, halved every 2,500) on 1,189: held-out L2 0.264
+# against the shipped 0.268, but a worse real-image metric on the example portrait and its
+# variants, so not shipped.
 set -eo pipefail
 SEED=${SEED:-11000}
 source scripts/lease/env.sh
