@@ -1,0 +1,30 @@
+# Data and training at once: the coarse stage continued from the shipped weights while
+# the CPU keeps building fresh samples of seed SEED into the same folder. Every training
+# chunk (500 steps) re-lists the folder and preloads what is new, so the run sees several
+# times more distinct samples than the build-then-train jobs (data_coarse.sh) did in the
+# same device time: the fourth lease's 3,000 steps on 1,114 samples (27 views each) did not
+# lower the held-out L2, and the network fits its training samples better than new ones.
+# Call it again on the warm machine to go on (the run and the data folder both resume).
+#   SEED (default 12000, unused before), TRAIN_SECONDS (default 420), WAIT_SECONDS (default
+#   60 on a fresh folder, 0 once it holds samples: the head start of the data build),
+#   GEN_WORKERS (default 12 of the 16 cores; training and preload use the rest),
+#   LR / DECAY (default 1e-4 halved every 3,000 run steps), INIT (default
+#   weights/irhairnet.pt; ignored once the run has a checkpoint)
+set -eo pipefail
+SEED=${SEED:-12000}
+source scripts/lease/env.sh
+RUN=$HOME/stream
+TRAIN_SECONDS=${TRAIN_SECONDS:-420}
+if ls $D/sample_*.npz >/dev/null 2>&1; then WAIT_SECONDS=${WAIT_SECONDS:-0}; else WAIT_SECONDS=${WAIT_SECONDS:-60}; fi
+python3 scripts/train_recipe.py data --out $D --count 20000 --seed $SEED --workers ${GEN_WORKERS:-12} \
+  --device cpu --time-limit $((WAIT_SECONDS + TRAIN_SECONDS)) > $OUT/gen_train.json &
+gen=$!
+sleep $WAIT_SECONDS
+python3 scripts/train_recipe.py coarse --data $D --run $RUN --config full --batch 4 --points 16384 \
+  --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-3000} --time-limit $TRAIN_SECONDS --chunk 500 \
+  --workers 4 --preload --device cuda --init ${INIT:-weights/irhairnet.pt} 2>&1 \
+  | grep '"stage"' | cut -c1-300
+wait $gen
+cat $OUT/gen_train.json
+cp $RUN/log_coarse.csv $OUT/log_stream_coarse.csv
+split -b 15M $RUN/irhairnet_coarse.pt $OUT/stream.part   # rejoin: cat stream.parta? > stream.pt
