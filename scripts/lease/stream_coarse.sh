@@ -5,22 +5,26 @@
 # same device time: the fourth lease's 3,000 steps on 1,114 samples (27 views each) did not
 # lower the held-out L2, and the network fits its training samples better than new ones.
 # Call it again on the warm machine to go on (the run and the data folder both resume).
-#   SEED (default 12000, unused before), TRAIN_SECONDS (default 420), WAIT_SECONDS (default
-#   60 on a fresh folder, 0 once it holds samples: the head start of the data build),
-#   GEN_WORKERS (default 12 of the 16 cores; training and preload use the rest),
+#   SEED (default 13000, unused so far; the seventh lease used 12000), TRAIN_SECONDS
+#   (default 420), WAIT_SECONDS (default 60 on a fresh folder, 0 once it holds samples:
+#   the head start of the data build),
+#   GEN_WORKERS (default 10 of the 16 cores; a resumed build skips the samples that exist,
+#   so calls may use different counts),
 #   LR / DECAY (default 1e-4 halved every 3,000 run steps), INIT (default
-#   weights/irhairnet.pt; ignored once the run has a checkpoint)
+#   weights/irhairnet.pt; ignored once the run has a checkpoint).
+# The builders run at nice 19 and training with 4 OpenMP threads: in the first try (seventh
+# lease, 12 builders at normal priority) a step took 0.58 s instead of 0.073 s.
 set -eo pipefail
-SEED=${SEED:-12000}
+SEED=${SEED:-13000}
 source scripts/lease/env.sh
 RUN=$HOME/stream
 TRAIN_SECONDS=${TRAIN_SECONDS:-420}
 if ls $D/sample_*.npz >/dev/null 2>&1; then WAIT_SECONDS=${WAIT_SECONDS:-0}; else WAIT_SECONDS=${WAIT_SECONDS:-60}; fi
-python3 scripts/train_recipe.py data --out $D --count 20000 --seed $SEED --workers ${GEN_WORKERS:-12} \
+nice -n 19 python3 scripts/train_recipe.py data --out $D --count 20000 --seed $SEED --workers ${GEN_WORKERS:-10} \
   --device cpu --time-limit $((WAIT_SECONDS + TRAIN_SECONDS)) > $OUT/gen_train.json &
 gen=$!
 sleep $WAIT_SECONDS
-python3 scripts/train_recipe.py coarse --data $D --run $RUN --config full --batch 4 --points 16384 \
+OMP_NUM_THREADS=4 python3 scripts/train_recipe.py coarse --data $D --run $RUN --config full --batch 4 --points 16384 \
   --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-3000} --time-limit $TRAIN_SECONDS --chunk 500 \
   --workers 4 --preload --device cuda --init ${INIT:-weights/irhairnet.pt} 2>&1 \
   | grep '"stage"' | cut -c1-300
