@@ -150,3 +150,35 @@ def test_time_box_says_which_budget_ended(monkeypatch, time_limit, max_steps, ex
 
     assert mod._time_boxed(chunk, 0, 2, time_limit, max_steps) == expect
     assert calls[-1] == expect[0]
+
+
+def test_a_run_takes_in_samples_written_while_it_trains(recipe_run, tmp_path, monkeypatch, capsys):
+    """The lease's stream jobs build samples into the folder a run trains from: every chunk
+    re-lists it, so a sample that appears after the first chunk is preloaded by the next."""
+    import shutil
+
+    import nets.train_irhairnet as T
+
+    data, aside = tmp_path / "data", tmp_path / "aside"
+    shutil.copytree(recipe_run["run"].parent / "data", data)
+    shutil.copytree(data, aside)
+    assert _run("data", "--out", aside, "--count", 3, "--seed", 3, "--workers", 1,
+                "--n-strands", 600)["built_now"] == 1
+    real, calls = T.train_irhairnet, []
+
+    def train_then_write(ds, *args, **kwargs):
+        calls.append(len(ds))
+        res = real(ds, *args, **kwargs)
+        if len(calls) == 1:  # a builder finishes a sample during the first chunk
+            shutil.copy(aside / "sample_000002.npz", data / "sample_000002.npz")
+        return res
+
+    monkeypatch.setattr(T, "train_irhairnet", train_then_write)
+    mod = load_script("scripts/train_recipe.py", "train_recipe_mod")
+    mod.main([str(a) for a in ["coarse", "--data", data, "--run", tmp_path / "run", "--config", "tiny",
+                               "--batch", 1, "--points", 512, "--workers", 1, "--preload", "--device", "cpu",
+                               "--time-limit", 120, "--max-steps", 2, "--chunk", 1]])
+    lines = [json.loads(l) for l in capsys.readouterr().out.splitlines() if l.startswith("{")]
+    assert calls == [2, 3]
+    assert [l["samples"] for l in lines if l["stage"] == "preload"] == [2, 3]
+    assert lines[-1]["stage"] == "coarse" and lines[-1]["to_step"] == 2
