@@ -103,15 +103,22 @@ def gabor_bank(n_orient: int = 180) -> np.ndarray:
 
 
 def _bank_spectrum(n_orient: int, shape, device) -> torch.Tensor:
+    """rfft2 of the bank zero-padded to ``shape`` (H, W) with each kernel centred at (0, 0):
+    (n_orient, H, W // 2 + 1) complex64.
+
+    A 17x17 kernel's DFT is two small DFT-matrix products, ``E_H K E_W``, with
+    ``E_H[u, r] = exp(-2 pi i u (r - 8) / H)``; exact like the FFT of the padded kernels
+    and about 5x cheaper at crop sizes (the crop, so the shape, changes with each mask, and
+    the spectra are too large to keep many)."""
     key = (n_orient, tuple(shape), str(device))
     spec = _SPEC_CACHE.get(key)
     if spec is None:
-        k = torch.from_numpy(gabor_bank(n_orient)).to(device)
-        full = torch.zeros((n_orient,) + tuple(shape), dtype=torch.float32, device=device)
-        full[:, :GABOR_KSIZE, :GABOR_KSIZE] = k
-        # centre the kernel at (0,0) so the circular convolution is not shifted
-        full = torch.roll(full, shifts=(-_PAD, -_PAD), dims=(1, 2))
-        spec = torch.fft.rfft2(full)
+        h, w = (int(x) for x in shape)
+        off = torch.arange(-_PAD, _PAD + 1, dtype=torch.float64)
+        e_h = torch.exp((-2j * np.pi / h) * torch.arange(h, dtype=torch.float64)[:, None] * off[None, :])
+        e_w = torch.exp((-2j * np.pi / w) * off[:, None] * torch.arange(w // 2 + 1, dtype=torch.float64)[None, :])
+        k = torch.from_numpy(gabor_bank(n_orient)).to(torch.complex64)
+        spec = (e_h.to(torch.complex64) @ k @ e_w.to(torch.complex64)).to(device)
         if len(_SPEC_CACHE) > 8:
             _SPEC_CACHE.clear()
         _SPEC_CACHE[key] = spec
@@ -147,7 +154,7 @@ def _argmax_confidence(F: torch.Tensor):
     """F (n,H,W) -> (theta (H,W), confidence (H,W)) with the variance-form confidence."""
     n, h, w = F.shape
     flat = F.reshape(n, h * w)
-    imax = torch.argmax(flat, dim=0)
+    imax = torch.max(flat, dim=0).indices  # the first maximum, as argmax; 2x faster on CPU
     d2 = torch.from_numpy(_d2_table(n)).to(F.device)
     weighted = torch.gather(d2 @ flat, 0, imax[None])[0]  # sum_i d(i, imax)^2 F_i
     var = weighted / flat.sum(dim=0).clamp_min(1e-12)

@@ -110,6 +110,22 @@ def _numpy_single_pass(img, n):
     return imax * np.pi / n, np.clip(1 - var / (np.pi ** 2 / 12), 0, 1)
 
 
+@pytest.mark.parametrize("shape", [(56, 56), (33, 47), (71, 20)])
+def test_bank_spectrum_equals_the_fft_of_the_padded_kernels(shape):
+    """The DFT-matrix spectrum of the bank against numpy's FFT of the kernels zero-padded to
+    the shape and rolled so that each kernel's centre sits at (0, 0)."""
+    from pipeline.orientation import _SPEC_CACHE, _bank_spectrum
+
+    n = 12
+    _SPEC_CACHE.clear()
+    spec = _bank_spectrum(n, shape, "cpu").numpy()
+    full = np.zeros((n,) + shape)
+    full[:, :17, :17] = gabor_bank(n)
+    ref = np.fft.rfft2(np.roll(full, (-8, -8), axis=(1, 2)))
+    assert spec.shape == ref.shape and spec.dtype == np.complex64
+    np.testing.assert_allclose(spec, ref, atol=2e-5 * np.abs(ref).max())
+
+
 def test_single_pass_matches_numpy_reference(device):
     rng = np.random.default_rng(3)
     img = (0.6 * stripes(0.9, 40, 5.0) + 0.4 * rng.random((40, 40))).astype(np.float32)
