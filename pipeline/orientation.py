@@ -117,8 +117,8 @@ def _bank_spectrum(n_orient: int, shape, device) -> torch.Tensor:
         off = torch.arange(-_PAD, _PAD + 1, dtype=torch.float64)
         e_h = torch.exp((-2j * np.pi / h) * torch.arange(h, dtype=torch.float64)[:, None] * off[None, :])
         e_w = torch.exp((-2j * np.pi / w) * off[:, None] * torch.arange(w // 2 + 1, dtype=torch.float64)[None, :])
-        k = torch.from_numpy(gabor_bank(n_orient)).to(torch.complex64)
-        spec = (e_h.to(torch.complex64) @ k @ e_w.to(torch.complex64)).to(device)
+        k = torch.from_numpy(gabor_bank(n_orient)).to(device=device, dtype=torch.complex64)
+        spec = e_h.to(device=device, dtype=torch.complex64) @ k @ e_w.to(device=device, dtype=torch.complex64)
         if len(_SPEC_CACHE) > 8:
             _SPEC_CACHE.clear()
         _SPEC_CACHE[key] = spec
