@@ -108,7 +108,7 @@ def _bank_spectrum(n_orient: int, shape, device) -> torch.Tensor:
 
     A 17x17 kernel's DFT is two small DFT-matrix products, ``E_H K E_W``, with
     ``E_H[u, r] = exp(-2 pi i u (r - 8) / H)``; exact like the FFT of the padded kernels
-    and about 5x cheaper at crop sizes (the crop, so the shape, changes with each mask, and
+    and about 4x cheaper at crop sizes (the crop, so the shape, changes with each mask, and
     the spectra are too large to keep many)."""
     key = (n_orient, tuple(shape), str(device))
     spec = _SPEC_CACHE.get(key)
