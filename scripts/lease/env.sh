@@ -23,3 +23,22 @@ build_train_data() {
 build_held_data() {
   python3 scripts/train_recipe.py data --out $H --count 8 --seed 9000 --workers 8 --device cpu | tee $OUT/gen_held.json
 }
+
+# Jobs that build and train at once (stream_coarse.sh, stream_fine.sh). At normal priority
+# 12 builders slowed a coarse step from 0.073 s to 0.58 s (seventh lease); at nice 19, 10 of
+# them left it at 0.085 s, with the trainer at 4 OpenMP threads.
+# start_builders SECONDS LOG: GEN_WORKERS (default 10) builders of seed $SEED into $D in the
+# background at nice 19, starting no sample after SECONDS; their summary goes to $OUT/LOG.
+start_builders() {
+  nice -n 19 python3 scripts/train_recipe.py data --out $D --count 20000 --seed $SEED \
+    --workers ${GEN_WORKERS:-10} --device cpu --time-limit $1 > $OUT/$2 &
+  builders=$!
+}
+# train_streamed STAGE ARGS...: the STAGE (coarse | fine) of the run $HOME/stream on the
+# folder the builders fill; every 500-step chunk preloads the samples that are new.
+train_streamed() {
+  local stage=$1; shift
+  OMP_NUM_THREADS=4 python3 scripts/train_recipe.py $stage --data $D --run $HOME/stream --config full \
+    --batch 4 --points 16384 --chunk 500 --workers 4 --preload --device cuda "$@" 2>&1 \
+    | grep '"stage"' | cut -c1-300
+}

@@ -12,23 +12,17 @@
 #   so calls may use different counts),
 #   LR / DECAY (default 1e-4 halved every 3,000 run steps), INIT (default
 #   weights/irhairnet.pt; ignored once the run has a checkpoint).
-# The builders run at nice 19 and training with 4 OpenMP threads: in the first try (seventh
-# lease, 12 builders at normal priority) a step took 0.58 s instead of 0.073 s.
+# The builders run at nice 19 and training with 4 OpenMP threads (env.sh, start_builders).
 set -eo pipefail
 SEED=${SEED:-13000}
 source scripts/lease/env.sh
-RUN=$HOME/stream
 TRAIN_SECONDS=${TRAIN_SECONDS:-420}
 if ls $D/sample_*.npz >/dev/null 2>&1; then WAIT_SECONDS=${WAIT_SECONDS:-0}; else WAIT_SECONDS=${WAIT_SECONDS:-60}; fi
-nice -n 19 python3 scripts/train_recipe.py data --out $D --count 20000 --seed $SEED --workers ${GEN_WORKERS:-10} \
-  --device cpu --time-limit $((WAIT_SECONDS + TRAIN_SECONDS)) > $OUT/gen_train.json &
-gen=$!
+start_builders $((WAIT_SECONDS + TRAIN_SECONDS)) gen_train.json
 sleep $WAIT_SECONDS
-OMP_NUM_THREADS=4 python3 scripts/train_recipe.py coarse --data $D --run $RUN --config full --batch 4 --points 16384 \
-  --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-3000} --time-limit $TRAIN_SECONDS --chunk 500 \
-  --workers 4 --preload --device cuda --init ${INIT:-weights/irhairnet.pt} 2>&1 \
-  | grep '"stage"' | cut -c1-300
-wait $gen
+train_streamed coarse --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-3000} --time-limit $TRAIN_SECONDS \
+  --init ${INIT:-weights/irhairnet.pt}
+wait $builders
 cat $OUT/gen_train.json
-cp $RUN/log_coarse.csv $OUT/log_stream_coarse.csv
-split -b 15M $RUN/irhairnet_coarse.pt $OUT/stream.part   # rejoin: cat stream.parta? > stream.pt
+cp $HOME/stream/log_coarse.csv $OUT/log_stream_coarse.csv
+split -b 15M $HOME/stream/irhairnet_coarse.pt $OUT/stream.part   # rejoin: cat stream.parta? > stream.pt

@@ -7,17 +7,12 @@
 set -eo pipefail
 SEED=${SEED:-13000}
 source scripts/lease/env.sh
-RUN=$HOME/stream
 TRAIN_SECONDS=${TRAIN_SECONDS:-330}
-nice -n 19 python3 scripts/train_recipe.py data --out $D --count 20000 --seed $SEED --workers ${GEN_WORKERS:-10} \
-  --device cpu --time-limit $((TRAIN_SECONDS - 10)) > $OUT/gen_fine.json &
-gen=$!
-OMP_NUM_THREADS=4 python3 scripts/train_recipe.py fine --data $D --run $RUN --config full --batch 4 --points 16384 \
-  --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-800} --time-limit $TRAIN_SECONDS --chunk 500 \
-  --workers 4 --preload --device cuda 2>&1 | grep '"stage"' | cut -c1-300
-wait $gen
+start_builders $((TRAIN_SECONDS - 10)) gen_fine.json
+train_streamed fine --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-800} --time-limit $TRAIN_SECONDS
+wait $builders
 cat $OUT/gen_fine.json
-cp $RUN/log_fine.csv $OUT/log_stream_fine.csv
-OMP_NUM_THREADS=4 python3 scripts/train_recipe.py calibrate --data $D --run $RUN --which fine --max-samples 6 \
-  --device cuda | cut -c1-300
-split -b 15M $RUN/irhairnet_fine.pt $OUT/streamfine.part   # rejoin: cat streamfine.parta? > weights/irhairnet.pt
+cp $HOME/stream/log_fine.csv $OUT/log_stream_fine.csv
+OMP_NUM_THREADS=4 python3 scripts/train_recipe.py calibrate --data $D --run $HOME/stream --which fine \
+  --max-samples 6 --device cuda | cut -c1-300
+split -b 15M $HOME/stream/irhairnet_fine.pt $OUT/streamfine.part   # rejoin: cat streamfine.parta? > weights/irhairnet.pt
