@@ -5,16 +5,16 @@
 # same device time: the fourth lease's 3,000 steps on 1,114 samples (27 views each) did not
 # lower the held-out L2, and the network fits its training samples better than new ones.
 # Call it again on the warm machine to go on (the run and the data folder both resume).
-#   SEED (default 13000, unused so far; the seventh lease used 12000), TRAIN_SECONDS
+#   SEED (default 14000, unused so far; the seventh lease used 12000, the eighth 13000), TRAIN_SECONDS
 #   (default 420), WAIT_SECONDS (default 60 on a fresh folder, 0 once it holds samples:
 #   the head start of the data build),
-#   GEN_WORKERS (default 10 of the 16 cores; a resumed build skips the samples that exist,
+#   GEN_WORKERS (default 12 of the 16 cores; a resumed build skips the samples that exist,
 #   so calls may use different counts),
 #   LR / DECAY (default 1e-4 halved every 3,000 run steps), INIT (default
 #   weights/irhairnet.pt; ignored once the run has a checkpoint).
 # The builders run at nice 19 and training with 4 OpenMP threads (env.sh, start_builders).
 set -eo pipefail
-SEED=${SEED:-13000}
+SEED=${SEED:-14000}
 source scripts/lease/env.sh
 TRAIN_SECONDS=${TRAIN_SECONDS:-420}
 if ls $D/sample_*.npz >/dev/null 2>&1; then WAIT_SECONDS=${WAIT_SECONDS:-0}; else WAIT_SECONDS=${WAIT_SECONDS:-60}; fi
