@@ -5,8 +5,8 @@
 # same device time: the fourth lease's 3,000 steps on 1,114 samples (27 views each) did not
 # lower the held-out L2, and the network fits its training samples better than new ones.
 # Call it again on the warm machine to go on (the run and the data folder both resume).
-#   SEED (default 14000, unused so far; the seventh lease used 12000, the eighth 13000), TRAIN_SECONDS
-#   (default 420), WAIT_SECONDS (default 60 on a fresh folder, 0 once it holds samples:
+#   SEED (default 14000, unused so far; the seventh lease used 12000, the eighth 13000),
+#   TRAIN_SECONDS (default 420), WAIT_SECONDS (default 60 on a fresh folder, 0 once it holds samples:
 #   the head start of the data build),
 #   GEN_WORKERS (default 12 of the 16 cores; a resumed build skips the samples that exist,
 #   so calls may use different counts),
