@@ -26,7 +26,7 @@ build_held_data() {
 
 # Jobs that build and train at once (stream_coarse.sh, stream_fine.sh). At normal priority
 # 12 builders slowed a coarse step from 0.073 s to 0.58 s (seventh lease); at nice 19, 10 of
-# them left it at 0.085 s (176 samples a minute) and 12 at 0.083 s (258 to 271 a minute,
+# them left it at 0.085 s (176 samples a minute) and 12 at 0.080 s (258 to 271 a minute,
 # eighth lease), with the trainer at 4 OpenMP threads.
 # start_builders SECONDS LOG: GEN_WORKERS (default 12) builders of seed $SEED into $D in the
 # background at nice 19, starting no sample after SECONDS; their summary goes to $OUT/LOG.
