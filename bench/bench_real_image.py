@@ -2,7 +2,7 @@
 
     python bench/bench_real_image.py --weights weights [--weights OTHER_DIR ...]
         [--image PHOTO] [--variants orig,flip,...] [--grower net|trace] [--strands 10000]
-        [--device cpu|cuda] [--json FILE] [--markdown FILE]
+        [--device cpu|cuda] [--flip-average on|off|both] [--json FILE] [--markdown FILE]
 
 The paper's real-image metric (``pipeline.metrics.image_orientation_l1``: projected strand
 directions against the photo's 2-D orientation map, inside the hair mask; paper 0.1458) is
@@ -14,7 +14,9 @@ of the photo (mirror, +-6 deg rotation, 0.85x / 1.1x zoom about the centre, gamm
 Gaussian blur sigma 1.5 px), once per variant for every ``--weights`` folder, and reports
 the per-variant L1 and angle error, their mean, and how many variants each folder wins
 against the first one. Preprocessing is shared by all weight folders (it does not depend
-on the weights), so every folder sees the same inputs.
+on the weights), so every folder sees the same inputs. ``--flip-average`` (default ``off``,
+as ``pipeline.run``) sets IRHairNet's mirrored-photo averaging; ``both`` runs every folder
+both ways (rows "... (flip-averaged)" and "... (one pass)").
 """
 from __future__ import annotations
 
@@ -77,9 +79,13 @@ def read_rgb(path) -> np.ndarray:
     return cv2.cvtColor(im, cv2.COLOR_BGR2RGB)
 
 
+FLIP_MODES = {"on": (True,), "off": (False,), "both": (True, False)}
+
+
 def run_bench(weights, image=None, variants=None, grower: str = "net", n_strands: int = 10000,
-              seed: int = 0, device=None, progress: bool = True) -> dict:
-    """Real-image metrics of every weight folder on every variant -> JSON-ready dict."""
+              seed: int = 0, device=None, progress: bool = True, flip_average: str = "off") -> dict:
+    """Real-image metrics of every weight folder (and flip-average mode) on every variant
+    -> JSON-ready dict."""
     from kernels.grid import HairGrid
     from pipeline.preprocess import preprocess
     from pipeline.run import EXAMPLE_IMAGE, _resolve_device, _weights_path, grow, make_report, predict
@@ -93,6 +99,14 @@ def run_bench(weights, image=None, variants=None, grower: str = "net", n_strands
     for n in names:
         if n not in VARIANTS:
             raise ValueError(f"unknown variant {n!r}; choose from {', '.join(VARIANTS)}")
+    if flip_average not in FLIP_MODES:
+        raise ValueError(f"flip_average must be one of {', '.join(FLIP_MODES)}, got {flip_average!r}")
+    modes = FLIP_MODES[flip_average]
+
+    def key(w, f):
+        return w if len(modes) == 1 else f"{w} ({'flip-averaged' if f else 'one pass'})"
+
+    configs = [(key(w, f), w, f) for w in weights for f in modes]
     if grower not in ("net", "trace"):
         raise ValueError(f"grower must be 'net' or 'trace', got {grower!r}")
     for w in weights:  # a missing file is named before any photo is processed
@@ -106,26 +120,26 @@ def run_bench(weights, image=None, variants=None, grower: str = "net", n_strands
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(names) * len(weights), desc="real-image bench", dynamic_ncols=True)
-    rows = {w: {} for w in weights}
+        bar = tqdm(total=len(names) * len(configs), desc="real-image bench", dynamic_ncols=True)
+    rows = {k: {} for k, _, _ in configs}
     for name in names:
         inputs = preprocess(make_variant(base, name))
-        for w in weights:
+        for k, w, f in configs:
             t0 = time.perf_counter()
-            occ, ori = predict(inputs, grid, dev, w)
+            occ, ori = predict(inputs, grid, dev, w, flip_average=f)
             strands = grow(ori, occ, grid, grower=grower, n_strands=n_strands, seed=seed, device=dev,
                            weights=w)
             rep = make_report(strands, inputs, occ, grid, grower, dev, seed)
-            rows[w][name] = {**rep["metrics"], "occupied_voxels": rep["occupied_voxels"],
+            rows[k][name] = {**rep["metrics"], "occupied_voxels": rep["occupied_voxels"],
                              "num_strands": rep["num_strands"], "face_found": rep["face_found"],
                              "seconds": time.perf_counter() - t0}
             if bar is not None:
                 bar.update(1)
     if bar is not None:
         bar.close()
-    ref = weights[0]
+    ref = configs[0][0]
     summary = {}
-    for w in weights:
+    for w, _, _ in configs:
         l1 = np.array([rows[w][n]["orientation_l1"] for n in names])
         ang = np.array([rows[w][n]["angle_error_deg"] for n in names])
         ref_l1 = np.array([rows[ref][n]["orientation_l1"] for n in names])
@@ -134,6 +148,7 @@ def run_bench(weights, image=None, variants=None, grower: str = "net", n_strands
                       "variants_better_than_first": int((l1 < ref_l1).sum())}
     return {"image": str(photo), "variants": names, "grower": grower, "n_strands": int(n_strands),
             "seed": int(seed), "device": str(dev), "platform": platform.platform(),
+            "flip_average": flip_average,
             "results": rows, "summary": summary}
 
 
@@ -170,6 +185,8 @@ def main(argv=None) -> int:
     p.add_argument("--strands", type=int, default=10000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None)
+    p.add_argument("--flip-average", choices=tuple(FLIP_MODES), default="off",
+                   help="IRHairNet averaged with the mirrored photo (on), not (off, as pipeline.run), or both")
     p.add_argument("--json", default=None)
     p.add_argument("--markdown", default=None)
     a = p.parse_args(argv)
@@ -178,7 +195,8 @@ def main(argv=None) -> int:
     weights = a.weights or [str(ROOT / "weights")]
     variants = None if a.variants is None else [v.strip() for v in a.variants.split(",") if v.strip()]
     try:
-        res = run_bench(weights, a.image, variants, a.grower, a.strands, a.seed, a.device)
+        res = run_bench(weights, a.image, variants, a.grower, a.strands, a.seed, a.device,
+                        flip_average=a.flip_average)
     except ValueError as e:  # pipeline.run.RunError is one too
         p.error(str(e))
     text = json.dumps(res, indent=1)

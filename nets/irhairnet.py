@@ -37,7 +37,8 @@ from .hourglass import StackedHourglass
 from .vifu import CoarseUNet
 
 __all__ = ["IRHairNetConfig", "IRHairNet", "encode_inputs", "encode_sample", "direction_from_theta",
-           "predict_fields", "column_mask_for", "export_weights", "load_irhairnet", "WEIGHTS_FORMAT"]
+           "predict_fields", "mirror_inputs", "mirror_fields", "column_mask_for", "export_weights",
+           "load_irhairnet", "WEIGHTS_FORMAT"]
 
 WEIGHTS_FORMAT = "hdhair-irhairnet-v1"
 
@@ -353,11 +354,66 @@ def column_mask_for(mask_2d, grid: HairGrid, dilate_voxels: int = 2, occluder_de
     return cols
 
 
+def mirror_inputs(inputs: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
+    """Encoded inputs (:func:`encode_inputs`) of the left-right mirrored photo.
+
+    The image frame's column ``i`` becomes ``S - 1 - i`` (mirror about the grid's mid-plane
+    ``x = grid centre``, which is the bust's: training flips strands about it). A mirror
+    turns a direction ``(u, v)`` into ``(-u, v)``, so ``sin 2theta`` (channel 1) changes sign
+    and ``cos 2theta`` and the bust depth keep theirs. The luminance is mirrored as it is
+    (the renders' light is not: the model sees it from the other side). Its own inverse."""
+    out = {}
+    for k, v in inputs.items():
+        if k == "coarse":
+            m = v.flip(-1).clone()
+            m[:, 1] = -m[:, 1]
+            out[k] = m
+        elif k == "luminance":
+            out[k] = v.flip(-1).contiguous()
+        else:
+            raise ValueError(f"mirror_inputs: unknown input {k!r} (expected 'coarse', 'luminance')")
+    return out
+
+
+def mirror_fields(occ: torch.Tensor, ori: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Fields (D, H, W) and (D, H, W, 3) mirrored about the grid's mid-plane in x: voxel
+    column ``ix`` becomes ``W - 1 - ix`` and the x component of every vector changes sign."""
+    o = ori.flip(2).clone()
+    o[..., 0] = -o[..., 0]
+    return occ.flip(2).contiguous(), o.contiguous()
+
+
+@torch.no_grad()
+def _query_voxels(model: IRHairNet, ins: Dict[str, torch.Tensor], grid: HairGrid, chunk: int, dev,
+                  fine: bool, sel: Optional[torch.Tensor]) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Occupancy probability (D, H, W) and raw unit orientation (D, H, W, 3) at the voxel
+    centres selected by ``sel`` (D, H, W) bool (all when None); zero elsewhere."""
+    feats = model.encode(ins, fine=fine)
+    d, h, w = grid.shape
+    total = d * h * w
+    occ = torch.zeros(total, dtype=torch.float32, device=dev)
+    ori = torch.zeros(total, 3, dtype=torch.float32, device=dev)
+    all_idx = None if sel is None else torch.nonzero(sel.reshape(-1))[:, 0]
+    n_query = total if all_idx is None else all_idx.numel()
+    for s in range(0, n_query, chunk):
+        idx = torch.arange(s, min(s + chunk, n_query), device=dev)
+        if all_idx is not None:
+            idx = all_idx[idx]
+        iz, rem = idx // (h * w), idx % (h * w)
+        iy, ix = rem // w, rem % w
+        v = torch.stack([ix, iy, iz], -1).float() + 0.5
+        p = grid.voxel_to_world(v).unsqueeze(0)
+        out = model.query(feats, p, grid)
+        occ[idx] = torch.sigmoid(out["occ_logit"][0].float())
+        ori[idx] = out["orientation"][0].float()
+    return occ.view(d, h, w), ori.view(d, h, w, 3)
+
+
 @torch.no_grad()
 def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: HairGrid, chunk: Optional[int] = None,
                    device=None, fine: Optional[bool] = None, mask_orientation: bool = True,
                    threshold: Optional[float] = None, column_mask=None,
-                   voxel_mask=None) -> Tuple[torch.Tensor, torch.Tensor]:
+                   voxel_mask=None, flip_average: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
     """Dense fields at the voxel centres of ``grid`` (any HairGrid scale: x1, x2, x4).
 
     Queries run in chunks of ``chunk`` points, so memory is bounded by the features plus
@@ -373,7 +429,12 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
     are queried; the others are empty (hair projects inside its 2-D mask), which makes
     CPU prediction an order of magnitude cheaper. ``voxel_mask`` (D, H, W) bool restricts
     the queries further to those voxels (e.g. a prior shell around the bust); with both,
-    a voxel is queried when it is in both."""
+    a voxel is queried when it is in both.
+    ``flip_average``: also predict from the mirrored photo (:func:`mirror_inputs`), mirror
+    that prediction back (:func:`mirror_fields`) and average: the mean of the two occupancy
+    probabilities and the renormalised sum of the two orientations (the plain pass's where
+    they cancel). Twice the cost. Off by default: it helped a little on held-out synthetic
+    samples and not on the example photo (``weights/README.md``, "Mirror test-time averaging")."""
     model = unwrap(model)
     dev = torch.device(device) if device is not None else next(model.parameters()).device
     if chunk is None:
@@ -388,11 +449,7 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
         ins = {k: v.to(dev) for k, v in inputs.items()}
         if ins["coarse"].shape[0] != 1:
             raise ValueError("predict_fields takes one sample (batch size 1)")
-        feats = model.encode(ins, fine=fine)
         d, h, w = grid.shape
-        total = d * h * w
-        occ = torch.zeros(total, dtype=torch.float32, device=dev)
-        ori = torch.zeros(total, 3, dtype=torch.float32, device=dev)
         sel = None
         if column_mask is not None:
             cm = torch.as_tensor(column_mask, device=dev).bool()
@@ -404,25 +461,20 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
             if tuple(vm.shape) != (d, h, w):
                 raise ValueError(f"voxel_mask must be {(d, h, w)} for {grid}, got {tuple(vm.shape)}")
             sel = vm if sel is None else sel & vm
-        all_idx = None if sel is None else torch.nonzero(sel.reshape(-1))[:, 0]
-        n_query = total if all_idx is None else all_idx.numel()
-        for s in range(0, n_query, chunk):
-            idx = torch.arange(s, min(s + chunk, n_query), device=dev)
-            if all_idx is not None:
-                idx = all_idx[idx]
-            iz, rem = idx // (h * w), idx % (h * w)
-            iy, ix = rem // w, rem % w
-            v = torch.stack([ix, iy, iz], -1).float() + 0.5
-            p = grid.voxel_to_world(v).unsqueeze(0)
-            out = model.query(feats, p, grid)
-            prob = torch.sigmoid(out["occ_logit"][0].float())
-            occ[idx] = prob
-            o = out["orientation"][0].float()
-            ori[idx] = torch.where((prob >= threshold)[:, None], o, torch.zeros_like(o)) \
-                if mask_orientation else o
+        occ, ori = _query_voxels(model, ins, grid, chunk, dev, fine, sel)
+        if flip_average:
+            occ_m, ori_m = _query_voxels(model, mirror_inputs(ins), grid, chunk, dev, fine,
+                                         None if sel is None else sel.flip(2))
+            occ_m, ori_m = mirror_fields(occ_m, ori_m)
+            occ = 0.5 * (occ + occ_m)
+            both = ori + ori_m
+            n = both.norm(dim=-1, keepdim=True)
+            ori = torch.where(n > 1e-6, both / n.clamp_min(1e-6), ori)
+        if mask_orientation:
+            ori = torch.where((occ >= threshold)[..., None], ori, torch.zeros_like(ori))
     finally:
         model.train(was_training)
-    return occ.view(d, h, w).contiguous(), ori.view(d, h, w, 3).contiguous()
+    return occ.contiguous(), ori.contiguous()
 
 
 # ---------------------------------------------------------------------- export / load

@@ -293,13 +293,14 @@ def _sample_columns(s, grid: HairGrid):
 def evaluate_irhairnet(model: IRHairNet, dataset, grid: Optional[HairGrid] = None, *, fine: Optional[bool] = None,
                        device=None, max_samples: Optional[int] = None, chunk: Optional[int] = None,
                        threshold: Optional[float] = None, orientation_source: str = "gabor",
-                       columns: bool = True) -> Dict:
+                       columns: bool = True, flip_average: bool = False) -> Dict:
     """Dense field metrics averaged over the dataset (GT ``occupancy``/``orientation`` at
     HairGrid x1). Returns ``{"coarse": {precision, recall, iou, orientation_l2},
     "fine": {...} (when evaluated), "n_samples"}``, plain floats. ``fine=None`` evaluates
     the fine module when the model has one and is in the fine stage. ``threshold``
     defaults to the model's calibrated ``occupancy_threshold``; ``columns`` restricts the
-    prediction to the hair mask's voxel columns, as ``pipeline.run`` does."""
+    prediction to the hair mask's voxel columns, as ``pipeline.run`` does; ``flip_average``
+    averages with the mirrored inputs' prediction (``pipeline.run(flip_average=True)``)."""
     model = unwrap(model)
     threshold = float(model.occupancy_threshold if threshold is None else threshold)
     grid = grid or HairGrid.default()
@@ -322,21 +323,24 @@ def evaluate_irhairnet(model: IRHairNet, dataset, grid: Optional[HairGrid] = Non
         for name, use_fine in modes:
             occ, ori = predict_fields(model, inputs, grid, chunk=chunk, device=dev, fine=use_fine,
                                       mask_orientation=False, threshold=threshold,
-                                      column_mask=_sample_columns(s, grid) if columns else None)
+                                      column_mask=_sample_columns(s, grid) if columns else None,
+                                      flip_average=flip_average)
             m = field_metrics(occ, ori, gt_occ, gt_ori, threshold)
             for k, v in m.items():
                 sums[name][k] = sums[name].get(k, 0.0) + v
     res = {name: {k: float(v / n) for k, v in d.items()} for name, d in sums.items()}
     res["n_samples"] = n
+    res["flip_average"] = bool(flip_average)
     return res
 
 
 @torch.no_grad()
 def calibrate_threshold(model: IRHairNet, dataset, grid: Optional[HairGrid] = None, *, device=None,
                         max_samples: int = 8, thresholds=None, orientation_source: str = "gabor",
-                        chunk: Optional[int] = None) -> Dict:
+                        chunk: Optional[int] = None, flip_average: bool = False) -> Dict:
     """Pick the occupancy threshold with the best mean IoU on ``dataset`` (training
-    samples; the sampled-point loss does not give calibrated dense probabilities).
+    samples; the sampled-point loss does not give calibrated dense probabilities), for the
+    probabilities ``pipeline.run`` thresholds (``flip_average``: mirrored-photo averaging).
     Sets ``model.occupancy_threshold`` and returns ``{"threshold", "iou", "table"}``."""
     from .metrics import occupancy_metrics
 
@@ -356,12 +360,13 @@ def calibrate_threshold(model: IRHairNet, dataset, grid: Optional[HairGrid] = No
         batch = {k: _t(v).unsqueeze(0) for k, v in s.items() if k in _MAP_KEYS}
         inputs = encode_sample(batch, orientation_source, fine=model.uses_fine)
         occ, _ = predict_fields(model, inputs, grid, chunk=chunk, device=dev, mask_orientation=False,
-                                threshold=0.5, column_mask=_sample_columns(s, grid))
+                                threshold=0.5, column_mask=_sample_columns(s, grid),
+                                flip_average=flip_average)
         for t in ts:
             m = occupancy_metrics(occ, gt, t)
             acc[t] += m["iou"] / n
             prec[t] += m["precision"] / n
     best = max(ts, key=lambda t: acc[t])
     model.occupancy_threshold = float(best)
-    return {"threshold": float(best), "iou": acc[best],
+    return {"threshold": float(best), "iou": acc[best], "flip_average": bool(flip_average),
             "table": [{"threshold": t, "iou": acc[t], "precision": prec[t]} for t in ts]}

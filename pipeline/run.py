@@ -162,12 +162,14 @@ def bust_prior(grid: HairGrid, max_distance: float = BUST_PRIOR_MAX_M) -> torch.
     return _prior_cache[key]
 
 
-def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True):
+def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True, flip_average: bool = False):
     """IRHairNet fields for preprocessed inputs -> (occupancy uint8 (D,H,W), orientation (D,H,W,3)).
 
     The prediction is restricted to the voxel columns of the hair mask and of the bust (hair
     hidden behind the head is in no mask) and, with ``prior``,
-    to the shell around the bust where training hair lives (:func:`bust_prior`)."""
+    to the shell around the bust where training hair lives (:func:`bust_prior`).
+    ``flip_average``: average with the prediction from the mirrored photo
+    (:func:`nets.irhairnet.predict_fields`; twice the network time)."""
     from nets.irhairnet import (column_mask_for, direction_from_theta, encode_inputs, load_irhairnet,
                                 predict_fields)
 
@@ -177,7 +179,8 @@ def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True):
     enc = {k: v.to(device) for k, v in enc.items()}
     cols = column_mask_for(inputs.mask_256, grid, occluder_depth=inputs.bust_depth_256)
     shell = bust_prior(grid) if prior else None  # voxels outside it are never queried
-    occ_prob, ori = predict_fields(model, enc, grid, device=device, column_mask=cols, voxel_mask=shell)
+    occ_prob, ori = predict_fields(model, enc, grid, device=device, column_mask=cols, voxel_mask=shell,
+                                   flip_average=flip_average)
     keep = occ_prob > model.occupancy_threshold
     occ = keep.to(torch.uint8).contiguous()
     ori = torch.where(keep[..., None], ori, torch.zeros_like(ori)).contiguous()
@@ -240,7 +243,7 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
 def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         formats: Sequence[str] = DEFAULT_FORMATS, device=None, seed: int = 0,
         n_strands: int = 10000, resolution: int = 1, weights=None, previews: bool = True,
-        progress=None, **preprocess_opts) -> RunResult:
+        progress=None, flip_average: bool = False, **preprocess_opts) -> RunResult:
     """Portrait photo -> strands, fields, report and previews.
 
     Args:
@@ -257,6 +260,8 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         weights: folder (or file) of weights; None uses the shipped ``weights/``.
         previews: write preview PNGs.
         progress: optional callable(stage_name) told when each stage starts.
+        flip_average: average IRHairNet's fields with those predicted from the mirrored
+            photo (twice the network time; see ``weights/README.md`` for what it gives).
         **preprocess_opts: passed to :func:`pipeline.preprocess.preprocess`.
     """
     from pipeline.preprocess import preprocess
@@ -270,7 +275,7 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
     with timer.stage("preprocess"):
         inputs = preprocess(image, mask=mask, **preprocess_opts)
     with timer.stage("irhairnet"):
-        occ, ori = predict(inputs, grid, dev, weights)
+        occ, ori = predict(inputs, grid, dev, weights, flip_average=flip_average)
     with timer.stage(f"grow_{grower}"):
         strands = grow(ori, occ, grid, grower=grower, n_strands=int(n_strands), seed=seed,
                        device=dev, weights=weights)
@@ -278,6 +283,7 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         raise RunError("no strand survived pruning: the predicted hair volume is too thin")
     with timer.stage("metrics"):
         report = make_report(strands, inputs, occ, grid, grower, dev, seed)
+        report["flip_average"] = bool(flip_average)
     result = RunResult(strands, occ, ori, inputs, grid, timer.timings, report)
     if out_dir is not None:
         with timer.stage("write"):

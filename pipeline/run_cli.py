@@ -26,7 +26,7 @@ def _cmd_run(args) -> int:
     res = run(image, mask=args.mask, grower=args.grower, out_dir=args.out, formats=formats,
               device=args.device, seed=args.seed, n_strands=args.strands, resolution=args.resolution,
               weights=args.weights, previews=not args.no_previews, progress=progress,
-              aligned=args.aligned)
+              aligned=args.aligned, flip_average=args.flip_average)
     print(f"      done in {time.perf_counter() - t0[0]:.2f} s", file=sys.stderr, flush=True)
     m = res.report["metrics"]
     print(f"{res.strands.num_strands} strands, {res.strands.num_points} points "
@@ -58,4 +58,6 @@ def register_run(subparsers) -> None:
     p.add_argument("--aligned", action="store_true",
                    help="the photo is already aligned to the bust frame (skip face detection)")
     p.add_argument("--no-previews", action="store_true", help="skip the preview PNGs")
+    p.add_argument("--flip-average", action="store_true",
+                   help="average IRHairNet's fields with those of the mirrored photo (twice its time)")
     p.set_defaults(func=_cmd_run)

@@ -57,7 +57,8 @@ def _cmd_eval(args) -> int:
 
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     model = load_irhairnet(args.weights, device)
-    res = evaluate_irhairnet(model, _dataset(args.data), max_samples=args.max_samples, device=device)
+    res = evaluate_irhairnet(model, _dataset(args.data), max_samples=args.max_samples, device=device,
+                             flip_average=args.flip_average)
     text = json.dumps(res, indent=2)
     if args.json:
         out = Path(args.json)
@@ -105,4 +106,6 @@ def register(subparsers) -> None:
     e.add_argument("--json", default=None, help="also write the metrics to this JSON file")
     e.add_argument("--device", default=None)
     e.add_argument("--max-samples", type=int, default=None)
+    e.add_argument("--flip-average", action="store_true",
+                   help="average each prediction with the mirrored inputs' (pipeline.run --flip-average)")
     e.set_defaults(func=_cmd_eval)

@@ -1,9 +1,12 @@
 """Where IRHairNet's orientation error comes from, per held-out sample.
 
     python scripts/orientation_breakdown.py --data HELD [--weights weights/irhairnet.pt] [--json FILE]
+        [--flip-average]
 
 Over the ground-truth hair voxels of each sample (predicted as ``pipeline.run`` does:
-Gabor input, mask + bust columns, the fine module when the weights are in the fine stage), prints the orientation L2 (the model-card metric), the
+Gabor input, mask + bust columns, the fine module when the weights are in the fine stage,
+averaged with the mirrored inputs' prediction with ``--flip-average``), prints the
+orientation L2 (the model-card metric), the
 sign-agnostic L2 ``min(|o - o^|, |o + o^|)``, the fraction of voxels whose predicted
 direction points backwards (cosine < 0), and the L2 split into voxels near the visible
 surface (within ``tau`` = 5 voxels behind the hair depth map, the loss's visibility band)
@@ -103,7 +106,7 @@ def input_angle_error_deg(theta, dir2d, mask) -> float:
     return angle_between_maps(theta, np.arctan2(d[..., 1], d[..., 0]), m, median=True)
 
 
-def breakdown(model, sample, grid: HairGrid, tau: float = 5.0) -> dict:
+def breakdown(model, sample, grid: HairGrid, tau: float = 5.0, flip_average: bool = False) -> dict:
     """Orientation error statistics of one sample (see the module docstring)."""
     gt_occ = _t(sample["occupancy"]).bool()
     gt_ori = _t(sample["orientation"]).float()
@@ -111,7 +114,7 @@ def breakdown(model, sample, grid: HairGrid, tau: float = 5.0) -> dict:
     fine = model.uses_fine  # the fine module when the weights have a trained one, as pipeline.run
     inputs = encode_sample(batch, "gabor", fine=fine)
     _, ori = predict_fields(model, inputs, grid, fine=fine, mask_orientation=False,
-                            column_mask=_sample_columns(sample, grid))
+                            column_mask=_sample_columns(sample, grid), flip_average=flip_average)
     p, q = ori[gt_occ].float(), gt_ori[gt_occ]
     d = (p - q).norm(dim=-1)
     d_unsigned = torch.minimum(d, (p + q).norm(dim=-1))
@@ -141,6 +144,8 @@ def main(argv=None) -> int:
     ap.add_argument("--data", required=True, help="folder of sample_*.npz files")
     ap.add_argument("--weights", default=str(ROOT / "weights" / "irhairnet.pt"))
     ap.add_argument("--json", default=None)
+    ap.add_argument("--flip-average", action="store_true",
+                    help="average with the mirrored inputs' prediction (pipeline.run --flip-average)")
     a = ap.parse_args(argv)
     files = sorted(Path(a.data).glob("sample_*.npz"))
     if not files:
@@ -150,7 +155,8 @@ def main(argv=None) -> int:
     rows = []
     for f in files:
         s = load_sample(f)
-        row = {"sample": f.name, "style": sample_meta(s).get("style"), **breakdown(model, s, grid)}
+        row = {"sample": f.name, "style": sample_meta(s).get("style"),
+               **breakdown(model, s, grid, flip_average=a.flip_average)}
         rows.append(row)
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}))
     keys = [k for k in rows[0] if isinstance(rows[0][k], float)]

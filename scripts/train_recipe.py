@@ -188,7 +188,8 @@ def cmd_calibrate(a) -> None:
     path = Path(a.run) / f"irhairnet_{a.which}.pt"
     model = load_irhairnet(path, dev)
     ds = HairDataset(a.data, keys=IRHAIRNET_KEYS + ("occupancy",))
-    res = calibrate_threshold(model, ds, device=dev, max_samples=a.max_samples)
+    res = calibrate_threshold(model, ds, device=dev, max_samples=a.max_samples,
+                              flip_average=a.flip_average)
     export_weights(model, path, fp16=True)
     print(json.dumps({"stage": "calibrate", "weights": str(path), **res}))
 
@@ -272,6 +273,8 @@ def main(argv=None) -> int:
     c.add_argument("--which", default="fine", choices=("coarse", "fine"))
     c.add_argument("--max-samples", type=int, default=6)
     c.add_argument("--device", default=None)
+    c.add_argument("--flip-average", action="store_true",
+                   help="calibrate mirrored-photo-averaged probabilities (pipeline.run --flip-average)")
     x = sub.add_parser("export")
     x.add_argument("--run", required=True)
     x.add_argument("--out", default=str(ROOT / "weights"))

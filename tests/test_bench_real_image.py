@@ -96,3 +96,25 @@ def test_bench_reports_what_the_pipeline_reports(tmp_path):
         assert s["variants_better_than_first"] == 0
     md = bench.to_markdown(res)
     assert f"{row['orientation_l1']:.3f}" in md and "0 of 1" in md
+
+
+def test_bench_flip_average_both_ways():
+    """--flip-average both: the one-pass rows are the main job run with flip_average=False,
+    the averaged rows the default main job; an unknown mode is refused."""
+    from pipeline.run import EXAMPLE_IMAGE, run
+
+    weights = str(bench.ROOT / "weights")
+    with pytest.raises(ValueError, match="flip_average must be"):
+        bench.run_bench([weights], variants=["orig"], flip_average="sometimes", progress=False)
+    res = bench.run_bench([weights], variants=["orig"], n_strands=800, device="cpu", progress=False,
+                          flip_average="both")
+    on, off = f"{weights} (flip-averaged)", f"{weights} (one pass)"
+    assert set(res["results"]) == {on, off} and res["flip_average"] == "both"
+    img = bench.read_rgb(EXAMPLE_IMAGE)
+    for key, flip in ((on, True), (off, False)):
+        ref = run(img, n_strands=800, device="cpu", previews=False, flip_average=flip).report
+        assert ref["flip_average"] is flip
+        row = res["results"][key]["orig"]
+        assert row["orientation_l1"] == pytest.approx(ref["metrics"]["orientation_l1"], abs=1e-9)
+        assert row["occupied_voxels"] == ref["occupied_voxels"]
+    assert res["results"][on]["orig"]["occupied_voxels"] != res["results"][off]["orig"]["occupied_voxels"]

@@ -303,3 +303,75 @@ def test_column_mask_adds_bust_columns():
     assert only_mask.sum() == 25 and cols.sum() > 25 * 10
     with pytest.raises(ValueError, match="occluder_depth"):
         column_mask_for(torch.from_numpy(mask2d), g, occluder_depth=torch.zeros(4, 5))
+
+
+def test_mirror_inputs_is_the_encoding_of_the_mirrored_maps():
+    """Reference: mirror the raw maps (columns reversed, u -> -u) and encode them."""
+    from nets.irhairnet import mirror_inputs
+
+    g = torch.Generator().manual_seed(3)
+    d = torch.randn(1, 256, 256, 2, generator=g)
+    bust = torch.rand(1, 256, 256, generator=g) * 120
+    lum = torch.rand(1, 512, 512, generator=g)
+    mask = torch.rand(1, 256, 256, generator=g) > 0.3
+    ins = encode_inputs(d, bust, mask=mask, luminance=lum)
+    dm = d.flip(2).clone()
+    dm[..., 0] = -dm[..., 0]
+    ref = encode_inputs(dm, bust.flip(2), mask=mask.flip(2), luminance=lum.flip(2))
+    got = mirror_inputs(ins)
+    assert set(got) == set(ref)
+    for k in ref:
+        torch.testing.assert_close(got[k], ref[k], atol=1e-6, rtol=1e-6)
+    back = mirror_inputs(got)
+    for k in ins:
+        torch.testing.assert_close(back[k], ins[k])
+    with pytest.raises(ValueError, match="unknown input"):
+        mirror_inputs({**ins, "depth": bust})
+
+
+def test_image_mirror_is_the_training_flip():
+    """Reversing image columns / voxel columns mirrors about the bust's mid-plane, the plane
+    the dataset flips strands about (pipeline.dataset): the grid is centred on it."""
+    from pipeline.bust import head_center
+
+    cx = float(head_center()[0])
+    for scale in (1, 2):
+        g = HairGrid(scale)
+        lo = g.voxel_to_world(torch.tensor([[0.0, 0.0, 0.0]]))[0, 0].item()
+        hi = g.voxel_to_world(torch.tensor([[float(g.W), 0.0, 0.0]]))[0, 0].item()
+        assert 0.5 * (lo + hi) == pytest.approx(cx, abs=1e-6)
+        q = g.world_to_pixel(torch.tensor([[cx, 1.7, 0.0]], dtype=torch.float64), 256)
+        assert float(q[0, 0]) == pytest.approx(128.0, abs=1e-4)
+
+
+def test_predict_fields_flip_average_matches_two_passes(tiny_model):
+    """flip_average == the plain pass averaged with the mirrored pass mirrored back,
+    computed here in numpy; masks are asymmetric, so the mirrored pass queries other voxels."""
+    from nets.irhairnet import mirror_inputs
+
+    ins = _inputs(1, seed=5)
+    g1 = HairGrid.default()
+    cols = torch.zeros(128, 128, dtype=torch.bool)
+    cols[20:90, 10:75] = True
+    vm = torch.zeros(g1.shape, dtype=torch.bool)
+    vm[5:70, :, 30:128] = True
+    kw = dict(fine=True, mask_orientation=False, chunk=50000)
+    o1, r1 = predict_fields(tiny_model, ins, g1, column_mask=cols, voxel_mask=vm, **kw)
+    o2, r2 = predict_fields(tiny_model, mirror_inputs(ins), g1, column_mask=cols.flip(1),
+                            voxel_mask=vm.flip(2), **kw)
+    o2, r2 = o2.numpy()[:, :, ::-1], r2.numpy()[:, :, ::-1].copy()
+    r2[..., 0] *= -1
+    sel = (vm & cols[None]).numpy()
+    occ_ref = np.where(sel, 0.5 * (o1.numpy() + o2), 0.0)
+    s = r1.numpy() + r2
+    ori_ref = np.where(sel[..., None], s / np.linalg.norm(s, axis=-1, keepdims=True).clip(1e-6), 0.0)
+    occ, ori = predict_fields(tiny_model, ins, g1, column_mask=cols, voxel_mask=vm, flip_average=True, **kw)
+    np.testing.assert_allclose(occ.numpy(), occ_ref, atol=1e-6)
+    np.testing.assert_allclose(ori.numpy(), ori_ref, atol=1e-5)
+    # the mirror pass counts
+    assert np.abs(ori.numpy()[sel] - r1.numpy()[sel]).max() > 1e-2
+    assert np.abs(occ.numpy()[sel] - o1.numpy()[sel]).max() > 1e-6
+    # masked orientation follows the averaged occupancy
+    occ_m, ori_m = predict_fields(tiny_model, ins, g1, column_mask=cols, voxel_mask=vm, flip_average=True,
+                                  fine=True, threshold=0.5)
+    assert torch.equal(ori_m.norm(dim=-1) > 0, occ_m >= 0.5)

@@ -250,7 +250,7 @@ def test_fine_stage_freezes_coarse(tmp_path, samples):
     m = load_irhairnet(tmp_path / "irhairnet_fine.pt")
     assert m.stage == "fine"
     ev = evaluate_irhairnet(m, ds)
-    assert set(ev) == {"coarse", "fine", "n_samples"}
+    assert set(ev) == {"coarse", "fine", "n_samples", "flip_average"} and ev["flip_average"] is False
     assert set(ev["fine"]) == {"precision", "recall", "iou", "orientation_l2"}
 
 
