@@ -5,7 +5,8 @@
 # same device time: the fourth lease's 3,000 steps on 1,114 samples (27 views each) did not
 # lower the held-out L2, and the network fits its training samples better than new ones.
 # Call it again on the warm machine to go on (the run and the data folder both resume).
-#   SEED (default 14000, unused so far; the seventh lease used 12000, the eighth 13000),
+#   SEED (default 15000, unused so far; the seventh, eighth and ninth leases used 12000,
+#   13000 and 14000),
 #   TRAIN_SECONDS (default 420), WAIT_SECONDS (default 60 on a fresh folder, 0 once it holds samples:
 #   the head start of the data build),
 #   GEN_WORKERS (default 12 of the 16 cores; a resumed build skips the samples that exist,
@@ -14,7 +15,7 @@
 #   weights/irhairnet.pt; ignored once the run has a checkpoint).
 # The builders run at nice 19 and training with 4 OpenMP threads (env.sh, start_builders).
 set -eo pipefail
-SEED=${SEED:-14000}
+SEED=${SEED:-15000}
 source scripts/lease/env.sh
 TRAIN_SECONDS=${TRAIN_SECONDS:-420}
 if ls $D/sample_*.npz >/dev/null 2>&1; then WAIT_SECONDS=${WAIT_SECONDS:-0}; else WAIT_SECONDS=${WAIT_SECONDS:-60}; fi

@@ -2,10 +2,10 @@
 # coarse features while the builders go on adding samples of the same seed, then
 # calibration and the weights back in 15 MB parts. Seventh lease: TRAIN_SECONDS=330 gave
 # 2,000 fine steps (weights/README.md, "Seventh lease").
-#   SEED (as given to stream_coarse.sh, default 14000), TRAIN_SECONDS (default 330),
+#   SEED (as given to stream_coarse.sh, default 15000), TRAIN_SECONDS (default 330),
 #   GEN_WORKERS (default 12), LR / DECAY (default 1e-4 halved every 800 steps)
 set -eo pipefail
-SEED=${SEED:-14000}
+SEED=${SEED:-15000}
 source scripts/lease/env.sh
 TRAIN_SECONDS=${TRAIN_SECONDS:-330}
 start_builders $((TRAIN_SECONDS - 10)) gen_fine.json
