@@ -227,8 +227,12 @@ def _check_size(grid: HairGrid, size) -> int:
     return size
 
 
+#: the renders' default light direction (world frame, toward the light; +z faces the camera)
+DEFAULT_LIGHT = (0.35, 0.6, 1.0)
+
+
 def rasterize_strands(points, offsets, grid: HairGrid, size: int, *, width_px: float = 1.0,
-                      light_dir=(0.35, 0.6, 1.0), ambient: float = 0.25,
+                      light_dir=DEFAULT_LIGHT, ambient: float = 0.25,
                       k_diffuse: float = 0.55, k_specular: float = 0.35,
                       shininess: float = 60.0, albedo_var: float = 0.25,
                       ao_strength: float = 0.6, ao_depth: float = 3.0,

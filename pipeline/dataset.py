@@ -41,6 +41,12 @@ SIGMA = 0.005
 FLIP_PROB = 0.5
 SCALE_RANGE = (0.95, 1.05)
 ROTATION_DEG = 5.0
+#: ``light="random"``: the render's light direction is drawn per sample, azimuth (from +z
+#: toward +x) and elevation (toward +y) uniform in these ranges, degrees; the fixed light
+#: (``kernels.raster.DEFAULT_LIGHT``, azimuth 19 and elevation 30 deg) lies inside them
+LIGHT_AZIMUTH_DEG = (-60.0, 60.0)
+LIGHT_ELEVATION_DEG = (0.0, 60.0)
+LIGHT_MODES = ("fixed", "random")
 #: strand file extensions ``--from-data`` picks up
 STRAND_EXTS = (".data", ".hair", ".npz", ".ply", ".obj", ".abc", ".usd", ".usda", ".usdc")
 
@@ -61,6 +67,30 @@ def draw_augmentation(seed: int) -> Dict:
     return {"flip": bool(rng.random() < FLIP_PROB),
             "scale": float(rng.uniform(*SCALE_RANGE)),
             "rotation_deg": float(rng.uniform(-ROTATION_DEG, ROTATION_DEG))}
+
+
+def draw_light(seed: int) -> Tuple[float, float, float]:
+    """Unit light direction for sample ``seed`` under ``light="random"`` (world frame, toward
+    the light): azimuth and elevation uniform in :data:`LIGHT_AZIMUTH_DEG` and
+    :data:`LIGHT_ELEVATION_DEG`. Independent of the flip: a flipped sample is not lit from
+    the mirrored side."""
+    rng = np.random.default_rng([int(seed), 0x11E])
+    az = np.deg2rad(rng.uniform(*LIGHT_AZIMUTH_DEG))
+    el = np.deg2rad(rng.uniform(*LIGHT_ELEVATION_DEG))
+    return (float(np.sin(az) * np.cos(el)), float(np.sin(el)), float(np.cos(az) * np.cos(el)))
+
+
+def sample_light(seed: int, light: str) -> Tuple[float, float, float]:
+    """The light direction a sample of ``seed`` is rendered with: ``"fixed"`` the default
+    light (unit), ``"random"`` :func:`draw_light`."""
+    if light not in LIGHT_MODES:
+        raise ValueError(f"light must be one of {', '.join(LIGHT_MODES)}, got {light!r}")
+    if light == "random":
+        return draw_light(seed)
+    from kernels.raster import DEFAULT_LIGHT
+
+    v = np.asarray(DEFAULT_LIGHT, np.float64)
+    return tuple(float(x) for x in v / np.linalg.norm(v))
 
 
 def _check_aug(aug: Dict) -> Dict:
@@ -114,14 +144,16 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
                  n_uniform: int = N_UNIFORM, sigma: float = SIGMA, n_column: int = N_COLUMN,
                  style: Optional[str] = None,
                  source: Optional[str] = None, extra_meta: Optional[Dict] = None,
-                 n_orient: int = 180, device=None,
+                 n_orient: int = 180, light: str = "fixed", device=None,
                  timings: Optional[Dict] = None) -> Dict[str, np.ndarray]:
     """Build one training sample (numpy arrays; keys :data:`SAMPLE_KEYS`).
 
     ``augment``: True (random from ``seed``), False (none) or an explicit dict
     ``{"flip": bool, "scale": float, "rotation_deg": float}``. ``sigma`` in metres.
-    ``n_orient``: Gabor bank size for the undirected map. ``timings`` (optional dict)
-    receives seconds per stage."""
+    ``n_orient``: Gabor bank size for the undirected map. ``light``: "fixed" (every render
+    lit by ``kernels.raster.DEFAULT_LIGHT``, as dataset version 3 was built) or "random"
+    (:func:`draw_light`; the luminance and the Gabor map change, the fields do not).
+    ``timings`` (optional dict) receives seconds per stage."""
     from kernels.fill import fill_holes
     from kernels.raster import rasterize_strands
     from kernels.sampling import sample_points
@@ -141,6 +173,7 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
         tm[name] = tm.get(name, 0.0) + t - t0
         t0 = t
 
+    light_dir = sample_light(seed, light)
     strands = _clean(strands)
     if augment is True:
         aug = draw_augmentation(seed)
@@ -157,8 +190,10 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
     bust_depth, _ = bust_depth_map(256, grid)
     bust_depth_512, _ = bust_depth_map(512, grid)
     # hair hidden behind the bust is not seen, as in a photo
-    r256 = rasterize_strands(pts, off, grid, 256, seed=seed, occluder_depth=bust_depth)
-    r512 = rasterize_strands(pts, off, grid, 512, seed=seed, occluder_depth=bust_depth_512)
+    r256 = rasterize_strands(pts, off, grid, 256, seed=seed, occluder_depth=bust_depth,
+                             light_dir=light_dir)
+    r512 = rasterize_strands(pts, off, grid, 512, seed=seed, occluder_depth=bust_depth_512,
+                             light_dir=light_dir)
     lap("raster")
     mask256 = r256.mask.cpu().numpy()
     theta, conf = pooled_orientation_map(r512.luminance.cpu().numpy(), mask256, r512.mask.cpu().numpy(),
@@ -182,6 +217,7 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
             "n_near": int(n_near), "n_uniform": int(n_uniform), "n_column": int(n_column),
             "sigma": float(sigma),
             "n_orient": int(n_orient),
+            "light": light, "light_dir": [float(x) for x in light_dir],
             "grid_scale": grid.scale, "num_strands": strands.num_strands,
             "orientation_encoding": "dir2d: directed unit (world x, world y); gabor_theta: "
                                     "undirected angle in [0, pi) CCW from +x as displayed"}
@@ -306,7 +342,7 @@ def _parse_shard(shard) -> Tuple[int, int]:
     return i, n
 
 
-def _check_resumed(path: Path, meta: Dict, seed: int, k: int, synth: bool) -> None:
+def _check_resumed(path: Path, meta: Dict, seed: int, k: int, synth: bool, light: str = "fixed") -> None:
     """A file kept on resume must be the sample this build would write: same dataset seed
     and index, and from the same kind of source (generator or strand files). Otherwise the
     folder holds another dataset, and mixing them (a held-out set among training samples,
@@ -318,6 +354,10 @@ def _check_resumed(path: Path, meta: Dict, seed: int, k: int, synth: bool) -> No
             f"{path} belongs to another dataset (dataset seed {got[0]}, index {got[1]}, source "
             f"{meta.get('source')!r}); this build writes sample {k} of seed {seed} from {kind}: "
             f"use an empty output folder or the seed that folder was built with")
+    got_light = meta.get("light", "fixed")  # samples built before the option: fixed light
+    if got_light != light:
+        raise ValueError(f"{path} was rendered with light {got_light!r}; this build asks for {light!r}: "
+                         f"use an empty output folder or the same --light")
 
 
 def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=None,
@@ -332,12 +372,15 @@ def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=No
     sample_seed(seed, k), n_strands)`` (styles default ``synth.STYLES``), or with
     ``from_data`` the ``k % F``-th strand file of that directory (sorted).
     ``deadline`` (a ``time.time()`` value) stops the shard before it starts a sample after
-    that moment, so a time-boxed run ends cleanly and a later run resumes it.
+    that moment, so a time-boxed run ends cleanly and a later run resumes it. A kept file
+    must also have been lit the same way (``light`` in ``sample_kw``, default "fixed").
     Returns the paths of this shard's samples that exist on return."""
     count = int(count)
     if count < 0 or count > 10_000_000:
         raise ValueError(f"count must be in [0, 1e7], got {count}")
     i, n = _parse_shard(shard)
+    light = sample_kw.get("light", "fixed")
+    sample_light(0, light)  # an unknown mode fails before anything is written
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = _strand_files(from_data) if from_data is not None else None
@@ -362,7 +405,7 @@ def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=No
             except ValueError:
                 kept = None  # damaged: rebuild
             if kept is not None:
-                _check_resumed(p, sample_meta(kept), seed, k, files is None)
+                _check_resumed(p, sample_meta(kept), seed, k, files is None, light)
                 paths.append(p)
                 continue
         if deadline is not None and time.time() >= deadline:
@@ -469,7 +512,7 @@ def _cmd_synth(args) -> int:
     set_threads(args.threads)
     paths = build_dataset(args.out, args.count, seed=args.seed, shard=args.shard,
                           from_data=args.from_data, progress=not args.quiet,
-                          n_strands=args.n_strands)
+                          n_strands=args.n_strands, light=args.light)
     print(f"{len(paths)} samples in {args.out} (shard {args.shard})")
     return 0
 
@@ -488,6 +531,8 @@ def register_synth(subparsers) -> None:
                    help="directory of strand files (.data ...) to use instead of the generator")
     p.add_argument("--n-strands", dest="n_strands", type=int, default=10000,
                    help="strands per generated style (default 10000)")
+    p.add_argument("--light", choices=LIGHT_MODES, default="fixed",
+                   help="render light: fixed (default, as dataset version 3) or random per sample")
     p.add_argument("--threads", type=int, default=1,
                    help="torch/OpenCV threads in this process (default 1; run shards in parallel for more cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -35,7 +35,7 @@ IRHAIRNET_KEYS = ("mask_256", "gabor_theta_256", "dir2d_256", "bust_depth_256", 
 
 
 def _data_worker(args_tuple):
-    out, count, seed, shard, n, n_strands, device, deadline = args_tuple
+    out, count, seed, shard, n, n_strands, device, deadline, light = args_tuple
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import cv2
     import torch
@@ -45,7 +45,7 @@ def _data_worker(args_tuple):
     from pipeline.dataset import build_dataset
 
     build_dataset(out, count, seed=seed, shard=(shard, n), progress=False, n_strands=n_strands,
-                  device=device, deadline=deadline)
+                  device=device, deadline=deadline, light=light)
 
 
 def cmd_data(a) -> None:
@@ -57,7 +57,7 @@ def cmd_data(a) -> None:
     t0 = time.time()
     n_before = len(list(Path(a.out).glob("sample_*.npz")))
     deadline = None if a.time_limit is None else t0 + float(a.time_limit)
-    jobs = [(a.out, a.count, a.seed, i, a.workers, a.n_strands, a.device, deadline)
+    jobs = [(a.out, a.count, a.seed, i, a.workers, a.n_strands, a.device, deadline, a.light)
             for i in range(a.workers)]
     ctx = mp.get_context("spawn")
     with ctx.Pool(a.workers) as pool:
@@ -223,6 +223,9 @@ def main(argv=None) -> int:
     d.add_argument("--device", default=None)
     d.add_argument("--time-limit", type=float, default=None,
                    help="seconds after which no new sample is started")
+    d.add_argument("--light", choices=("fixed", "random"), default="fixed",
+                   help="render light: fixed (dataset version 3) or random per sample "
+                        "(pipeline.dataset.draw_light)")
     for name in ("coarse", "fine"):
         t = sub.add_parser(name)
         t.add_argument("--data", required=True)

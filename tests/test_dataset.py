@@ -189,6 +189,11 @@ def test_build_dataset_shards_resume_and_torch(tmp_path, strands):
         DS.build_dataset(out, 4, seed=3, **kw)
     with pytest.raises(ValueError, match="from the generator"):
         DS.build_dataset(out, 4, seed=2, progress=False, **KW)
+    with pytest.raises(ValueError, match="light 'fixed'.*asks for 'random'"):
+        DS.build_dataset(out, 3, seed=2, light="random", **kw)
+    with pytest.raises(ValueError, match="light must be one of"):
+        DS.build_dataset(tmp_path / "never", 3, seed=2, light="sunny", **kw)
+    assert not (tmp_path / "never").exists()
     assert {p.name: p.stat().st_mtime_ns for p in out.glob("sample_*.npz")} == mt
     # torch dataset
     ds = DS.HairDataset(out)
@@ -233,7 +238,8 @@ def test_register_synth_parses():
     a = ap.parse_args(["synth", "--count", "4", "--out", "d", "--seed", "3", "--shard", "1/2",
                        "--n-strands", "500"])
     assert (a.count, a.out, a.seed, a.shard, a.n_strands, a.from_data) == (4, "d", 3, "1/2", 500, None)
-    assert a.func is DS._cmd_synth
+    assert a.func is DS._cmd_synth and a.light == "fixed"
+    assert ap.parse_args(["synth", "--count", "1", "--out", "d", "--light", "random"]).light == "random"
     assert a.threads == 1 and ap.parse_args(["synth", "--count", "1", "--out", "d", "--threads", "2"]).threads == 2
     with pytest.raises(ValueError, match="threads"):
         DS.set_threads(0)
@@ -252,3 +258,45 @@ def test_column_points_lie_in_mask_columns():
     hist = np.histogram(q[:, 2], bins=4, range=(0, g.D))[0]
     assert hist.min() > 0.8 * 5000 / 4
     np.testing.assert_array_equal(p, DS.column_points(mask, g, 5000, seed=3))
+
+
+def test_draw_light_ranges_and_determinism():
+    from kernels.raster import DEFAULT_LIGHT
+
+    vs = np.array([DS.draw_light(k) for k in range(400)])
+    np.testing.assert_allclose(np.linalg.norm(vs, axis=1), 1.0, atol=1e-12)
+    az = np.rad2deg(np.arctan2(vs[:, 0], vs[:, 2]))
+    el = np.rad2deg(np.arcsin(vs[:, 1]))
+    assert az.min() >= -60 and az.max() <= 60 and az.min() < -50 and az.max() > 50
+    assert el.min() >= 0 and el.max() <= 60 and el.min() < 5 and el.max() > 55
+    assert DS.draw_light(7) == DS.draw_light(7) and DS.draw_light(7) != DS.draw_light(8)
+    d = np.asarray(DEFAULT_LIGHT) / np.linalg.norm(DEFAULT_LIGHT)
+    assert DS.sample_light(3, "fixed") == pytest.approx(tuple(d))
+    assert DS.sample_light(3, "random") == DS.draw_light(3)
+    # the fixed light lies inside the random ranges
+    assert -60 <= np.rad2deg(np.arctan2(d[0], d[2])) <= 60 and 0 <= np.rad2deg(np.arcsin(d[1])) <= 60
+    with pytest.raises(ValueError, match="light must be one of"):
+        DS.sample_light(0, "sunny")
+
+
+def test_random_light_changes_the_render_only(strands, pair):
+    """light="random": the fields and query points are the fixed-light sample's; the
+    luminance is the rasterizer's with draw_light(seed), recomputed here on its own."""
+    from kernels.raster import rasterize_strands
+    from pipeline.bust import bust_depth_map
+    from pipeline.preprocess import normalize_luminance
+
+    plain = pair[0]
+    lit = DS.build_sample(strands, seed=5, augment={"flip": False}, light="random", **KW)
+    for k in ("occupancy", "orientation", "points", "points_occ", "points_ori", "mask_256", "dir2d_256",
+              "depth_256", "mask_512"):
+        np.testing.assert_array_equal(lit[k], plain[k])
+    pts, off = strands.to_torch("cpu")
+    bd512, _ = bust_depth_map(512, G)
+    r = rasterize_strands(pts, off, G, 512, seed=5, occluder_depth=bd512, light_dir=DS.draw_light(5))
+    ref = normalize_luminance(r.luminance.numpy(), r.mask.numpy()).astype(np.float16)
+    np.testing.assert_array_equal(lit["luminance_512"], ref)
+    assert np.abs(lit["luminance_512"].astype(np.float32) - plain["luminance_512"].astype(np.float32)).max() > 0.05
+    m, mp = DS.sample_meta(lit), DS.sample_meta(plain)
+    assert m["light"] == "random" and m["light_dir"] == pytest.approx(list(DS.draw_light(5)))
+    assert mp["light"] == "fixed" and mp["light_dir"] == pytest.approx(list(DS.sample_light(5, "fixed")))

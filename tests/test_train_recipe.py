@@ -182,3 +182,16 @@ def test_a_run_takes_in_samples_written_while_it_trains(recipe_run, tmp_path, mo
     assert calls == [2, 3]
     assert [l["samples"] for l in lines if l["stage"] == "preload"] == [2, 3]
     assert lines[-1]["stage"] == "coarse" and lines[-1]["to_step"] == 2
+
+
+def test_data_light_option_reaches_the_samples(tmp_path):
+    """``data --light random`` builds samples lit by draw_light(sample seed)."""
+    from pipeline import dataset as DS
+
+    out = tmp_path / "lit"
+    info = _run("data", "--out", out, "--count", 1, "--seed", 4, "--workers", 1, "--n-strands", 300,
+                "--light", "random")
+    assert info["samples"] == 1
+    m = DS.sample_meta(DS.load_sample(out / "sample_000000.npz"))
+    assert m["light"] == "random"
+    assert m["light_dir"] == pytest.approx(list(DS.draw_light(DS.sample_seed(4, 0))))

@@ -8,7 +8,7 @@ mkdir -p "$WARP_CACHE_PATH"
 # One training-data folder per dataset seed (SEED, set by the job before sourcing this):
 # two jobs on one warm machine never share a folder, and the builder refuses to resume
 # into a folder of another seed.
-D=$HOME/data_s${SEED:?set SEED before sourcing env.sh}; H=$HOME/held; R=$HOME/run
+D=$HOME/data_s${SEED:?set SEED before sourcing env.sh}${LIGHT:+_light_$LIGHT}; H=$HOME/held; R=$HOME/run
 # Every job needs Warp (data, kernels): stop at once on a machine where the install is incomplete.
 python3 -c "import warp" 2>/dev/null || { echo "warp is not installed: run .device/warp/install.sh first"; exit 1; }
 
@@ -16,7 +16,7 @@ python3 -c "import warp" 2>/dev/null || { echo "warp is not installed: run .devi
 # (14 CPU processes); resumes what $D holds.
 build_train_data() {
   python3 scripts/train_recipe.py data --out $D --count 3000 --seed $SEED --workers 14 --device cpu \
-    --time-limit $1 | tee $OUT/gen_train.json
+    --light ${LIGHT:-fixed} --time-limit $1 | tee $OUT/gen_train.json
 }
 
 # build_held_data: the held-out set (8 samples of seed 9000, never trained on) into $H.
@@ -30,9 +30,11 @@ build_held_data() {
 # eighth lease), with the trainer at 4 OpenMP threads.
 # start_builders SECONDS LOG: GEN_WORKERS (default 12) builders of seed $SEED into $D in the
 # background at nice 19, starting no sample after SECONDS; their summary goes to $OUT/LOG.
+# LIGHT (default fixed; random: a light direction per sample) is passed to every builder:
+# a folder keeps one mode (the builder refuses to resume into the other).
 start_builders() {
   nice -n 19 python3 scripts/train_recipe.py data --out $D --count 20000 --seed $SEED \
-    --workers ${GEN_WORKERS:-12} --device cpu --time-limit $1 > $OUT/$2 &
+    --workers ${GEN_WORKERS:-12} --device cpu --light ${LIGHT:-fixed} --time-limit $1 > $OUT/$2 &
   builders=$!
 }
 # train_streamed STAGE ARGS...: the STAGE (coarse | fine) of the run $HOME/stream on the

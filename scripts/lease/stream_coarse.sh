@@ -9,6 +9,7 @@
 #   13000 and 14000),
 #   TRAIN_SECONDS (default 420), WAIT_SECONDS (default 60 on a fresh folder, 0 once it holds samples:
 #   the head start of the data build),
+#   LIGHT (default fixed; random: a light direction per sample, in its own data folder),
 #   GEN_WORKERS (default 12 of the 16 cores; a resumed build skips the samples that exist,
 #   so calls may use different counts),
 #   LR / DECAY (default 1e-4 halved every 3,000 run steps), INIT (default
