@@ -335,7 +335,7 @@ def render_mesh_depth(mesh: "wp.Mesh", grid: HairGrid, size: int
     return depth, mask.bool(), normal
 
 
-def shade_mesh(normal: torch.Tensor, mask: torch.Tensor, light_dir=(0.35, 0.6, 1.0),
+def shade_mesh(normal: torch.Tensor, mask: torch.Tensor, light_dir=DEFAULT_LIGHT,
                ambient: float = 0.3) -> torch.Tensor:
     """Lambert + ambient shading ``(N,N) float32`` in [0,1] of a :func:`render_mesh_depth`
     normal image (0 outside the mask)."""
