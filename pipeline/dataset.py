@@ -80,12 +80,17 @@ def draw_light(seed: int) -> Tuple[float, float, float]:
     return (float(np.sin(az) * np.cos(el)), float(np.sin(el)), float(np.cos(az) * np.cos(el)))
 
 
+def check_light_mode(light: str) -> str:
+    """``light`` if it is one of :data:`LIGHT_MODES`, else ValueError naming them."""
+    if light not in LIGHT_MODES:
+        raise ValueError(f"light must be one of {', '.join(LIGHT_MODES)}, got {light!r}")
+    return light
+
+
 def sample_light(seed: int, light: str) -> Tuple[float, float, float]:
     """The light direction a sample of ``seed`` is rendered with: ``"fixed"`` the default
     light (unit), ``"random"`` :func:`draw_light`."""
-    if light not in LIGHT_MODES:
-        raise ValueError(f"light must be one of {', '.join(LIGHT_MODES)}, got {light!r}")
-    if light == "random":
+    if check_light_mode(light) == "random":
         return draw_light(seed)
     from kernels.raster import DEFAULT_LIGHT
 
@@ -379,8 +384,7 @@ def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=No
     if count < 0 or count > 10_000_000:
         raise ValueError(f"count must be in [0, 1e7], got {count}")
     i, n = _parse_shard(shard)
-    light = sample_kw.get("light", "fixed")
-    sample_light(0, light)  # an unknown mode fails before anything is written
+    light = check_light_mode(sample_kw.get("light", "fixed"))  # before anything is written
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = _strand_files(from_data) if from_data is not None else None

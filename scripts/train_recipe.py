@@ -223,7 +223,9 @@ def main(argv=None) -> int:
     d.add_argument("--device", default=None)
     d.add_argument("--time-limit", type=float, default=None,
                    help="seconds after which no new sample is started")
-    d.add_argument("--light", choices=("fixed", "random"), default="fixed",
+    from pipeline.dataset import LIGHT_MODES
+
+    d.add_argument("--light", choices=LIGHT_MODES, default="fixed",
                    help="render light: fixed (dataset version 3) or random per sample "
                         "(pipeline.dataset.draw_light)")
     for name in ("coarse", "fine"):

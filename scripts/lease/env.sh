@@ -8,7 +8,8 @@ mkdir -p "$WARP_CACHE_PATH"
 # One training-data folder per dataset seed (SEED, set by the job before sourcing this):
 # two jobs on one warm machine never share a folder, and the builder refuses to resume
 # into a folder of another seed.
-D=$HOME/data_s${SEED:?set SEED before sourcing env.sh}${LIGHT:+_light_$LIGHT}; H=$HOME/held; R=$HOME/run
+D=$HOME/data_s${SEED:?set SEED before sourcing env.sh}; H=$HOME/held; R=$HOME/run
+if [ "${LIGHT:-fixed}" = random ]; then D=${D}_light_random; fi  # their own folder
 # Every job needs Warp (data, kernels): stop at once on a machine where the install is incomplete.
 python3 -c "import warp" 2>/dev/null || { echo "warp is not installed: run .device/warp/install.sh first"; exit 1; }
 
