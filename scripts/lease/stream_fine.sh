@@ -2,14 +2,23 @@
 # coarse features while the builders go on adding samples of the same seed, then
 # calibration and the weights back in 15 MB parts. Seventh lease: TRAIN_SECONDS=330 gave
 # 2,000 fine steps (weights/README.md, "Seventh lease").
+# On a machine where stream_coarse.sh has not run (no $HOME/stream/irhairnet_coarse.pt),
+# the fine stage starts from INIT (default weights/irhairnet.pt: its coarse part frozen,
+# its fine part trained on), after a WAIT_SECONDS head start of the builders when the data
+# folder is empty: a fine-only retrain in one call (e.g. LIGHT=random).
 #   SEED (as given to stream_coarse.sh, default 15000), TRAIN_SECONDS (default 330),
-#   GEN_WORKERS (default 12), LR / DECAY (default 1e-4 halved every 800 steps)
+#   WAIT_SECONDS (default 60 on a fresh folder, else 0), LIGHT (default fixed),
+#   GEN_WORKERS (default 12), LR / DECAY (default 1e-4 halved every 800 steps), INIT
 set -eo pipefail
 SEED=${SEED:-15000}
 source scripts/lease/env.sh
 TRAIN_SECONDS=${TRAIN_SECONDS:-330}
-start_builders $((TRAIN_SECONDS - 10)) gen_fine.json
-train_streamed fine --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-800} --time-limit $TRAIN_SECONDS
+if ls $D/sample_*.npz >/dev/null 2>&1; then WAIT_SECONDS=${WAIT_SECONDS:-0}; else WAIT_SECONDS=${WAIT_SECONDS:-60}; fi
+init=()
+[ -f $HOME/stream/irhairnet_coarse.pt ] || init=(--init ${INIT:-weights/irhairnet.pt})
+start_builders $((WAIT_SECONDS + TRAIN_SECONDS - 10)) gen_fine.json
+sleep $WAIT_SECONDS
+train_streamed fine --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-800} --time-limit $TRAIN_SECONDS "${init[@]}"
 wait $builders
 cat $OUT/gen_fine.json
 cp $HOME/stream/log_fine.csv $OUT/log_stream_fine.csv
