@@ -26,6 +26,7 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from kernels.grid import HairGrid
 
@@ -35,6 +36,7 @@ from .checkpoint import (latest_checkpoint, load_checkpoint, resume as resume_ck
 from .irhairnet import (IRHairNet, IRHairNetConfig, encode_sample, export_weights, load_irhairnet,
                         predict_fields)
 from .losses import irhairnet_loss
+from .luminance_aug import degrade_luminance
 from .metrics import field_metrics
 
 __all__ = ["train_irhairnet", "evaluate_irhairnet", "collate_samples", "epoch_indices"]
@@ -128,7 +130,7 @@ def train_irhairnet(dataset, out_dir, *, config: Optional[IRHairNetConfig] = Non
                     device=None, resume: bool = True, log_every: int = 10, ckpt_every: int = 500,
                     num_workers: int = 0, n_points: int = 8192, init_weights=None, seed: int = 0,
                     balance="auto", tau: float = 5.0, orientation_source: str = "gabor",
-                    keep_checkpoints: int = 2, progress: bool = True) -> dict:
+                    keep_checkpoints: int = 2, progress: bool = True, luminance_blur: float = 0.0) -> dict:
     """Train IRHairNet for ``steps`` optimizer steps in total (resume continues to it).
 
     ``stage="coarse"`` trains the U-Net + decoders; ``stage="fine"`` freezes them and
@@ -138,9 +140,17 @@ def train_irhairnet(dataset, out_dir, *, config: Optional[IRHairNetConfig] = Non
     checkpoint's interval when it is not given), not the values it was started with.
     Writes ``out_dir/checkpoints_<stage>/``, ``out_dir/log_<stage>.csv`` and the exported
     fp16 weights ``out_dir/irhairnet_<stage>.pt`` (rank 0).
+    ``luminance_blur`` (fine stage; px of the luminance map, default 0 = off): blur each
+    sample's luminance input by a Gaussian sigma drawn in ``[0, luminance_blur]``
+    (:func:`nets.luminance_aug.degrade_luminance`; the hair mask is ``mask_256`` upsampled).
     Returns ``{"model", "history" (list of per-step dicts), "step", "weights"}``."""
     if stage not in ("coarse", "fine"):
         raise ValueError(f"stage must be 'coarse' or 'fine', got {stage!r}")
+    luminance_blur = float(luminance_blur)
+    if not (math.isfinite(luminance_blur) and luminance_blur >= 0):
+        raise ValueError(f"luminance_blur must be finite and >= 0, got {luminance_blur}")
+    if luminance_blur > 0 and stage != "fine":
+        raise ValueError("luminance_blur applies to the fine stage only (the coarse stage reads no luminance)")
     for name, v in (("steps", steps), ("batch_size", batch_size), ("n_points", n_points),
                     ("log_every", log_every), ("ckpt_every", ckpt_every)):
         if int(v) < 1:
@@ -239,6 +249,11 @@ def train_irhairnet(dataset, out_dir, *, config: Optional[IRHairNetConfig] = Non
                 pts, occ, ori = _subsample_points(batch, n_points, gen, dev)
                 inputs = {k: v.to(dev) for k, v in
                           encode_sample(batch, orientation_source, fine=model.uses_fine).items()}
+                if luminance_blur > 0 and "luminance" in inputs:
+                    lum = inputs["luminance"]
+                    m = F.interpolate(batch["mask_256"].to(dev).float()[:, None], size=lum.shape[-2:],
+                                      mode="nearest")[:, 0] > 0.5
+                    inputs["luminance"] = degrade_luminance(lum, m, luminance_blur, gen)
                 depth = batch["depth_256"].to(dev).float()
                 with torch.autocast("cuda", dtype=torch.float16, enabled=use_amp):
                     out = ddp(inputs, pts)

@@ -117,7 +117,8 @@ def cmd_irhairnet(a, stage: str) -> None:
                               lr=a.lr, lr_decay_every=a.lr_decay_every, device=a.device, resume=True,
                               log_every=10, ckpt_every=10 ** 9,
                               num_workers=0 if cache is not None else a.workers,
-                              n_points=a.points, progress=False, init_weights=a.init)
+                              n_points=a.points, progress=False, init_weights=a.init,
+                              luminance_blur=getattr(a, "luminance_blur", 0.0))
         if res["history"]:
             log.append(res["history"][-1])
         return res["step"]
@@ -254,6 +255,11 @@ def main(argv=None) -> int:
         t.add_argument("--init", default=None,
                        help="exported IRHairNet weights to start from when RUN has no checkpoint "
                             "yet (e.g. continue the shipped weights on a fresh machine)")
+        if name == "fine":
+            t.add_argument("--luminance-blur", type=float, default=0.0, metavar="SIGMA",
+                           help="blur each sample's luminance input by a Gaussian sigma drawn in "
+                                "[0, SIGMA] px of the 512 map (nets.luminance_aug; default 0, off): "
+                                "photos show no single strands, training renders do")
     g = sub.add_parser("growing")
     g.add_argument("--data", required=True)
     g.add_argument("--run", required=True)

@@ -361,3 +361,19 @@ def test_calibrate_threshold_and_export_round_trip(tmp_path, samples):
     m_default = evaluate_irhairnet(back, ds)
     m_explicit = evaluate_irhairnet(back, ds, threshold=res["threshold"])
     assert m_default == m_explicit
+
+
+def test_fine_stage_luminance_blur_reaches_the_model(tmp_path, samples):
+    ds = ListDataset(samples[:1])
+    train_irhairnet(ds, tmp_path / "c", steps=1, ckpt_every=10, **FAST)
+    coarse = tmp_path / "c" / "irhairnet_coarse.pt"
+    plain = train_irhairnet(ds, tmp_path / "a", stage="fine", steps=1, ckpt_every=10, init_weights=coarse, **FAST)
+    again = train_irhairnet(ds, tmp_path / "b", stage="fine", steps=1, ckpt_every=10, init_weights=coarse, **FAST)
+    blur = train_irhairnet(ds, tmp_path / "d", stage="fine", steps=1, ckpt_every=10, init_weights=coarse,
+                           luminance_blur=6.0, **FAST)
+    assert plain["history"][0]["loss"] == again["history"][0]["loss"]  # deterministic without it
+    assert blur["history"][0]["loss"] != plain["history"][0]["loss"]
+    with pytest.raises(ValueError, match="fine stage only"):
+        train_irhairnet(ds, tmp_path / "e", steps=1, luminance_blur=2.0, **FAST)
+    with pytest.raises(ValueError, match="luminance_blur"):
+        train_irhairnet(ds, tmp_path / "e", stage="fine", steps=1, init_weights=coarse, luminance_blur=-1.0, **FAST)

@@ -28,7 +28,7 @@ def recipe_run(tmp_path_factory):
     common = ["--data", data, "--run", run, "--config", "tiny", "--batch", 1, "--points", 512,
               "--workers", 0, "--device", "cpu", "--time-limit", 120]
     c = _run("coarse", *common, "--max-steps", 3, "--chunk", 2)
-    f = _run("fine", *common, "--max-steps", 2, "--chunk", 2)
+    f = _run("fine", *common, "--max-steps", 2, "--chunk", 2, "--luminance-blur", 3)  # the photo-like input option
     g = _run("growing", "--data", data, "--run", run, "--max-steps", 4, "--chunk", 2,
              "--batch-points", 256, "--device", "cpu", "--time-limit", 120)
     cal = _run("calibrate", "--data", data, "--run", run, "--which", "fine", "--max-samples", 1,

@@ -8,7 +8,9 @@
 # folder is empty: a fine-only retrain in one call (e.g. LIGHT=random).
 #   SEED (as given to stream_coarse.sh, default 16000), TRAIN_SECONDS (default 330),
 #   WAIT_SECONDS (default 60 on a fresh folder, else 0), LIGHT (default fixed),
-#   GEN_WORKERS (default 12), LR / DECAY (default 1e-4 halved every 800 steps), INIT
+#   GEN_WORKERS (default 12), LR / DECAY (default 1e-4 halved every 800 steps), INIT,
+#   LUM_BLUR (default 0: off; e.g. 4: blur each sample's luminance input by a sigma drawn in
+#   [0, 4] px, train_recipe.py fine --luminance-blur)
 set -eo pipefail
 SEED=${SEED:-16000}
 source scripts/lease/env.sh
@@ -18,7 +20,8 @@ init=()
 [ -f $HOME/stream/irhairnet_coarse.pt ] || init=(--init ${INIT:-weights/irhairnet.pt})
 start_builders $((WAIT_SECONDS + TRAIN_SECONDS - 10)) gen_fine.json
 sleep $WAIT_SECONDS
-train_streamed fine --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-800} --time-limit $TRAIN_SECONDS "${init[@]}"
+train_streamed fine --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-800} --time-limit $TRAIN_SECONDS \
+  --luminance-blur ${LUM_BLUR:-0} "${init[@]}"
 wait $builders
 cat $OUT/gen_fine.json
 cp $HOME/stream/log_fine.csv $OUT/log_stream_fine.csv

@@ -1,0 +1,66 @@
+"""Luminance degradation for the fine stage, against cv2 + pipeline.preprocess.normalize_luminance."""
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from nets.luminance_aug import blur_luminance, degrade_luminance
+from pipeline.preprocess import normalize_luminance
+
+
+
+@pytest.fixture(scope="module")
+def lum_and_mask():
+    from skimage import data
+    img = data.astronaut()
+    lab = cv2.cvtColor(img.astype(np.float32) / 255.0, cv2.COLOR_RGB2LAB)[..., 0] / 100.0
+    mask = np.zeros(lab.shape, bool)
+    mask[20:220, 120:400] = True  # the hair and hat region of the portrait
+    return normalize_luminance(lab, mask), mask
+
+
+@pytest.mark.parametrize("sigma", [0.7, 2.0, 4.0])
+def test_blur_matches_cv2_and_normalize(lum_and_mask, sigma):
+    lum, mask = lum_and_mask
+    r = max(1, math.ceil(4 * sigma))
+    ref = cv2.GaussianBlur(lum, (2 * r + 1, 2 * r + 1), sigma, borderType=cv2.BORDER_REFLECT_101)
+    ref = normalize_luminance(ref, mask)
+    got = blur_luminance(torch.from_numpy(lum)[None, None], torch.from_numpy(mask)[None], sigma)
+    np.testing.assert_allclose(got[0, 0].numpy(), ref, atol=2e-4)
+    assert float(np.abs(ref - lum)[mask].mean()) > 0.01  # the blur changed the map
+
+
+def test_zero_sigma_keeps_sample_and_batch_is_per_sample(lum_and_mask):
+    lum, mask = lum_and_mask
+    x = torch.from_numpy(np.stack([lum, lum]))[:, None]
+    m = torch.from_numpy(np.stack([mask, mask]))
+    got = blur_luminance(x, m, torch.tensor([0.0, 3.0]))
+    assert torch.equal(got[0], x[0])
+    one = blur_luminance(x[1:], m[1:], 3.0)
+    assert torch.allclose(got[1], one[0])
+    assert not torch.allclose(got[1], x[1])
+    assert float(got[1, 0][~m[1]].abs().max()) == 0.0  # zero outside the mask
+
+
+def test_degrade_draws_sigma_from_generator(lum_and_mask):
+    lum, mask = lum_and_mask
+    x = torch.from_numpy(np.stack([lum] * 3))[:, None]
+    m = torch.from_numpy(np.stack([mask] * 3))
+    a = degrade_luminance(x, m, 4.0, torch.Generator().manual_seed(5))
+    sig = torch.rand(3, generator=torch.Generator().manual_seed(5), dtype=torch.float64) * 4.0
+    assert torch.allclose(a, blur_luminance(x, m, sig))
+    assert degrade_luminance(x, m, 0.0) is x
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan")])
+def test_bad_sigma_is_refused(lum_and_mask, bad):
+    lum, mask = lum_and_mask
+    x, m = torch.from_numpy(lum)[None, None], torch.from_numpy(mask)[None]
+    with pytest.raises(ValueError, match="sigma"):
+        blur_luminance(x, m, bad)
+    with pytest.raises(ValueError, match="max_sigma"):
+        degrade_luminance(x, m, bad)
+    with pytest.raises(ValueError, match="too large"):
+        blur_luminance(x[..., :8, :8], m[..., :8, :8], 4.0)
