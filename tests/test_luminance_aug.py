@@ -17,7 +17,7 @@ def lum_and_mask():
     img = data.astronaut()
     lab = cv2.cvtColor(img.astype(np.float32) / 255.0, cv2.COLOR_RGB2LAB)[..., 0] / 100.0
     mask = np.zeros(lab.shape, bool)
-    mask[20:220, 120:400] = True  # the hair and hat region of the portrait
+    mask[20:220, 120:400] = True  # a rectangle over the head of the portrait
     return normalize_luminance(lab, mask), mask
 
 
