@@ -1,12 +1,13 @@
 """Training-time degradation of the fine module's luminance input.
 
-A training render's ``luminance_512`` shows single strands with dark gaps; a photo's is
-smooth (``weights/README.md``, "Tenth lease"), and the fine module trained on renders gets
-worse than the coarse head alone when its input is flat. Blurring the training luminance
-by a random amount (per sample, Gaussian sigma drawn uniformly in ``[0, max_sigma]``
-pixels of the luminance map) and stretching it again as photos and renders are
-(:func:`pipeline.preprocess.normalize_luminance`: the mask's 1..99th percentiles to
-[0, 1], zero outside) teaches it inputs without strand texture.
+A training render's ``luminance_512`` shows single strands with dark gaps; the example
+photo's is smooth (``weights/README.md``, "Tenth lease"), and the fine module trained on
+renders gets worse than the coarse head alone when its input is flat. Blurring the
+training luminance by a random amount (per sample, Gaussian sigma drawn uniformly in
+``[0, max_sigma]`` pixels of the luminance map) and stretching it again as photos and
+renders are (the mask's 1..99th percentiles to [0, 1], zero outside: a torch copy of
+:func:`pipeline.preprocess.normalize_luminance`, which ``nets`` does not import; tested
+against it) shows it inputs without strand texture. Not yet tried in a training run.
 """
 from __future__ import annotations
 
@@ -19,12 +20,12 @@ import torch.nn.functional as F
 __all__ = ["blur_luminance", "degrade_luminance"]
 
 
-def _gaussian_kernel(sigma: float, dtype, device) -> torch.Tensor:
-    """1-D Gaussian of ``sigma`` px, radius ``ceil(4 sigma)``, summing to 1."""
+def _gaussian_kernel(sigma: float, device) -> torch.Tensor:
+    """1-D float32 Gaussian of ``sigma`` px, radius ``ceil(4 sigma)``, summing to 1."""
     r = max(1, int(math.ceil(4.0 * sigma)))
     t = torch.arange(-r, r + 1, dtype=torch.float64)
     k = torch.exp(-0.5 * (t / sigma) ** 2)
-    return (k / k.sum()).to(dtype=dtype, device=device)
+    return (k / k.sum()).to(dtype=torch.float32, device=device)
 
 
 def _normalize(lum: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -62,13 +63,13 @@ def blur_luminance(lum: torch.Tensor, mask: torch.Tensor, sigma) -> torch.Tensor
             raise ValueError(f"sigma must be finite and >= 0, got {s}")
         if s <= 0:
             continue
-        k = _gaussian_kernel(s, lum.dtype, lum.device)
+        k = _gaussian_kernel(s, lum.device)
         r = (k.numel() - 1) // 2
         if r >= min(h, w):
             raise ValueError(f"sigma {s} px is too large for a {h}x{w} map")
         x = lum[i:i + 1].float()
-        x = F.conv2d(F.pad(x, (r, r, 0, 0), mode="reflect"), k.float().view(1, 1, 1, -1))
-        x = F.conv2d(F.pad(x, (0, 0, r, r), mode="reflect"), k.float().view(1, 1, -1, 1))
+        x = F.conv2d(F.pad(x, (r, r, 0, 0), mode="reflect"), k.view(1, 1, 1, -1))
+        x = F.conv2d(F.pad(x, (0, 0, r, r), mode="reflect"), k.view(1, 1, -1, 1))
         out[i, 0] = _normalize(x[0, 0], mask[i]).to(lum.dtype)
     return out
 

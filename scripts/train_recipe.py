@@ -259,7 +259,7 @@ def main(argv=None) -> int:
             t.add_argument("--luminance-blur", type=float, default=0.0, metavar="SIGMA",
                            help="blur each sample's luminance input by a Gaussian sigma drawn in "
                                 "[0, SIGMA] px of the 512 map (nets.luminance_aug; default 0, off): "
-                                "photos show no single strands, training renders do")
+                                "the example photo shows no single strands, training renders do")
     g = sub.add_parser("growing")
     g.add_argument("--data", required=True)
     g.add_argument("--run", required=True)
