@@ -7,7 +7,9 @@ training luminance by a random amount (per sample, Gaussian sigma drawn uniforml
 ``[0, max_sigma]`` pixels of the luminance map) and stretching it again as photos and
 renders are (the mask's 1..99th percentiles to [0, 1], zero outside: a torch copy of
 :func:`pipeline.preprocess.normalize_luminance`, which ``nets`` does not import; tested
-against it) shows it inputs without strand texture. Not yet tried in a training run.
+against it) shows it inputs without strand texture. Not yet tried in a training run on a
+GPU. ``evaluate_irhairnet(luminance_blur=SIGMA)`` blurs by one fixed sigma: the check of how
+much a weight file's fine module leans on strand texture.
 """
 from __future__ import annotations
 
@@ -17,7 +19,16 @@ from typing import Optional
 import torch
 import torch.nn.functional as F
 
-__all__ = ["blur_luminance", "degrade_luminance"]
+__all__ = ["blur_luminance", "degrade_luminance", "luminance_hair_mask"]
+
+
+def luminance_hair_mask(mask: torch.Tensor, size: int) -> torch.Tensor:
+    """The hair mask at the luminance map's resolution: ``mask`` (B, H, W), any dtype (hair
+    > 0.5; the samples' ``mask_256``), resampled nearest to (B, size, size) bool. Training
+    and evaluation blur with this mask (the training loader does not read ``mask_512``)."""
+    if mask.dim() != 3:
+        raise ValueError(f"mask must be (B, H, W), got {tuple(mask.shape)}")
+    return F.interpolate(mask.float()[:, None], size=(int(size), int(size)), mode="nearest")[:, 0] > 0.5
 
 
 def _gaussian_kernel(sigma: float, device) -> torch.Tensor:

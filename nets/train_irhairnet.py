@@ -26,7 +26,6 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from kernels.grid import HairGrid
 
@@ -36,7 +35,7 @@ from .checkpoint import (latest_checkpoint, load_checkpoint, resume as resume_ck
 from .irhairnet import (IRHairNet, IRHairNetConfig, encode_sample, export_weights, load_irhairnet,
                         predict_fields)
 from .losses import irhairnet_loss
-from .luminance_aug import degrade_luminance
+from .luminance_aug import blur_luminance, degrade_luminance, luminance_hair_mask
 from .metrics import field_metrics
 
 __all__ = ["train_irhairnet", "evaluate_irhairnet", "collate_samples", "epoch_indices"]
@@ -251,8 +250,7 @@ def train_irhairnet(dataset, out_dir, *, config: Optional[IRHairNetConfig] = Non
                           encode_sample(batch, orientation_source, fine=model.uses_fine).items()}
                 if luminance_blur > 0 and "luminance" in inputs:
                     lum = inputs["luminance"]
-                    m = F.interpolate(batch["mask_256"].to(dev).float()[:, None], size=lum.shape[-2:],
-                                      mode="nearest")[:, 0] > 0.5
+                    m = luminance_hair_mask(batch["mask_256"].to(dev), lum.shape[-1])
                     inputs["luminance"] = degrade_luminance(lum, m, luminance_blur, gen)
                 depth = batch["depth_256"].to(dev).float()
                 with torch.autocast("cuda", dtype=torch.float16, enabled=use_amp):
@@ -308,14 +306,22 @@ def _sample_columns(s, grid: HairGrid):
 def evaluate_irhairnet(model: IRHairNet, dataset, grid: Optional[HairGrid] = None, *, fine: Optional[bool] = None,
                        device=None, max_samples: Optional[int] = None, chunk: Optional[int] = None,
                        threshold: Optional[float] = None, orientation_source: str = "gabor",
-                       columns: bool = True, flip_average: bool = False) -> Dict:
+                       columns: bool = True, flip_average: bool = False, luminance_blur: float = 0.0) -> Dict:
     """Dense field metrics averaged over the dataset (GT ``occupancy``/``orientation`` at
     HairGrid x1). Returns ``{"coarse": {precision, recall, iou, orientation_l2},
     "fine": {...} (when evaluated), "n_samples"}``, plain floats. ``fine=None`` evaluates
     the fine module when the model has one and is in the fine stage. ``threshold``
     defaults to the model's calibrated ``occupancy_threshold``; ``columns`` restricts the
     prediction to the hair mask's voxel columns, as ``pipeline.run`` does; ``flip_average``
-    averages with the mirrored inputs' prediction (``pipeline.run(flip_average=True)``)."""
+    averages with the mirrored inputs' prediction (``pipeline.run(flip_average=True)``);
+    ``luminance_blur`` (px of the 512 luminance map, default 0 = off) blurs every sample's
+    luminance input by that one Gaussian sigma and stretches it again
+    (:func:`nets.luminance_aug.blur_luminance`), to see how much the fine module leans on
+    strand texture that a photo's luminance lacks. The result records ``flip_average`` and
+    ``luminance_blur``."""
+    luminance_blur = float(luminance_blur)
+    if not (math.isfinite(luminance_blur) and luminance_blur >= 0):
+        raise ValueError(f"luminance_blur must be finite and >= 0, got {luminance_blur}")
     model = unwrap(model)
     threshold = float(model.occupancy_threshold if threshold is None else threshold)
     grid = grid or HairGrid.default()
@@ -335,6 +341,10 @@ def evaluate_irhairnet(model: IRHairNet, dataset, grid: Optional[HairGrid] = Non
             raise ValueError(f"GT occupancy shape {tuple(gt_occ.shape)} does not match grid {grid.shape}")
         batch = {k: _t(v).unsqueeze(0) for k, v in s.items() if k in _MAP_KEYS}
         inputs = encode_sample(batch, orientation_source, fine=fine)
+        if luminance_blur > 0 and "luminance" in inputs:
+            lum = inputs["luminance"]
+            inputs["luminance"] = blur_luminance(lum, luminance_hair_mask(batch["mask_256"], lum.shape[-1]),
+                                                 luminance_blur)
         for name, use_fine in modes:
             occ, ori = predict_fields(model, inputs, grid, chunk=chunk, device=dev, fine=use_fine,
                                       mask_orientation=False, threshold=threshold,
@@ -346,6 +356,7 @@ def evaluate_irhairnet(model: IRHairNet, dataset, grid: Optional[HairGrid] = Non
     res = {name: {k: float(v / n) for k, v in d.items()} for name, d in sums.items()}
     res["n_samples"] = n
     res["flip_average"] = bool(flip_average)
+    res["luminance_blur"] = luminance_blur
     return res
 
 

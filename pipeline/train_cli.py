@@ -41,7 +41,7 @@ def _cmd_train(args) -> int:
                           steps=args.steps, batch_size=args.batch, lr=args.lr, device=args.device,
                           resume=args.resume, init_weights=args.init, n_points=args.points,
                           num_workers=args.workers, log_every=args.log_every, ckpt_every=args.ckpt_every,
-                          lr_decay_every=args.lr_decay_every)
+                          lr_decay_every=args.lr_decay_every, luminance_blur=args.luminance_blur)
     if res["weights"] is not None:
         last = res["history"][-1]["loss"] if res["history"] else float("nan")
         print(f"trained IRHairNet ({args.stage}) to step {res['step']}, last loss {last:.5f}; "
@@ -58,7 +58,7 @@ def _cmd_eval(args) -> int:
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     model = load_irhairnet(args.weights, device)
     res = evaluate_irhairnet(model, _dataset(args.data), max_samples=args.max_samples, device=device,
-                             flip_average=args.flip_average)
+                             flip_average=args.flip_average, luminance_blur=args.luminance_blur)
     text = json.dumps(res, indent=2)
     if args.json:
         out = Path(args.json)
@@ -96,6 +96,9 @@ def register(subparsers) -> None:
     t.add_argument("--workers", type=int, default=0, help="DataLoader workers")
     t.add_argument("--log-every", type=int, default=10)
     t.add_argument("--ckpt-every", type=int, default=500)
+    t.add_argument("--luminance-blur", type=float, default=0.0, metavar="SIGMA",
+                   help="fine stage: blur each sample's luminance input by a Gaussian sigma drawn in "
+                        "[0, SIGMA] px of the 512 map (default 0, off; nets.luminance_aug)")
     t.set_defaults(func=_cmd_train)
 
     e = _group(subparsers, "eval", "evaluate a network").add_parser(
@@ -108,4 +111,7 @@ def register(subparsers) -> None:
     e.add_argument("--max-samples", type=int, default=None)
     e.add_argument("--flip-average", action="store_true",
                    help="average each prediction with the mirrored inputs' (pipeline.run --flip-average)")
+    e.add_argument("--luminance-blur", type=float, default=0.0, metavar="SIGMA",
+                   help="blur every sample's luminance input by this Gaussian sigma (px of the 512 map) "
+                        "before predicting: how much the fine module leans on strand texture (default 0)")
     e.set_defaults(func=_cmd_eval)

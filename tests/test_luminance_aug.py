@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from nets.luminance_aug import blur_luminance, degrade_luminance
+from nets.luminance_aug import blur_luminance, degrade_luminance, luminance_hair_mask
 from pipeline.preprocess import normalize_luminance
 
 
@@ -64,3 +64,13 @@ def test_bad_sigma_is_refused(lum_and_mask, bad):
         degrade_luminance(x, m, bad)
     with pytest.raises(ValueError, match="too large"):
         blur_luminance(x[..., :8, :8], m[..., :8, :8], 4.0)
+
+
+def test_luminance_hair_mask_is_nearest_upsampling():
+    rng = np.random.default_rng(3)
+    m256 = rng.random((2, 256, 256)) > 0.5
+    got = luminance_hair_mask(torch.from_numpy(m256.astype(np.float16)), 512)
+    ref = np.repeat(np.repeat(m256, 2, 1), 2, 2)  # each 256 px covers 2x2 px of the 512 map
+    assert got.dtype == torch.bool and np.array_equal(got.numpy(), ref)
+    with pytest.raises(ValueError, match="mask"):
+        luminance_hair_mask(torch.from_numpy(m256[0]), 512)

@@ -250,7 +250,8 @@ def test_fine_stage_freezes_coarse(tmp_path, samples):
     m = load_irhairnet(tmp_path / "irhairnet_fine.pt")
     assert m.stage == "fine"
     ev = evaluate_irhairnet(m, ds)
-    assert set(ev) == {"coarse", "fine", "n_samples", "flip_average"} and ev["flip_average"] is False
+    assert set(ev) == {"coarse", "fine", "n_samples", "flip_average", "luminance_blur"}
+    assert ev["flip_average"] is False and ev["luminance_blur"] == 0.0
     assert set(ev["fine"]) == {"precision", "recall", "iou", "orientation_l2"}
 
 
@@ -336,7 +337,18 @@ def test_cli_parses_and_runs(tmp_path, samples, monkeypatch):
                            "--json", str(tmp_path / "m.json"), "--device", "cpu"])
     assert e.func(e) == 0
     m = json.loads((tmp_path / "m.json").read_text())
-    assert 0.0 <= m["coarse"]["iou"] <= 1.0 and m["n_samples"] == 1
+    assert 0.0 <= m["coarse"]["iou"] <= 1.0 and m["n_samples"] == 1 and m["luminance_blur"] == 0.0
+    assert parser.parse_args(["train", "irhairnet", "--data", "d", "--out", "o"]).luminance_blur == 0.0
+    f = parser.parse_args(["train", "irhairnet", "--data", str(tmp_path), "--out", str(tmp_path / "o"),
+                           "--stage", "fine", "--steps", "1", "--config", "tiny", "--device", "cpu",
+                           "--points", "256", "--luminance-blur", "4"])
+    assert f.luminance_blur == 4.0 and f.func(f) == 0
+    fw = tmp_path / "o" / "irhairnet_fine.pt"
+    e = parser.parse_args(["eval", "irhairnet", "--data", str(tmp_path), "--weights", str(fw),
+                           "--json", str(tmp_path / "f.json"), "--device", "cpu", "--luminance-blur", "2.5"])
+    assert e.func(e) == 0
+    m = json.loads((tmp_path / "f.json").read_text())
+    assert m["luminance_blur"] == 2.5 and "fine" in m
 
 
 def test_calibrate_threshold_and_export_round_trip(tmp_path, samples):
@@ -377,3 +389,36 @@ def test_fine_stage_luminance_blur_reaches_the_model(tmp_path, samples):
         train_irhairnet(ds, tmp_path / "e", steps=1, luminance_blur=2.0, **FAST)
     with pytest.raises(ValueError, match="luminance_blur"):
         train_irhairnet(ds, tmp_path / "e", stage="fine", steps=1, init_weights=coarse, luminance_blur=-1.0, **FAST)
+
+
+def test_evaluate_with_blurred_luminance_matches_preblurred_samples(samples):
+    """evaluate_irhairnet(luminance_blur=s) equals evaluating samples whose luminance_512 was
+    blurred beforehand with cv2 and stretched again with pipeline.preprocess.normalize_luminance."""
+    import cv2
+
+    from pipeline.preprocess import normalize_luminance
+
+    torch.manual_seed(1)
+    model = IRHairNet(TINY).eval()
+    model.set_stage("fine")
+    sigma = 3.0
+    r = math.ceil(4 * sigma)
+    pre = []
+    for s in samples:
+        lum = s["luminance_512"].float().numpy()
+        mask = np.repeat(np.repeat(s["mask_256"].numpy() > 0.5, 2, 0), 2, 1)
+        blurred = cv2.GaussianBlur(lum, (2 * r + 1, 2 * r + 1), sigma, borderType=cv2.BORDER_REFLECT_101)
+        pre.append(dict(s, luminance_512=torch.from_numpy(normalize_luminance(blurred, mask))))
+    ds = ListDataset(samples)
+    plain = evaluate_irhairnet(model, ds)
+    got = evaluate_irhairnet(model, ds, luminance_blur=sigma)
+    ref = evaluate_irhairnet(model, ListDataset(pre))
+    assert got["luminance_blur"] == sigma and ref["luminance_blur"] == 0.0
+    assert got["coarse"] == plain["coarse"]  # the coarse head reads no luminance
+    for k in ("precision", "recall", "iou", "orientation_l2"):
+        assert got["fine"][k] == pytest.approx(ref["fine"][k], abs=2e-3)
+    assert abs(got["fine"]["orientation_l2"] - plain["fine"]["orientation_l2"]) > 10 * abs(
+        got["fine"]["orientation_l2"] - ref["fine"]["orientation_l2"])  # the blur reached the fine module
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="luminance_blur"):
+            evaluate_irhairnet(model, ds, luminance_blur=bad)

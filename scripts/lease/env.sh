@@ -10,8 +10,11 @@ mkdir -p "$WARP_CACHE_PATH"
 # into a folder of another seed.
 D=$HOME/data_s${SEED:?set SEED before sourcing env.sh}; H=$HOME/held; R=$HOME/run
 if [ "${LIGHT:-fixed}" = random ]; then D=${D}_light_random; fi  # their own folder
-# Every job needs Warp (data, kernels): stop at once on a machine where the install is incomplete.
+# Every job needs Warp (data, kernels) and trimesh (the builders load the reference bust
+# with it): stop at once on a machine where the install is incomplete.
 python3 -c "import warp" 2>/dev/null || { echo "warp is not installed: run .device/warp/install.sh first"; exit 1; }
+python3 -c "import trimesh" 2>/dev/null || {
+  echo "trimesh is not installed: put its wheel in .device/wheels (pip download --no-deps trimesh -d .device/wheels) and carry it"; exit 1; }
 
 # build_train_data SECONDS: training samples of seed $SEED into $D for at most SECONDS
 # (14 CPU processes); resumes what $D holds.

@@ -10,7 +10,8 @@
 #   WAIT_SECONDS (default 60 on a fresh folder, else 0), LIGHT (default fixed),
 #   GEN_WORKERS (default 12), LR / DECAY (default 1e-4 halved every 800 steps), INIT,
 #   LUM_BLUR (default 0: off; e.g. 4: blur each sample's luminance input by a sigma drawn in
-#   [0, 4] px, train_recipe.py fine --luminance-blur)
+#   [0, 4] px, train_recipe.py fine --luminance-blur), CALIBRATE (default 1; 0 skips the
+#   threshold calibration after training)
 set -eo pipefail
 SEED=${SEED:-16000}
 source scripts/lease/env.sh
@@ -25,6 +26,8 @@ train_streamed fine --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-800} --time-limit
 wait $builders
 cat $OUT/gen_fine.json
 cp $HOME/stream/log_fine.csv $OUT/log_stream_fine.csv
-OMP_NUM_THREADS=4 python3 scripts/train_recipe.py calibrate --data $D --run $HOME/stream --which fine \
-  --max-samples 6 --device cuda | cut -c1-300
+if [ "${CALIBRATE:-1}" = 1 ]; then  # CALIBRATE=0 skips it (short leases; calibrate later on the CPU)
+  OMP_NUM_THREADS=4 python3 scripts/train_recipe.py calibrate --data $D --run $HOME/stream --which fine \
+    --max-samples 6 --device cuda | cut -c1-300
+fi
 split -b 15M $HOME/stream/irhairnet_fine.pt $OUT/streamfine.part   # rejoin: cat streamfine.parta? > weights/irhairnet.pt
