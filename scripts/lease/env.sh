@@ -41,6 +41,13 @@ start_builders() {
     --workers ${GEN_WORKERS:-12} --device cpu --light ${LIGHT:-fixed} --time-limit $1 > $OUT/$2 &
   builders=$!
 }
+# builders_alive: after the head start, stop the job when the builders have died (their log
+# is in $OUT) or the folder still holds no sample, instead of training on an empty folder.
+builders_alive() {
+  kill -0 $builders 2>/dev/null || ls $D/sample_*.npz >/dev/null 2>&1 || {
+    echo "the data builders exited and $D holds no sample: see the traceback above"; exit 1; }
+  ls $D/sample_*.npz >/dev/null 2>&1 || { echo "no sample in $D after the head start"; kill $builders; exit 1; }
+}
 # train_streamed STAGE ARGS...: the STAGE (coarse | fine) of the run $HOME/stream on the
 # folder the builders fill; every 500-step chunk preloads the samples that are new.
 train_streamed() {

@@ -21,6 +21,7 @@ TRAIN_SECONDS=${TRAIN_SECONDS:-420}
 if ls $D/sample_*.npz >/dev/null 2>&1; then WAIT_SECONDS=${WAIT_SECONDS:-0}; else WAIT_SECONDS=${WAIT_SECONDS:-60}; fi
 start_builders $((WAIT_SECONDS + TRAIN_SECONDS)) gen_train.json
 sleep $WAIT_SECONDS
+builders_alive
 train_streamed coarse --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-3000} --time-limit $TRAIN_SECONDS \
   --init ${INIT:-weights/irhairnet.pt}
 wait $builders

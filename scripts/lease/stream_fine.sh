@@ -21,6 +21,7 @@ init=()
 [ -f $HOME/stream/irhairnet_coarse.pt ] || init=(--init ${INIT:-weights/irhairnet.pt})
 start_builders $((WAIT_SECONDS + TRAIN_SECONDS - 10)) gen_fine.json
 sleep $WAIT_SECONDS
+builders_alive
 train_streamed fine --lr ${LR:-1e-4} --lr-decay-every ${DECAY:-800} --time-limit $TRAIN_SECONDS \
   --luminance-blur ${LUM_BLUR:-0} "${init[@]}"
 wait $builders
