@@ -5,9 +5,9 @@ photo's is smooth (``weights/README.md``, "Tenth lease"), and the fine module tr
 renders gets worse than the coarse head alone when its input is flat. Blurring the
 training luminance by a random amount (per sample, Gaussian sigma drawn uniformly in
 ``[0, max_sigma]`` pixels of the luminance map) and stretching it again as photos and
-renders are (the mask's 1..99th percentiles to [0, 1], zero outside: a torch copy of
-:func:`pipeline.preprocess.normalize_luminance`, which ``nets`` does not import; tested
-against it) shows it inputs without strand texture. Not yet tried in a training run on a
+renders are (:func:`normalize_luminance`: the mask's 1..99th percentiles to [0, 1], zero
+outside; ``pipeline.preprocess`` calls it for photos and renders) shows it inputs without
+strand texture. Not yet tried in a training run on a
 GPU. ``evaluate_irhairnet(luminance_blur=SIGMA)`` blurs by one fixed sigma: the check of how
 much a weight file's fine module leans on strand texture.
 """
@@ -19,7 +19,7 @@ from typing import Optional
 import torch
 import torch.nn.functional as F
 
-__all__ = ["blur_luminance", "degrade_luminance", "luminance_hair_mask"]
+__all__ = ["normalize_luminance", "blur_luminance", "degrade_luminance", "luminance_hair_mask"]
 
 
 def luminance_hair_mask(mask: torch.Tensor, size: int) -> torch.Tensor:
@@ -39,12 +39,19 @@ def _gaussian_kernel(sigma: float, device) -> torch.Tensor:
     return (k / k.sum()).to(dtype=torch.float32, device=device)
 
 
-def _normalize(lum: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """(S, S) stretched over the 1..99th percentiles of ``lum[mask]`` to [0, 1], zero outside."""
+def normalize_luminance(lum: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """(S, S) luminance stretched over the 1..99th percentiles of ``lum[mask]`` (linear
+    interpolation, numpy's default) to [0, 1], zero outside ``mask`` (S, S) bool; all zeros
+    when the mask is empty. The one normalisation of photos, training renders and the
+    training blur (:func:`pipeline.preprocess.normalize_luminance` is its numpy face)."""
     vals = lum[mask]
     if vals.numel() == 0:
         return torch.zeros_like(lum)
-    q = torch.quantile(vals.double(), torch.tensor([0.01, 0.99], dtype=torch.float64, device=lum.device))
+    v = vals.double().sort().values
+    pos = torch.tensor([0.01, 0.99], dtype=torch.float64, device=v.device) * (v.numel() - 1)
+    i0 = pos.floor().long()
+    i1 = (i0 + 1).clamp(max=v.numel() - 1)
+    q = v[i0] + (pos - i0) * (v[i1] - v[i0])
     lo, hi = float(q[0]), float(q[1])
     out = ((lum - lo) / max(hi - lo, 1e-6)).clamp(0.0, 1.0)
     return torch.where(mask, out, torch.zeros_like(out))
@@ -81,7 +88,7 @@ def blur_luminance(lum: torch.Tensor, mask: torch.Tensor, sigma) -> torch.Tensor
         x = lum[i:i + 1].float()
         x = F.conv2d(F.pad(x, (r, r, 0, 0), mode="reflect"), k.view(1, 1, 1, -1))
         x = F.conv2d(F.pad(x, (0, 0, r, r), mode="reflect"), k.view(1, 1, -1, 1))
-        out[i, 0] = _normalize(x[0, 0], mask[i]).to(lum.dtype)
+        out[i, 0] = normalize_luminance(x[0, 0], mask[i]).to(lum.dtype)
     return out
 
 

@@ -214,15 +214,17 @@ def luminance_map(image_rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 def normalize_luminance(L: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Stretch a luminance image (N,N) over the mask's 1..99th percentiles to [0,1], zero
-    outside the mask. The one normalisation shared by photos and training renders."""
-    L = np.asarray(L, np.float32)
-    mask = np.asarray(mask, bool)
-    vals = L[mask]
-    if vals.size == 0:
-        return np.zeros(L.shape, np.float32)
-    lo, hi = np.percentile(vals, [1.0, 99.0])
-    out = np.clip((L - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
-    return np.where(mask, out, 0.0).astype(np.float32)
+    outside the mask. The one normalisation shared by photos, training renders and the
+    training blur: the numpy face of :func:`nets.luminance_aug.normalize_luminance`."""
+    import torch
+
+    from nets.luminance_aug import normalize_luminance as normalize_t
+
+    L = torch.from_numpy(np.ascontiguousarray(L, np.float32))
+    mask = torch.from_numpy(np.ascontiguousarray(mask, bool))
+    if tuple(mask.shape) != tuple(L.shape):
+        raise ValueError(f"luminance {tuple(L.shape)} and mask {tuple(mask.shape)} differ in shape")
+    return normalize_t(L, mask).numpy()
 
 
 # ---------------------------------------------------------------- main entry

@@ -1,4 +1,4 @@
-"""Luminance degradation for the fine stage, against cv2 + pipeline.preprocess.normalize_luminance."""
+"""Luminance degradation for the fine stage, against cv2 + a numpy percentile reference.
 import math
 
 import cv2
@@ -74,3 +74,23 @@ def test_luminance_hair_mask_is_nearest_upsampling():
     assert got.dtype == torch.bool and np.array_equal(got.numpy(), ref)
     with pytest.raises(ValueError, match="mask"):
         luminance_hair_mask(torch.from_numpy(m256[0]), 512)
+
+
+def _normalize_ref(L, mask):
+    """Plain numpy reference: np.percentile (linear) 1..99 of the in-mask values."""
+    lo, hi = np.percentile(L[mask].astype(np.float64), [1.0, 99.0])
+    return np.where(mask, np.clip((L - lo) / max(hi - lo, 1e-6), 0.0, 1.0), 0.0)
+
+
+@pytest.mark.parametrize("n_mask", [1, 2, 7, 5000])
+def test_normalize_luminance_matches_numpy_percentiles(n_mask):
+    rng = np.random.default_rng(n_mask)
+    L = rng.random((96, 96)).astype(np.float32) ** 2
+    mask = np.zeros(L.shape, bool)
+    mask.flat[rng.choice(L.size, n_mask, replace=False)] = True
+    got = normalize_luminance(L, mask)
+    assert got.dtype == np.float32 and got.shape == L.shape
+    np.testing.assert_allclose(got, _normalize_ref(L, mask), atol=1e-6)
+    assert np.array_equal(normalize_luminance(L, np.zeros_like(mask)), np.zeros_like(L))
+    with pytest.raises(ValueError, match="shape"):
+        normalize_luminance(L, mask[:-1])
