@@ -1,4 +1,4 @@
-"""Luminance degradation for the fine stage, against cv2 + a numpy percentile reference.
+"""Luminance degradation for the fine stage, against cv2 + a numpy percentile reference."""
 import math
 
 import cv2
