@@ -41,12 +41,14 @@ start_builders() {
     --workers ${GEN_WORKERS:-12} --device cpu --light ${LIGHT:-fixed} --time-limit $1 > $OUT/$2 &
   builders=$!
 }
-# builders_alive: after the head start, stop the job when the builders have died (their log
-# is in $OUT) or the folder still holds no sample, instead of training on an empty folder.
+# builders_alive: after the head start, stop the job when the folder holds no sample yet,
+# instead of training on an empty folder (the builders' log is in $OUT). A folder with
+# samples goes on, even if the builders have exited.
 builders_alive() {
-  kill -0 $builders 2>/dev/null || ls $D/sample_*.npz >/dev/null 2>&1 || {
-    echo "the data builders exited and $D holds no sample: see the traceback above"; exit 1; }
-  ls $D/sample_*.npz >/dev/null 2>&1 || { echo "no sample in $D after the head start"; kill $builders; exit 1; }
+  ls $D/sample_*.npz >/dev/null 2>&1 && return 0
+  if kill -0 $builders 2>/dev/null; then kill $builders; echo "no sample in $D after the head start"
+  else echo "the data builders exited and $D holds no sample: see the traceback above"; fi
+  exit 1
 }
 # train_streamed STAGE ARGS...: the STAGE (coarse | fine) of the run $HOME/stream on the
 # folder the builders fill; every 500-step chunk preloads the samples that are new.
