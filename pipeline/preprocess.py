@@ -17,6 +17,7 @@ from typing import Optional
 
 import cv2
 import numpy as np
+import torch
 
 from kernels.grid import HairGrid
 from pipeline.face import FaceBox, NoFaceError, alignment_transform, find_face
@@ -216,9 +217,7 @@ def normalize_luminance(L: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Stretch a luminance image (N,N) over the mask's 1..99th percentiles to [0,1], zero
     outside the mask. The one normalisation shared by photos, training renders and the
     training blur: the numpy face of :func:`nets.luminance_aug.normalize_luminance`."""
-    import torch
-
-    from nets.luminance_aug import normalize_luminance as normalize_t
+    from nets.luminance_aug import normalize_luminance as normalize_t  # here: importing nets loads the networks
 
     L = torch.from_numpy(np.ascontiguousarray(L, np.float32))
     mask = torch.from_numpy(np.ascontiguousarray(mask, bool))
