@@ -5,7 +5,7 @@
 # same device time: the fourth lease's 3,000 steps on 1,114 samples (27 views each) did not
 # lower the held-out L2, and the network fits its training samples better than new ones.
 # Call it again on the warm machine to go on (the run and the data folder both resume).
-#   SEED (default 16000, unused so far; the seventh to tenth leases used 12000 to 15000),
+#   SEED (default 17000, unused so far; the seventh to eleventh leases used 12000 to 16000),
 #   TRAIN_SECONDS (default 420), WAIT_SECONDS (default 60 on a fresh folder, 0 once it holds samples:
 #   the head start of the data build),
 #   LIGHT (default fixed; random: a light direction per sample, in its own data folder),
@@ -15,7 +15,7 @@
 #   weights/irhairnet.pt; ignored once the run has a checkpoint).
 # The builders run at nice 19 and training with 4 OpenMP threads (env.sh, start_builders).
 set -eo pipefail
-SEED=${SEED:-16000}
+SEED=${SEED:-17000}
 source scripts/lease/env.sh
 TRAIN_SECONDS=${TRAIN_SECONDS:-420}
 if ls $D/sample_*.npz >/dev/null 2>&1; then WAIT_SECONDS=${WAIT_SECONDS:-0}; else WAIT_SECONDS=${WAIT_SECONDS:-60}; fi

@@ -6,14 +6,14 @@
 # the fine stage starts from INIT (default weights/irhairnet.pt: its coarse part frozen,
 # its fine part trained on), after a WAIT_SECONDS head start of the builders when the data
 # folder is empty: a fine-only retrain in one call (e.g. LIGHT=random).
-#   SEED (as given to stream_coarse.sh, default 16000), TRAIN_SECONDS (default 330),
+#   SEED (as given to stream_coarse.sh, default 17000), TRAIN_SECONDS (default 330),
 #   WAIT_SECONDS (default 60 on a fresh folder, else 0), LIGHT (default fixed),
 #   GEN_WORKERS (default 12), LR / DECAY (default 1e-4 halved every 800 steps), INIT,
 #   LUM_BLUR (default 0: off; e.g. 4: blur each sample's luminance input by a sigma drawn in
 #   [0, 4] px, train_recipe.py fine --luminance-blur), CALIBRATE (default 1; 0 skips the
 #   threshold calibration after training)
 set -eo pipefail
-SEED=${SEED:-16000}
+SEED=${SEED:-17000}
 source scripts/lease/env.sh
 TRAIN_SECONDS=${TRAIN_SECONDS:-330}
 if ls $D/sample_*.npz >/dev/null 2>&1; then WAIT_SECONDS=${WAIT_SECONDS:-0}; else WAIT_SECONDS=${WAIT_SECONDS:-60}; fi
