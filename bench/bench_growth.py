@@ -8,8 +8,8 @@ GrowingNet w/o overlap 0.25 s; local sizes 4/8/16/32: 5.75/1.21/1.13/1.04 s, 10k
 
 Fields: (a) a procedural hairstyle (fixed style and seed), voxelized and hole-filled;
 (b) when ``DIR/irhairnet.pt`` exists, the fields IRHairNet predicts from that sample's
-rendered inputs (``pipeline.dataset.build_sample`` without augmentation), thresholded at
-the weights' calibrated ``occupancy_threshold`` as in ``pipeline.run`` (before the sixth
+rendered inputs (``pipeline.data.dataset.build_sample`` without augmentation), thresholded at
+the weights' calibrated ``occupancy_threshold`` as in ``pipeline.job.run`` (before the sixth
 lease's session the bench used 0.5, so older tables count a few more voxels). On each field and
 for each strand count, every grower starts from the same random occupied seeds
 (``kernels.sampling.random_occupied_seeds``) and grows ``--steps`` steps of 1 voxel each
@@ -24,7 +24,7 @@ without overlap, and local sizes 4, 16, 32 (with overlap). Trained weights are t
 weights are timed with randomly initialised models (``"trained": false``). If no trained
 local-size-8 overlapping model exists, one is trained here for ``--train-seconds`` on the
 benchmark's own synthetic sample (``"trained_in_bench": true``). Fidelity (strand
-precision / recall / F1, ``pipeline.metrics.strand_fidelity``) against the sample's
+precision / recall / F1, ``pipeline.metrics.strands.strand_fidelity``) against the sample's
 ground-truth strands and against the traced strands is computed for trained growers (and
 the tracer) at one strand count (``--fidelity-count``, default the first count).
 
@@ -63,8 +63,8 @@ from kernels.strands import Strands  # noqa: E402
 from kernels.trace import trace_strands  # noqa: E402
 from kernels.voxelize import voxelize  # noqa: E402
 from nets.growingnet import GrowingNet, load_growingnet  # noqa: E402
-from pipeline.metrics import strand_fidelity  # noqa: E402
-from pipeline.synth import STYLES, generate  # noqa: E402
+from pipeline.metrics.strands import strand_fidelity  # noqa: E402
+from pipeline.data.synth import STYLES, generate  # noqa: E402
 
 #: paper timings in seconds (10,000 strands, their GPU); key -> seconds
 PAPER_SECONDS = {"tracer": 10.57, "gn8": 1.21, "gn8_no_overlap": 0.25,
@@ -124,7 +124,7 @@ def synthetic_field(style: str, seed: int, n_strands: int, pps: int, grid: HairG
     pts, off = gt.to_torch(device)
     vf = voxelize((pts, off), grid)
     ori, occ = fill_holes(vf.orientation, vf.occupancy)
-    return {"source": f"pipeline.synth.generate({style!r}, seed={seed}) -> voxelize + fill_holes",
+    return {"source": f"pipeline.data.synth.generate({style!r}, seed={seed}) -> voxelize + fill_holes",
             "gt": gt, "orientation": ori, "occupancy": occ, "build_s": time.perf_counter() - t0}
 
 
@@ -133,14 +133,14 @@ def irhairnet_field(path: pathlib.Path, gt: Strands, seed: int, grid: HairGrid, 
     """Fields IRHairNet predicts from the rendered inputs (Gabor bank of ``n_orient``
     angles) of the synthetic sample."""
     from nets.irhairnet import encode_sample, load_irhairnet, predict_fields
-    from pipeline.dataset import build_sample
+    from pipeline.data.dataset import build_sample
 
     t0 = time.perf_counter()
     model = load_irhairnet(path, device)
     sample = build_sample(gt, grid=grid, seed=seed, augment=False, n_near=1, n_uniform=1,
                           n_orient=n_orient)
     occ_p, ori = predict_fields(model, encode_sample(sample), grid, device=device)
-    # occupancy at the calibrated threshold, as pipeline.run; predict_fields already zeroes
+    # occupancy at the calibrated threshold, as pipeline.job.run; predict_fields already zeroes
     # the orientation below it
     occ = (occ_p > model.occupancy_threshold).to(torch.uint8)
     return {"source": f"IRHairNet {path} on the synthetic sample's rendered inputs (gabor), "

@@ -5,7 +5,7 @@
 Measures, in one process, medians of ``--runs`` runs after a warm-up:
 - ``encode``: the coarse U-Net (+ hourglass) forward on one 256/512 input;
 - ``dense_x1``: ``predict_fields`` over all 96x128x128 voxel centres, and the same
-  restricted to the voxel columns of a realistic hair mask (what ``pipeline.run`` does);
+  restricted to the voxel columns of a realistic hair mask (what ``pipeline.job.run`` does);
 - ``train_step``: one optimizer step (coarse stage, batch 1, 8192 query points; AMP on CUDA)
   per sample;
 and peak memory (CUDA: ``torch.cuda.max_memory_allocated``; CPU: the process's max RSS).

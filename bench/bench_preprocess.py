@@ -25,10 +25,10 @@ def main(argv=None):
     ap.add_argument("--json", default=None, help="write the results to this JSON file")
     a = ap.parse_args(argv)
 
-    from pipeline.face import detect_faces
-    from pipeline.hairmask import auto_hair_mask
-    from pipeline.orientation import pooled_orientation_map
-    from pipeline.preprocess import preprocess
+    from pipeline.photo.face import detect_faces
+    from pipeline.photo.hairmask import auto_hair_mask
+    from pipeline.photo.orientation import pooled_orientation_map
+    from pipeline.photo.preprocess import preprocess
 
     photo = cv2.resize(skimage.data.astronaut(), (a.size, a.size), interpolation=cv2.INTER_CUBIC)
     r = preprocess(photo, fine_size=a.fine_size)  # warm-up: caches, bust depth, Warp modules

@@ -4,7 +4,7 @@
         [--image PHOTO] [--variants orig,flip,...] [--grower net|trace] [--strands 10000]
         [--device cpu|cuda] [--flip-average on|off|both] [--json FILE] [--markdown FILE]
 
-The paper's real-image metric (``pipeline.metrics.image_orientation_l1``: projected strand
+The paper's real-image metric (``pipeline.metrics.image.image_orientation_l1``: projected strand
 directions against the photo's 2-D orientation map, inside the hair mask; paper 0.1458) is
 measured on a single photo, and on the shipped example portrait small changes to the photo
 move it by more than the differences between weight files: in the lease-6 comparison the
@@ -15,7 +15,7 @@ Gaussian blur sigma 1.5 px), once per variant for every ``--weights`` folder, an
 the per-variant L1 and angle error, their mean, and how many variants each folder wins
 against the first one. Preprocessing is shared by all weight folders (it does not depend
 on the weights), so every folder sees the same inputs. ``--flip-average`` (default ``off``,
-as ``pipeline.run``) sets IRHairNet's mirrored-photo averaging; ``both`` runs every folder
+as ``pipeline.job.run``) sets IRHairNet's mirrored-photo averaging; ``both`` runs every folder
 both ways (rows "... (flip-averaged)" and "... (one pass)").
 """
 from __future__ import annotations
@@ -87,8 +87,8 @@ def run_bench(weights, image=None, variants=None, grower: str = "net", n_strands
     """Real-image metrics of every weight folder (and flip-average mode) on every variant
     -> JSON-ready dict."""
     from kernels.grid import HairGrid
-    from pipeline.preprocess import preprocess
-    from pipeline.run import EXAMPLE_IMAGE, _resolve_device, _weights_path, grow, make_report, predict
+    from pipeline.photo.preprocess import preprocess
+    from pipeline.job.run import EXAMPLE_IMAGE, _resolve_device, _weights_path, grow, make_report, predict
 
     weights = [str(w) for w in weights]
     if not weights:
@@ -186,7 +186,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None)
     p.add_argument("--flip-average", choices=tuple(FLIP_MODES), default="off",
-                   help="IRHairNet averaged with the mirrored photo (on), not (off, as pipeline.run), or both")
+                   help="IRHairNet averaged with the mirrored photo (on), not (off, as pipeline.job.run), or both")
     p.add_argument("--json", default=None)
     p.add_argument("--markdown", default=None)
     a = p.parse_args(argv)
@@ -197,7 +197,7 @@ def main(argv=None) -> int:
     try:
         res = run_bench(weights, a.image, variants, a.grower, a.strands, a.seed, a.device,
                         flip_average=a.flip_average)
-    except ValueError as e:  # pipeline.run.RunError is one too
+    except ValueError as e:  # pipeline.job.run.RunError is one too
         p.error(str(e))
     text = json.dumps(res, indent=1)
     if a.json:

@@ -27,13 +27,13 @@ def main(argv=None) -> int:
 
     import torch
 
-    from pipeline.dataset import set_threads
+    from pipeline.data.dataset import set_threads
 
     if a.threads > 0:
         set_threads(a.threads)
 
-    from pipeline import synth
-    from pipeline.dataset import build_sample, sample_seed, write_sample
+    from pipeline.data import synth
+    from pipeline.data.dataset import build_sample, sample_seed, write_sample
 
     # warm-up: compile kernels, build cached bust maps
     build_sample(synth.generate(synth.STYLES[0], seed=1, n_strands=200), seed=1, n_near=1000,

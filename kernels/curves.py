@@ -1,6 +1,6 @@
 """Batched padded-curve operations (Warp): guide blending, equal-spacing resampling and
 parallel-transport frames of many curves at once (the procedural hair generator's inner
-loops, :mod:`pipeline.synth`).
+loops, :mod:`pipeline.data.synth`).
 
 Padded curves are ``(S, M, 3) float32`` (world metres, root first), one row per curve.
 

@@ -17,7 +17,7 @@ normalised interpolated gradient by ``offset - distance``, up to ``iters`` times
 leaves a point alone from the first lookup that reads at least ``offset - 1e-5``. Its
 lookups use one ``cutoff`` for all points, the largest offset.
 
-One thread per point; CPU and CUDA. ``pipeline.synth_ops.SdfGrid`` builds the bust's
+One thread per point; CPU and CUDA. ``pipeline.data.synth_ops.SdfGrid`` builds the bust's
 table and calls these.
 """
 from __future__ import annotations

@@ -6,7 +6,7 @@ renders gets worse than the coarse head alone when its input is flat. Blurring t
 training luminance by a random amount (per sample, Gaussian sigma drawn uniformly in
 ``[0, max_sigma]`` pixels of the luminance map) and stretching it again as photos and
 renders are (:func:`normalize_luminance`: the mask's 1..99th percentiles to [0, 1], zero
-outside; ``pipeline.preprocess`` calls it for photos and renders) shows it inputs without
+outside; ``pipeline.photo.preprocess`` calls it for photos and renders) shows it inputs without
 strand texture. Not yet tried in a training run on a
 GPU. ``evaluate_irhairnet(luminance_blur=SIGMA)`` blurs by one fixed sigma: the check of how
 much a weight file's fine module leans on strand texture.
@@ -43,7 +43,7 @@ def normalize_luminance(lum: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """(S, S) luminance stretched over the 1..99th percentiles of ``lum[mask]`` (linear
     interpolation, numpy's default) to [0, 1], zero outside ``mask`` (S, S) bool; all zeros
     when the mask is empty. The one normalisation of photos, training renders and the
-    training blur (:func:`pipeline.preprocess.normalize_luminance` is its numpy face)."""
+    training blur (:func:`pipeline.photo.preprocess.normalize_luminance` is its numpy face)."""
     vals = lum[mask]
     if vals.numel() == 0:
         return torch.zeros_like(lum)

@@ -312,7 +312,7 @@ def evaluate_irhairnet(model: IRHairNet, dataset, grid: Optional[HairGrid] = Non
     "fine": {...} (when evaluated), "n_samples"}``, plain floats. ``fine=None`` evaluates
     the fine module when the model has one and is in the fine stage. ``threshold``
     defaults to the model's calibrated ``occupancy_threshold``; ``columns`` restricts the
-    prediction to the hair mask's voxel columns, as ``pipeline.run`` does; ``flip_average``
+    prediction to the hair mask's voxel columns, as ``pipeline.job.run`` does; ``flip_average``
     averages with the mirrored inputs' prediction (``pipeline.run(flip_average=True)``);
     ``luminance_blur`` (px of the 512 luminance map, default 0 = off) blurs every sample's
     luminance input by that one Gaussian sigma and stretches it again
@@ -366,7 +366,7 @@ def calibrate_threshold(model: IRHairNet, dataset, grid: Optional[HairGrid] = No
                         chunk: Optional[int] = None, flip_average: bool = False) -> Dict:
     """Pick the occupancy threshold with the best mean IoU on ``dataset`` (training
     samples; the sampled-point loss does not give calibrated dense probabilities), for the
-    probabilities ``pipeline.run`` thresholds (``flip_average``: mirrored-photo averaging).
+    probabilities ``pipeline.job.run`` thresholds (``flip_average``: mirrored-photo averaging).
     Sets ``model.occupancy_threshold`` and returns ``{"threshold", "iou", "table"}``."""
     from .metrics import occupancy_metrics
 

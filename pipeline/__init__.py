@@ -1,12 +1,18 @@
-"""User-facing flows: photo preprocessing, training data, the main job, CLI.
+"""User-facing flows, one subpackage per room:
 
-``pipeline.run(image, ...)`` is the Python API of the main job; ``pipeline.preprocess``
-and ``pipeline.orientation_map`` expose the photo -> network-input stage.
-(The functions deliberately shadow their submodules' names: import submodules with
-``from pipeline.run import ...``.)
+- ``photo/``: photo preprocessing (face, hair mask, orientation, luminance, debug sheet);
+- ``data/``: training data (reference bust, procedural styles, samples, dataset);
+- ``job/``: the main job, previews and report;
+- ``metrics/``: strand and photo quality metrics;
+- ``io/``: strand file formats;
+- ``cli/``: the ``hdhair`` command line.
+
+The public face: ``pipeline.run(image, ...)`` (the main job), ``pipeline.preprocess`` and
+``pipeline.orientation_map`` (photo -> network inputs), ``pipeline.io.load_strands`` /
+``save_strands``.
 """
-from .orientation import orientation_map
-from .preprocess import HairInputs, preprocess
-from .run import RunError, RunResult, run
+from .job.run import RunError, RunResult, run
+from .photo.orientation import orientation_map
+from .photo.preprocess import HairInputs, preprocess
 
 __all__ = ["HairInputs", "RunError", "RunResult", "orientation_map", "preprocess", "run"]

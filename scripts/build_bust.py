@@ -1,7 +1,7 @@
 """Rebuild the shipped reference-bust asset ``pipeline/assets/bust.npz``.
 
 Usage: ``python scripts/build_bust.py [--out PATH] [--roots N] [--seed S]``.
-The asset holds the marching-cubes mesh of :func:`pipeline.bust.bust_sdf` and the
+The asset holds the marching-cubes mesh of :func:`pipeline.data.bust.bust_sdf` and the
 ``N`` farthest-point scalp roots (default 10000, seed 0) with their normals.
 """
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from pipeline.bust import ASSET_PATH, save_asset
+from pipeline.data.bust import ASSET_PATH, save_asset
 
 
 def main(argv=None) -> None:

@@ -3,7 +3,7 @@
     python scripts/orientation_breakdown.py --data HELD [--weights weights/irhairnet.pt] [--json FILE]
         [--flip-average]
 
-Over the ground-truth hair voxels of each sample (predicted as ``pipeline.run`` does:
+Over the ground-truth hair voxels of each sample (predicted as ``pipeline.job.run`` does:
 Gabor input, mask + bust columns, the fine module when the weights are in the fine stage,
 averaged with the mirrored inputs' prediction with ``--flip-average``), prints the
 orientation L2 (the model-card metric), the
@@ -49,8 +49,8 @@ from kernels.strands import Strands  # noqa: E402
 from kernels.voxelize import voxelize  # noqa: E402
 from nets.irhairnet import load_irhairnet, predict_fields  # noqa: E402
 from nets.train_irhairnet import _MAP_KEYS, _sample_columns, _t, encode_sample  # noqa: E402
-from pipeline.dataset import load_sample, sample_meta  # noqa: E402
-from pipeline.metrics import angle_between_maps  # noqa: E402
+from pipeline.data.dataset import load_sample, sample_meta  # noqa: E402
+from pipeline.metrics.image import angle_between_maps  # noqa: E402
 
 
 def half_split_l2(points, offsets, grid: HairGrid) -> float:
@@ -111,7 +111,7 @@ def breakdown(model, sample, grid: HairGrid, tau: float = 5.0, flip_average: boo
     gt_occ = _t(sample["occupancy"]).bool()
     gt_ori = _t(sample["orientation"]).float()
     batch = {k: _t(v).unsqueeze(0) for k, v in sample.items() if k in _MAP_KEYS}
-    fine = model.uses_fine  # the fine module when the weights have a trained one, as pipeline.run
+    fine = model.uses_fine  # the fine module when the weights have a trained one, as pipeline.job.run
     inputs = encode_sample(batch, "gabor", fine=fine)
     _, ori = predict_fields(model, inputs, grid, fine=fine, mask_orientation=False,
                             column_mask=_sample_columns(sample, grid), flip_average=flip_average)
@@ -145,7 +145,7 @@ def main(argv=None) -> int:
     ap.add_argument("--weights", default=str(ROOT / "weights" / "irhairnet.pt"))
     ap.add_argument("--json", default=None)
     ap.add_argument("--flip-average", action="store_true",
-                    help="average with the mirrored inputs' prediction (pipeline.run --flip-average)")
+                    help="average with the mirrored inputs' prediction (pipeline.job.run --flip-average)")
     a = ap.parse_args(argv)
     files = sorted(Path(a.data).glob("sample_*.npz"))
     if not files:

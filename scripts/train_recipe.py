@@ -42,7 +42,7 @@ def _data_worker(args_tuple):
 
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
-    from pipeline.dataset import build_dataset
+    from pipeline.data.dataset import build_dataset
 
     build_dataset(out, count, seed=seed, shard=(shard, n), progress=False, n_strands=n_strands,
                   device=device, deadline=deadline, light=light)
@@ -97,7 +97,7 @@ def _latest_step(ckpt_dir: Path) -> int:
 def cmd_irhairnet(a, stage: str) -> None:
     from nets.irhairnet import IRHairNetConfig
     from nets.train_irhairnet import train_irhairnet
-    from pipeline.dataset import HairDataset
+    from pipeline.data.dataset import HairDataset
 
     run = Path(a.run)
     run.mkdir(parents=True, exist_ok=True)
@@ -131,7 +131,7 @@ def cmd_irhairnet(a, stage: str) -> None:
 
 def cmd_growing(a) -> None:
     from nets.train_growingnet import train_growingnet
-    from pipeline.growing_cli import _StrandItems
+    from pipeline.cli.train import _StrandItems
 
     items = _StrandItems(a.data, a.max_samples)
     run = Path(a.run) / "growingnet"
@@ -154,7 +154,7 @@ def cmd_eval(a) -> None:
 
     from nets.irhairnet import load_irhairnet
     from nets.train_irhairnet import evaluate_irhairnet
-    from pipeline.dataset import HairDataset
+    from pipeline.data.dataset import HairDataset
 
     run = Path(a.run)
     dev = a.device or ("cuda" if torch.cuda.is_available() else "cpu")
@@ -183,7 +183,7 @@ def cmd_calibrate(a) -> None:
 
     from nets.irhairnet import export_weights, load_irhairnet
     from nets.train_irhairnet import calibrate_threshold
-    from pipeline.dataset import HairDataset
+    from pipeline.data.dataset import HairDataset
 
     dev = a.device or ("cuda" if torch.cuda.is_available() else "cpu")
     path = Path(a.run) / f"irhairnet_{a.which}.pt"
@@ -196,7 +196,7 @@ def cmd_calibrate(a) -> None:
 
 
 def cmd_export(a) -> None:
-    """Copy the trained weights to ``--out`` under the names ``pipeline.run`` loads."""
+    """Copy the trained weights to ``--out`` under the names ``pipeline.job.run`` loads."""
     run, out = Path(a.run), Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     src = run / "irhairnet_fine.pt"
@@ -224,11 +224,11 @@ def main(argv=None) -> int:
     d.add_argument("--device", default=None)
     d.add_argument("--time-limit", type=float, default=None,
                    help="seconds after which no new sample is started")
-    from pipeline.dataset import LIGHT_MODES
+    from pipeline.data.dataset import LIGHT_MODES
 
     d.add_argument("--light", choices=LIGHT_MODES, default="fixed",
                    help="render light: fixed (dataset version 3) or random per sample "
-                        "(pipeline.dataset.draw_light)")
+                        "(pipeline.data.dataset.draw_light)")
     for name in ("coarse", "fine"):
         t = sub.add_parser(name)
         t.add_argument("--data", required=True)
@@ -285,7 +285,7 @@ def main(argv=None) -> int:
     c.add_argument("--max-samples", type=int, default=6)
     c.add_argument("--device", default=None)
     c.add_argument("--flip-average", action="store_true",
-                   help="calibrate mirrored-photo-averaged probabilities (pipeline.run --flip-average)")
+                   help="calibrate mirrored-photo-averaged probabilities (pipeline.job.run --flip-average)")
     x = sub.add_parser("export")
     x.add_argument("--run", required=True)
     x.add_argument("--out", default=str(ROOT / "weights"))

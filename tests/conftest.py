@@ -1,4 +1,5 @@
-"""Shared fixtures for the kernel tests: device list and a Warp kernel cache in the repo."""
+"""Shared test set-up: a Warp kernel cache in the repo, the device list of the kernel tests,
+and optional extras (``tests/extras.py``) skipped cleanly when missing."""
 import os
 import pathlib
 
@@ -8,6 +9,9 @@ import pytest  # noqa: E402
 import warp as wp  # noqa: E402
 
 from kernels.interop import init  # noqa: E402
+from pipeline.io.errors import MissingExtraError  # noqa: E402
+
+from extras import missing  # noqa: E402
 
 init()
 
@@ -24,3 +28,14 @@ def pytest_generate_tests(metafunc):
     """Parametrise any test taking a ``device`` argument over :data:`DEVICES`."""
     if "device" in metafunc.fixturenames:
         metafunc.parametrize("device", DEVICES)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_pyfunc_call(pyfuncitem):
+    """A test that reaches a missing optional extra through the project's code
+    (``MissingExtraError``, e.g. writing ``.usda`` without ``usd-core``) is skipped with
+    the install hint, or fails under ``HDHAIR_REQUIRE_EXTRAS=1``."""
+    try:
+        return (yield)
+    except MissingExtraError as exc:
+        missing(f"optional extra missing: {exc}")

@@ -65,7 +65,7 @@ def test_bad_variant_and_bad_image_are_named():
         bench.read_rgb("/nonexistent/photo.png")
     with pytest.raises(SystemExit):
         bench.main(["--variants", "orig,sepia"])
-    from pipeline.run import RunError
+    from pipeline.job.run import RunError
 
     with pytest.raises(RunError, match="weights file not found"):
         bench.run_bench(["/nonexistent/weights"], variants=["orig"], progress=False)
@@ -74,7 +74,7 @@ def test_bad_variant_and_bad_image_are_named():
 def test_bench_reports_what_the_pipeline_reports(tmp_path):
     """The bench's 'orig' row is the main job's real-image metric; two copies of the same
     weights give identical rows (the run is deterministic), so neither wins a variant."""
-    from pipeline.run import EXAMPLE_IMAGE, run
+    from pipeline.job.run import EXAMPLE_IMAGE, run
 
     weights = str(bench.ROOT / "weights")
     copy = tmp_path / "same_weights"
@@ -101,7 +101,7 @@ def test_bench_reports_what_the_pipeline_reports(tmp_path):
 def test_bench_flip_average_both_ways():
     """--flip-average both: the one-pass rows are the main job run with flip_average=False,
     the averaged rows the default main job; an unknown mode is refused."""
-    from pipeline.run import EXAMPLE_IMAGE, run
+    from pipeline.job.run import EXAMPLE_IMAGE, run
 
     weights = str(bench.ROOT / "weights")
     with pytest.raises(ValueError, match="flip_average must be"):

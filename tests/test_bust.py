@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from kernels.grid import HairGrid
-from pipeline import bust as B
+from pipeline.data import bust as B
 
 
 @pytest.fixture(scope="module")

@@ -1,12 +1,17 @@
-"""``hdhair info`` / ``hdhair convert`` through pipeline.cli.main."""
+"""``hdhair info`` / ``hdhair convert`` through pipeline.cli.app."""
 import json
 
 import numpy as np
 import pytest
 
 from kernels.strands import Strands
-from pipeline import cli
+from pipeline.cli import app as cli
 from pipeline.io.formats import load_strands, save_strands
+
+from extras import need_module
+
+#: the optional extra (module, extra) a format needs
+EXTRA = {".usda": ("pxr", "usd"), ".abc": ("alembic3d", "alembic")}
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +45,8 @@ def test_info_text(hair_file, capsys):
 
 @pytest.mark.parametrize("ext", [".hair", ".ply", ".obj", ".npz", ".usda", ".abc"])
 def test_convert_roundtrip(hair_file, tmp_path, capsys, ext):
+    if ext in EXTRA:
+        need_module(*EXTRA[ext])
     path, s = hair_file
     out = tmp_path / f"out{ext}"
     assert cli.main(["convert", str(path), str(out)]) == 0
@@ -53,10 +60,15 @@ def test_convert_options(hair_file, tmp_path):
     path, s = hair_file
     assert cli.main(["convert", str(path), str(tmp_path / "a.data"), "--min-points", "2"]) == 0
     assert load_strands(tmp_path / "a.data").equals(s.filter_by_length(min_points=2))
-    assert cli.main(["convert", str(path), str(tmp_path / "m.abc"), "--units", "m"]) == 0
-    assert load_strands(tmp_path / "m.abc").equals(s)
     assert cli.main(["convert", str(path), str(tmp_path / "a.ply"), "--ascii"]) == 0
     assert (tmp_path / "a.ply").read_bytes().startswith(b"ply\nformat ascii")
+
+
+def test_convert_alembic_units(hair_file, tmp_path):
+    need_module(*EXTRA[".abc"])
+    path, s = hair_file
+    assert cli.main(["convert", str(path), str(tmp_path / "m.abc"), "--units", "m"]) == 0
+    assert load_strands(tmp_path / "m.abc").equals(s)
 
 
 @pytest.mark.parametrize("argv, match", [

@@ -1,4 +1,4 @@
-"""pipeline.dataset: determinism, flip consistency, GT consistency, files, resume, torch."""
+"""pipeline.data.dataset: determinism, flip consistency, GT consistency, files, resume, torch."""
 import json
 import os
 
@@ -10,8 +10,8 @@ import torch
 
 from kernels.grid import HairGrid
 from kernels.strands import Strands
-from pipeline import bust as B
-from pipeline import dataset as DS
+from pipeline.data import bust as B
+from pipeline.data import dataset as DS
 
 G = HairGrid.default()
 KW = dict(n_near=3000, n_uniform=1000, n_column=1000, sigma=0.004, n_orient=16)
@@ -234,11 +234,13 @@ def test_register_synth_parses():
 
     ap = argparse.ArgumentParser()
     sub = ap.add_subparsers(dest="cmd")
-    DS.register_synth(sub)
+    from pipeline.cli import synth as synth_cli
+
+    synth_cli.register(sub)
     a = ap.parse_args(["synth", "--count", "4", "--out", "d", "--seed", "3", "--shard", "1/2",
                        "--n-strands", "500"])
     assert (a.count, a.out, a.seed, a.shard, a.n_strands, a.from_data) == (4, "d", 3, "1/2", 500, None)
-    assert a.func is DS._cmd_synth and a.light == "fixed"
+    assert a.func is synth_cli._cmd_synth and a.light == "fixed"
     assert ap.parse_args(["synth", "--count", "1", "--out", "d", "--light", "random"]).light == "random"
     assert a.threads == 1 and ap.parse_args(["synth", "--count", "1", "--out", "d", "--threads", "2"]).threads == 2
     with pytest.raises(ValueError, match="threads"):
@@ -283,8 +285,8 @@ def test_random_light_changes_the_render_only(strands, pair):
     """light="random": the fields and query points are the fixed-light sample's; the
     luminance is the rasterizer's with draw_light(seed), recomputed here on its own."""
     from kernels.raster import rasterize_strands
-    from pipeline.bust import bust_depth_map
-    from pipeline.preprocess import normalize_luminance
+    from pipeline.data.bust import bust_depth_map
+    from pipeline.photo.preprocess import normalize_luminance
 
     plain = pair[0]
     lit = DS.build_sample(strands, seed=5, augment={"flip": False}, light="random", **KW)

@@ -12,6 +12,8 @@ from pipeline.io import cem_hair, npz, polyline, usc_data
 from pipeline.io.formats import FORMATS, load_strands, load_strands_file, save_strands
 from pipeline.io.info import describe
 
+from extras import need_module
+
 ALL_EXT = [".data", ".hair", ".ply", ".obj", ".npz", ".usda", ".usdc", ".usd", ".abc"]
 BINARY_EXACT = [".data", ".hair", ".ply", ".npz", ".usdc", ".usd"]
 
@@ -188,7 +190,7 @@ def test_npz_attrs_and_sample_keys(tmp_path, mixed):
 
 
 def test_usd_layout_and_widths(tmp_path, mixed):
-    pytest.importorskip("pxr")
+    need_module("pxr", "usd")
     from pxr import Usd, UsdGeom
 
     w = np.linspace(1e-5, 1e-4, mixed.num_points).astype(np.float32)
@@ -205,7 +207,7 @@ def test_usd_layout_and_widths(tmp_path, mixed):
 
 
 def test_alembic_groom_attributes(tmp_path, mixed):
-    pytest.importorskip("alembic3d")
+    need_module("alembic3d", "alembic")
     from alembic3d import Abc, AbcGeom as G
 
     guide = np.zeros(mixed.num_strands, bool)

@@ -331,8 +331,8 @@ def test_mirror_inputs_is_the_encoding_of_the_mirrored_maps():
 
 def test_image_mirror_is_the_training_flip():
     """Reversing image columns / voxel columns mirrors about the bust's mid-plane, the plane
-    the dataset flips strands about (pipeline.dataset): the grid is centred on it."""
-    from pipeline.bust import head_center
+    the dataset flips strands about (pipeline.data.dataset): the grid is centred on it."""
+    from pipeline.data.bust import head_center
 
     cx = float(head_center()[0])
     for scale in (1, 2):

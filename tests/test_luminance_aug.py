@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from nets.luminance_aug import blur_luminance, degrade_luminance, luminance_hair_mask
-from pipeline.preprocess import normalize_luminance
+from pipeline.photo.preprocess import normalize_luminance
 
 
 

@@ -6,7 +6,8 @@ import torch
 from kernels.grid import HairGrid
 from kernels.match import match_points
 from kernels.strands import Strands
-from pipeline.metrics import (angle_between_maps, image_orientation_l1, strand_fidelity)
+from pipeline.metrics.image import angle_between_maps, image_orientation_l1
+from pipeline.metrics.strands import strand_fidelity
 
 
 def brute_match(q, qt, r, rt, d, a, directed=False):

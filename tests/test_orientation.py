@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from pipeline.orientation import (DOG_SIGMAS, GABOR_LAMBDA, dog, encode_orientation, gabor_bank,
+from pipeline.photo.orientation import (DOG_SIGMAS, GABOR_LAMBDA, dog, encode_orientation, gabor_bank,
                                   orientation_map, orientation_to_rgb, pool_orientation,
                                   pooled_orientation_map)
 
@@ -114,7 +114,7 @@ def _numpy_single_pass(img, n):
 def test_bank_spectrum_equals_the_fft_of_the_padded_kernels(shape):
     """The DFT-matrix spectrum of the bank against numpy's FFT of the kernels zero-padded to
     the shape and rolled so that each kernel's centre sits at (0, 0)."""
-    from pipeline.orientation import _SPEC_CACHE, _bank_spectrum
+    from pipeline.photo.orientation import _SPEC_CACHE, _bank_spectrum
 
     n = 12
     _SPEC_CACHE.clear()

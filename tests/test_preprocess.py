@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import skimage.data
 
-from pipeline.bust import bust_depth_map
-from pipeline.debug_sheet import debug_sheet
-from pipeline.face import NoFaceError, alignment_transform, bust_eye_pixels, detect_faces
-from pipeline.hairmask import auto_hair_mask
-from pipeline.orientation import encode_orientation
-from pipeline.preprocess import (FaceNotFoundError, ImageError, ImageSizeError, MaskError, PreprocessError,
+from pipeline.data.bust import bust_depth_map
+from pipeline.photo.debug_sheet import debug_sheet
+from pipeline.photo.face import NoFaceError, alignment_transform, bust_eye_pixels, detect_faces
+from pipeline.photo.hairmask import auto_hair_mask
+from pipeline.photo.orientation import encode_orientation
+from pipeline.photo.preprocess import (FaceNotFoundError, ImageError, ImageSizeError, MaskError, PreprocessError,
                                  _warp, preprocess)
 
 
@@ -106,7 +106,7 @@ def test_fields(inputs, photo):
 def test_orientation_is_filtered_at_512_whatever_the_fine_size(photo, inputs):
     """theta_256 is the 512 px warp's Gabor map pooled to 256 (pooled_orientation_map),
     the same for every fine_size, and equals that function on the 512 px inputs."""
-    from pipeline.orientation import pooled_orientation_map
+    from pipeline.photo.orientation import pooled_orientation_map
 
     t_ref, c_ref = pooled_orientation_map(inputs.image_fine, inputs.mask_256, inputs.mask_fine)
     np.testing.assert_array_equal(inputs.theta_256, t_ref)
@@ -122,7 +122,7 @@ def test_orientation_is_filtered_at_512_whatever_the_fine_size(photo, inputs):
 
 def test_auto_mask_is_a_function_of_the_photo(photo, inputs):
     """GrabCut draws from OpenCV's RNG; the mask must not depend on earlier calls."""
-    from pipeline.hairmask import auto_hair_mask
+    from pipeline.photo.hairmask import auto_hair_mask
 
     first = auto_hair_mask(photo, inputs.face)
     for _ in range(2):

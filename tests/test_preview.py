@@ -5,8 +5,8 @@ import numpy as np
 
 from kernels.grid import HairGrid
 from kernels.strands import Strands
-from pipeline.bust import bust_depth_map, bust_sdf_reference
-from pipeline.preview import overlay_on_photo, visible_points
+from pipeline.data.bust import bust_depth_map, bust_sdf_reference
+from pipeline.job.preview import overlay_on_photo, visible_points
 
 GRID = HairGrid.default()
 

@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from kernels.grid import HairGrid
-from pipeline.cli import main as cli_main
+from pipeline.cli.app import main as cli_main
 from pipeline.io import load_strands
-from pipeline.run import EXAMPLE_IMAGE, WEIGHTS_DIR, RunError, run
+from pipeline.job.run import EXAMPLE_IMAGE, WEIGHTS_DIR, RunError, run
 
 SHIPPED = [WEIGHTS_DIR / "irhairnet.pt", WEIGHTS_DIR / "growingnet.pt"]
 
@@ -45,7 +45,7 @@ def test_end_to_end_trace(trace_run):
     assert s.num_strands > 50
     assert np.isfinite(s.points).all() and g.contains_world(s.points).all()
     # pruned by occupancy (with the one-voxel growth margin): every point's voxel is occupied
-    from pipeline.run import dilate_occupancy
+    from pipeline.job.run import dilate_occupancy
 
     ix = g.voxel_index(s.points)
     occ = dilate_occupancy(res.occupancy, 1).numpy()
@@ -106,8 +106,8 @@ def test_cli_run_errors(tmp_path, capsys):
 
 def test_orient_roots_puts_the_scalp_end_first():
     from kernels.strands import Strands
-    from pipeline.bust import bust_sdf, head_center
-    from pipeline.run import orient_roots
+    from pipeline.data.bust import bust_sdf, head_center
+    from pipeline.job.run import orient_roots
 
     c = np.asarray(head_center())
     top = c + [0.0, 0.10, 0.0]  # just above the scalp
@@ -122,8 +122,8 @@ def test_orient_roots_puts_the_scalp_end_first():
 
 
 def test_bust_prior_is_a_shell_around_the_bust():
-    from pipeline.bust import bust_sdf
-    from pipeline.run import BUST_PRIOR_MAX_M, bust_prior
+    from pipeline.data.bust import bust_sdf
+    from pipeline.job.run import BUST_PRIOR_MAX_M, bust_prior
 
     g = HairGrid.default()
     prior = bust_prior(g).numpy()
@@ -144,8 +144,8 @@ def test_growers_reach_the_length_of_long_hair(grower):
     80 % of the ground truth's length.)"""
     from kernels.fill import fill_holes
     from kernels.voxelize import voxelize
-    from pipeline.run import GROWTH_REACH_M, grow, growth_steps
-    from pipeline.synth import generate
+    from pipeline.job.run import GROWTH_REACH_M, grow, growth_steps
+    from pipeline.data.synth import generate
 
     grid = HairGrid(1)
     gt = generate("long_straight", seed=0, n_strands=4000, points_per_strand=100)

@@ -1,4 +1,4 @@
-"""Tests of the procedural hairstyle generator (pipeline.synth, pipeline.synth_ops).
+"""Tests of the procedural hairstyle generator (pipeline.data.synth, pipeline.data.synth_ops).
 
 Statistics are computed here with plain numpy from the returned points."""
 import dataclasses
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from kernels.grid import HairGrid
-from pipeline import bust, synth
-from pipeline import synth_ops as ops
+from pipeline.data import bust; from pipeline.data import synth
+from pipeline.data import synth_ops as ops
 
 N_STRANDS, PPS, SEED = 800, 50, 11
 

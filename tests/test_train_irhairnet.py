@@ -317,7 +317,7 @@ def test_cli_parses_and_runs(tmp_path, samples, monkeypatch):
     import types
     import sys
 
-    from pipeline import train_cli
+    from pipeline.cli import train as train_cli
 
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="command")
@@ -328,9 +328,9 @@ def test_cli_parses_and_runs(tmp_path, samples, monkeypatch):
     assert a.steps == 2 and a.config == "tiny" and a.resume and a.func is train_cli._cmd_train
     assert not a.no_vifu
     assert parser.parse_args(["train", "irhairnet", "--data", "d", "--out", "o", "--no-vifu"]).no_vifu
-    fake = types.ModuleType("pipeline.dataset")
+    fake = types.ModuleType("pipeline.data.dataset")
     fake.HairDataset = lambda root: ListDataset(samples[:1])
-    monkeypatch.setitem(sys.modules, "pipeline.dataset", fake)
+    monkeypatch.setitem(sys.modules, "pipeline.data.dataset", fake)
     assert a.func(a) == 0
     w = tmp_path / "o" / "irhairnet_coarse.pt"
     e = parser.parse_args(["eval", "irhairnet", "--data", str(tmp_path), "--weights", str(w),
@@ -393,10 +393,10 @@ def test_fine_stage_luminance_blur_reaches_the_model(tmp_path, samples):
 
 def test_evaluate_with_blurred_luminance_matches_preblurred_samples(samples):
     """evaluate_irhairnet(luminance_blur=s) equals evaluating samples whose luminance_512 was
-    blurred beforehand with cv2 and stretched again with pipeline.preprocess.normalize_luminance."""
+    blurred beforehand with cv2 and stretched again with pipeline.photo.preprocess.normalize_luminance."""
     import cv2
 
-    from pipeline.preprocess import normalize_luminance
+    from pipeline.photo.preprocess import normalize_luminance
 
     torch.manual_seed(1)
     model = IRHairNet(TINY).eval()

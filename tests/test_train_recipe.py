@@ -186,7 +186,7 @@ def test_a_run_takes_in_samples_written_while_it_trains(recipe_run, tmp_path, mo
 
 def test_data_light_option_reaches_the_samples(tmp_path):
     """``data --light random`` builds samples lit by draw_light(sample seed)."""
-    from pipeline import dataset as DS
+    from pipeline.data import dataset as DS
 
     out = tmp_path / "lit"
     info = _run("data", "--out", out, "--count", 1, "--seed", 4, "--workers", 1, "--n-strands", 300,

@@ -1,7 +1,5 @@
-"""``hdhair train irhairnet`` and ``hdhair eval irhairnet`` (CLI glue for nets.train_irhairnet).
-
-``register(subparsers)`` adds the parsers; the ``train`` / ``eval`` groups are shared with
-other trainers (a group another module created is reused).
+"""``hdhair train ...`` and ``hdhair eval ...``: the trainers of ``nets`` on the command line
+(IRHairNet, GrowingNet). ``register(subparsers)`` adds the ``train`` and ``eval`` groups.
 """
 from __future__ import annotations
 
@@ -24,7 +22,7 @@ def _group(subparsers, name: str, help_text: str):
 
 
 def _dataset(path):
-    from pipeline.dataset import HairDataset  # lazy: the dataset pulls in the data tooling
+    from pipeline.data.dataset import HairDataset  # lazy: the dataset pulls in the data tooling
 
     if not Path(path).is_dir():
         raise ValueError(f"--data {path}: not a folder")
@@ -71,11 +69,11 @@ def _cmd_eval(args) -> int:
     return 0
 
 
-def register(subparsers) -> None:
+def _register_irhairnet(subparsers) -> None:
     """Add ``train irhairnet`` and ``eval irhairnet``."""
     t = _group(subparsers, "train", "train a network").add_parser(
         "irhairnet", help="train IRHairNet (coarse, then fine)",
-        description="Train IRHairNet on a folder of training samples (pipeline.dataset). "
+        description="Train IRHairNet on a folder of training samples (pipeline.data.dataset). "
                     "Resumes from OUT/checkpoints_<stage>/ with --resume.")
     t.add_argument("--data", required=True, help="folder of sample_*.npz files")
     t.add_argument("--out", required=True, help="output folder (checkpoints, log, weights)")
@@ -110,8 +108,73 @@ def register(subparsers) -> None:
     e.add_argument("--device", default=None)
     e.add_argument("--max-samples", type=int, default=None)
     e.add_argument("--flip-average", action="store_true",
-                   help="average each prediction with the mirrored inputs' (pipeline.run --flip-average)")
+                   help="average each prediction with the mirrored inputs' (pipeline.job.run --flip-average)")
     e.add_argument("--luminance-blur", type=float, default=0.0, metavar="SIGMA",
                    help="blur every sample's luminance input by this Gaussian sigma (px of the 512 map) "
                         "before predicting: how much the fine module leans on strand texture (default 0)")
     e.set_defaults(func=_cmd_eval)
+
+
+class _StrandItems:
+    """Training samples of a folder as GrowingNet items (strands + orientation field)."""
+
+    def __init__(self, root, limit=None):
+        from pipeline.data.dataset import HairDataset
+
+        self.ds = HairDataset(root, keys=("orientation",))
+        self.files = self.ds.files[:limit] if limit else self.ds.files
+
+    def __len__(self):
+        return len(self.files)
+
+    def __getitem__(self, i):
+        import numpy as np
+
+        with np.load(self.files[i], allow_pickle=False) as z:
+            return {"strands_points": z["strands_points"], "strands_offsets": z["strands_offsets"],
+                    "orientation": z["orientation"].astype(np.float32)}
+
+
+def _cmd_train_growingnet(args) -> int:
+    from nets.train_growingnet import train_growingnet
+
+    if not Path(args.data).is_dir():
+        raise ValueError(f"--data {args.data}: not a folder")
+    items = _StrandItems(args.data, args.max_samples)
+    if len(items) == 0:
+        raise ValueError(f"--data {args.data}: no sample_*.npz files")
+    train_growingnet(items, args.out, local_size=args.local_size, overlap=not args.no_overlap,
+                     step_size=args.step_size, steps=args.steps, batch_points=args.batch_points,
+                     lr=args.lr, device=args.device, resume=args.resume, log_every=args.log_every,
+                     ckpt_every=args.ckpt_every)
+    print(f"trained GrowingNet (local size {args.local_size}) to step {args.steps}; "
+          f"weights: {Path(args.out) / 'growingnet.pt'}")
+    return 0
+
+
+def _register_growingnet(subparsers) -> None:
+    """Add ``train growingnet``."""
+    t = _group(subparsers, "train", "train a network").add_parser(
+        "growingnet", help="train GrowingNet on the strands of training samples",
+        description="Train GrowingNet (next/previous point L1) from the strands and orientation "
+                    "fields of a folder of training samples. Resumes from OUT/latest.pt with --resume.")
+    t.add_argument("--data", required=True, help="folder of sample_*.npz files")
+    t.add_argument("--out", required=True, help="output folder (checkpoints, log, growingnet.pt)")
+    t.add_argument("--steps", type=int, default=20000)
+    t.add_argument("--local-size", type=int, default=8, choices=(4, 8, 16, 32))
+    t.add_argument("--no-overlap", action="store_true", help="train without overlapping patches")
+    t.add_argument("--step-size", type=float, default=1.0, help="growth step in voxels")
+    t.add_argument("--batch-points", type=int, default=4096)
+    t.add_argument("--lr", type=float, default=1e-4)
+    t.add_argument("--device", default=None)
+    t.add_argument("--resume", action="store_true")
+    t.add_argument("--max-samples", type=int, default=None)
+    t.add_argument("--log-every", type=int, default=100)
+    t.add_argument("--ckpt-every", type=int, default=1000)
+    t.set_defaults(func=_cmd_train_growingnet)
+
+
+def register(subparsers) -> None:
+    """Add the ``train`` and ``eval`` groups and every trainer's commands."""
+    _register_irhairnet(subparsers)
+    _register_growingnet(subparsers)

@@ -1,18 +1,7 @@
-"""The ``hdhair`` command line.
-
-Subcommands are registered by functions ``register(subparsers)`` listed in
-:data:`REGISTRARS`; each adds its parser(s) and sets ``func=callable(args) -> int``.
-Errors (StrandFileError, missing extras, bad values, OS errors) print
-``hdhair: error: <message>`` to stderr and exit with status 2, without a traceback.
-"""
+"""``hdhair info FILE`` and ``hdhair convert IN OUT``: strand files on the command line."""
 from __future__ import annotations
 
-import argparse
 import json
-import sys
-from typing import Callable, List, Optional
-
-from pipeline.io.errors import MissingExtraError, StrandFileError
 
 
 def _cmd_info(args) -> int:
@@ -59,7 +48,7 @@ def _cmd_convert(args) -> int:
     return 0
 
 
-def register_io(subparsers) -> None:
+def register(subparsers) -> None:
     """``hdhair info FILE [--json]`` and ``hdhair convert IN OUT``."""
     p = subparsers.add_parser("info", help="summarise a strand file",
                               description="Print strand, point and length statistics, the bounding "
@@ -81,65 +70,3 @@ def register_io(subparsers) -> None:
     c.add_argument("--units", choices=("m", "cm"), help=".abc output units (default cm, Unreal)")
     c.add_argument("--ascii", action="store_true", help="ascii .ply output")
     c.set_defaults(func=_cmd_convert)
-
-
-def register_run(subparsers) -> None:
-    from pipeline.run_cli import register_run as _register
-
-    _register(subparsers)
-
-
-def register_synth(subparsers) -> None:
-    from pipeline.dataset import register_synth as _register
-
-    _register(subparsers)
-
-
-def register_train(subparsers) -> None:
-    from pipeline.growing_cli import register as _register_growing
-    from pipeline.train_cli import register as _register
-
-    _register(subparsers)
-    _register_growing(subparsers)
-
-
-#: Functions that register subcommands, in help order.
-REGISTRARS: List[Callable] = [register_run, register_io, register_synth, register_train]
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # same "hdhair: error:" form, exit 2
-        self.print_usage(sys.stderr)
-        raise _UsageError(message)
-
-
-class _UsageError(Exception):
-    pass
-
-
-def build_parser(registrars: Optional[List[Callable]] = None) -> argparse.ArgumentParser:
-    parser = _Parser(prog="hdhair", description="NeuralHDHair: single-image 3D hair strands.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for reg in (REGISTRARS if registrars is None else registrars):
-        reg(sub)
-    return parser
-
-
-def main(argv: Optional[List[str]] = None) -> int:
-    """Run the CLI; returns the exit status (0 ok, 2 error)."""
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-        if getattr(args, "func", None) is None:
-            parser.print_help(sys.stderr)
-            return 2
-        return int(args.func(args) or 0)
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
-    except (_UsageError, StrandFileError, MissingExtraError, ValueError, OSError) as exc:
-        print(f"hdhair: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -1,8 +1,8 @@
-"""Vectorised numpy helpers of the procedural hair generator (:mod:`pipeline.synth`).
+"""Vectorised numpy helpers of the procedural hair generator (:mod:`pipeline.data.synth`).
 
 Everything here works on whole strand batches at once: padded curves ``(S, M, 3)``
 (world metres, root first), per-strand scalars ``(S,)``. Nothing here knows about
-hairstyles; :mod:`pipeline.synth` composes these operations.
+hairstyles; :mod:`pipeline.data.synth` composes these operations.
 """
 from __future__ import annotations
 
@@ -174,7 +174,7 @@ class SdfGrid:
 @functools.lru_cache(maxsize=2)
 def bust_sdf_grid(spacing: float = 0.005) -> SdfGrid:
     """The reference bust's :class:`SdfGrid` (built once per process, ~1 s)."""
-    from pipeline import bust
+    from pipeline.data import bust
 
     v = np.asarray(bust.reference_bust().vertices)
     return SdfGrid(bust.bust_sdf, v.min(axis=0), v.max(axis=0), spacing=spacing)

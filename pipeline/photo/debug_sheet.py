@@ -12,7 +12,7 @@ import os
 import cv2
 import numpy as np
 
-from pipeline.orientation import orientation_to_rgb
+from pipeline.photo.orientation import orientation_to_rgb
 
 PANEL = 256
 
@@ -54,8 +54,8 @@ def _label(img: np.ndarray, text: str) -> np.ndarray:
 
 
 def render_debug_sheet(inputs) -> np.ndarray:
-    """(2*256, 3*256, 3) uint8 RGB sheet of a :class:`pipeline.preprocess.HairInputs`."""
-    from pipeline.face import bust_eye_pixels
+    """(2*256, 3*256, 3) uint8 RGB sheet of a :class:`pipeline.photo.preprocess.HairInputs`."""
+    from pipeline.photo.face import bust_eye_pixels
 
     img = inputs.image_256.copy()
     cnts, _ = cv2.findContours(inputs.mask_256.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)

@@ -19,7 +19,7 @@ PANEL = 256
 
 def _panels_from_strands(strands: Strands, grid: HairGrid):
     from kernels.raster import rasterize_strands
-    from pipeline.bust import bust_depth_map
+    from pipeline.data.bust import bust_depth_map
 
     bd, _ = bust_depth_map(PANEL, grid)
     pts, off = strands.to_torch("cpu")
@@ -36,7 +36,7 @@ def _bust_shading(grid: HairGrid) -> np.ndarray:
     import torch
 
     from kernels.raster import render_mesh_depth, shade_mesh
-    from pipeline.bust import bust_warp_mesh
+    from pipeline.data.bust import bust_warp_mesh
 
     _, m, n = render_mesh_depth(bust_warp_mesh("cpu"), grid, PANEL)
     return (shade_mesh(n, m).numpy() * 0.55).astype(np.float32)
@@ -56,7 +56,7 @@ def contact_sheet(samples_or_strands: Sequence[Union[Strands, Dict[str, np.ndarr
     """Write a PNG (atomic) with one row (luminance | mask | orientation) per item.
 
     Items are :class:`Strands` (rendered here at 256) or sample dicts from
-    :func:`pipeline.dataset.build_sample` / ``load_sample`` (labels default to the
+    :func:`pipeline.data.dataset.build_sample` / ``load_sample`` (labels default to the
     sample's style). Returns the path."""
     items = list(samples_or_strands)
     if not items:

@@ -20,9 +20,9 @@ import numpy as np
 import torch
 
 from kernels.grid import HairGrid
-from pipeline.face import FaceBox, NoFaceError, alignment_transform, find_face
-from pipeline.hairmask import auto_hair_mask
-from pipeline.orientation import encode_orientation, pooled_orientation_map
+from pipeline.photo.face import FaceBox, NoFaceError, alignment_transform, find_face
+from pipeline.photo.hairmask import auto_hair_mask
+from pipeline.photo.orientation import encode_orientation, pooled_orientation_map
 
 FRAME_SIZE = 256
 MIN_SIDE = 64
@@ -234,7 +234,7 @@ def preprocess(image, mask=None, *, transform=None, aligned: bool = False, face_
     Args:
         image: path, numpy array (RGB/RGBA/gray; uint8 or float in [0,1]) or PIL image.
         mask: optional user hair mask (path or array) in the ORIGINAL photo's pixels;
-            it wins over the automatic :func:`pipeline.hairmask.auto_hair_mask`.
+            it wins over the automatic :func:`pipeline.photo.hairmask.auto_hair_mask`.
         transform: optional 2x3 photo px -> 256-frame px (skips face alignment).
         aligned: the image already is the grid image frame (square, any size).
         face_index: which detected face (0 = largest).
@@ -283,14 +283,14 @@ def preprocess(image, mask=None, *, transform=None, aligned: bool = False, face_
     if not mask_256.any():
         raise MaskError("the hair mask is empty after alignment (it lies outside the grid frame)")
 
-    # the orientation input is filtered at 2x (pipeline.orientation.pooled_orientation_map)
+    # the orientation input is filtered at 2x (pipeline.photo.orientation.pooled_orientation_map)
     if fine_size == 2 * FRAME_SIZE:
         image_2x, mask_2x = image_fine, mask_fine
     else:
         image_2x = _warp(photo, M * 2.0, 2 * FRAME_SIZE)
         mask_2x = _warp_mask(user_mask, M * 2.0, 2 * FRAME_SIZE)
     theta, conf = pooled_orientation_map(image_2x, mask_256, mask_2x, device=device)
-    from pipeline.bust import bust_depth_map
+    from pipeline.data.bust import bust_depth_map
 
     depth, bmask = bust_depth_map(FRAME_SIZE, grid)
     return HairInputs(

@@ -36,8 +36,8 @@ import numpy as np
 from kernels.curves import blend_guides
 from kernels.grid import HairGrid
 from kernels.strands import Strands
-from pipeline import bust
-from pipeline import synth_ops as ops
+from pipeline.data import bust
+from pipeline.data import synth_ops as ops
 
 #: bump when the generator's output for a given (style, seed) changes
 GENERATOR_VERSION = 2

@@ -6,7 +6,7 @@ import time
 
 
 def _cmd_run(args) -> int:
-    from pipeline.run import EXAMPLE_IMAGE, run
+    from pipeline.job.run import EXAMPLE_IMAGE, run
 
     image = args.image or str(EXAMPLE_IMAGE)
     stages = ["preprocess", "irhairnet", f"grow_{args.grower}", "metrics", "write"]
@@ -36,7 +36,7 @@ def _cmd_run(args) -> int:
     return 0
 
 
-def register_run(subparsers) -> None:
+def register(subparsers) -> None:
     """``hdhair run [IMAGE] [-o OUT] [--mask M] [--grower net|trace] [--format ...] [--device ...]``."""
     p = subparsers.add_parser(
         "run", help="portrait photo -> 3-D hair strands, report and previews",

@@ -31,7 +31,9 @@ try:
 except ImportError:  # pragma: no cover
     torch = None
 
-ASSET_PATH = Path(__file__).resolve().parent / "assets" / "bust.npz"
+from pipeline.paths import BUST_ASSET
+
+ASSET_PATH = BUST_ASSET
 #: bump when the shape or the scalp definition changes (stored in the asset)
 BUST_VERSION = 1
 

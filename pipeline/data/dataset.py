@@ -1,7 +1,7 @@
 """Training samples: strands -> augmentation -> fields, 2-D maps, query points -> ``.npz``.
 
 One sample (keys and dtypes: the sample-file table in ``docs/ARCHITECTURE.md``):
-strands (procedural :func:`pipeline.synth.generate` or a user's strand files) ->
+strands (procedural :func:`pipeline.data.synth.generate` or a user's strand files) ->
 augmentation (horizontal flip about the bust mid-plane ``x = head_center x``, negating
 the x of every vector; scale 0.95-1.05 about the head centre; rotation +-5 deg about the
 vertical axis through it; then points that ended up inside the bust are pushed 0.5 mm
@@ -9,7 +9,7 @@ out) -> :func:`kernels.voxelize.voxelize` + :func:`kernels.fill.fill_holes` -> s
 renders at 256 and 512 (:func:`kernels.raster.rasterize_strands`, hair behind the bust
 hidden by starting the z-buffer from the bust depth) -> undirected Gabor
 orientation of the shaded 512 render pooled to 256
-(:func:`pipeline.orientation.pooled_orientation_map`, as for photos) ->
+(:func:`pipeline.photo.orientation.pooled_orientation_map`, as for photos) ->
 query points (:func:`kernels.sampling.sample_points` on the filled fields).
 
 Determinism: sample ``k`` of a dataset with seed ``s`` uses :func:`sample_seed(s, k)`;
@@ -113,9 +113,9 @@ def _check_aug(aug: Dict) -> Dict:
 
 def apply_augmentation(strands: Strands, aug: Dict) -> Strands:
     """Flip about ``x = head_center x`` (if ``aug["flip"]``), then scale and rotate about
-    the vertical axis through :func:`pipeline.bust.head_center` (rotation ``+`` turns +z
+    the vertical axis through :func:`pipeline.data.bust.head_center` (rotation ``+`` turns +z
     toward +x); points inside the bust are pushed out to 0.5 mm."""
-    from pipeline.bust import bust_sdf, head_center, push_outside
+    from pipeline.data.bust import bust_sdf, head_center, push_outside
 
     aug = _check_aug(aug)
     c = head_center()
@@ -163,9 +163,9 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
     from kernels.raster import rasterize_strands
     from kernels.sampling import sample_points
     from kernels.voxelize import voxelize
-    from pipeline.bust import BUST_VERSION, bust_depth_map, head_center
-    from pipeline.orientation import pooled_orientation_map
-    from pipeline.preprocess import normalize_luminance
+    from pipeline.data.bust import BUST_VERSION, bust_depth_map, head_center
+    from pipeline.photo.orientation import pooled_orientation_map
+    from pipeline.photo.preprocess import normalize_luminance
 
     grid = HairGrid.default() if grid is None else grid
     dev = torch.device("cpu") if device is None else torch.device(device)
@@ -373,7 +373,7 @@ def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=No
     ``out_dir`` as ``sample_XXXXXX.npz``. Resumable: an existing file that loads is kept
     (ValueError if it is another dataset's: another seed, index or kind of source).
 
-    Strands: sample ``k`` is ``pipeline.synth.generate(styles[k % len(styles)],
+    Strands: sample ``k`` is ``pipeline.data.synth.generate(styles[k % len(styles)],
     sample_seed(seed, k), n_strands)`` (styles default ``synth.STYLES``), or with
     ``from_data`` the ``k % F``-th strand file of that directory (sorted).
     ``deadline`` (a ``time.time()`` value) stops the shard before it starts a sample after
@@ -389,7 +389,7 @@ def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=No
     out.mkdir(parents=True, exist_ok=True)
     files = _strand_files(from_data) if from_data is not None else None
     if files is None:
-        from pipeline import synth
+        from pipeline.data import synth
 
         styles = tuple(styles) if styles else tuple(synth.STYLES)
     ks = list(range(i, count, n))
@@ -494,7 +494,7 @@ class HairDataset(torch.utils.data.Dataset):
         return sum(v.nbytes for arrays in held for v in arrays.values())
 
 
-# ----------------------------------------------------------------------------- CLI
+# ----------------------------------------------------------------------------- threads
 def set_threads(n: int) -> None:
     """Intra-op threads of torch and OpenCV in this process (``n >= 1``).
 
@@ -510,34 +510,3 @@ def set_threads(n: int) -> None:
         raise ValueError(f"threads must be >= 1, got {n}")
     torch.set_num_threads(n)
     cv2.setNumThreads(n)
-
-
-def _cmd_synth(args) -> int:
-    set_threads(args.threads)
-    paths = build_dataset(args.out, args.count, seed=args.seed, shard=args.shard,
-                          from_data=args.from_data, progress=not args.quiet,
-                          n_strands=args.n_strands, light=args.light)
-    print(f"{len(paths)} samples in {args.out} (shard {args.shard})")
-    return 0
-
-
-def register_synth(subparsers) -> None:
-    """Add ``hdhair synth --count N --out DIR --seed S [--shard I/N] [--from-data DIR]
-    [--n-strands K] [--threads T]`` to an argparse subparsers object."""
-    p = subparsers.add_parser("synth", help="build synthetic training samples",
-                              description="Generate procedural hairstyles (or read strand files) "
-                                          "and write training samples (resumable, sharded).")
-    p.add_argument("--count", type=int, required=True, help="total samples in the dataset")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
-    p.add_argument("--shard", default="0/1", help="I/N: build samples k with k %% N == I")
-    p.add_argument("--from-data", dest="from_data", default=None,
-                   help="directory of strand files (.data ...) to use instead of the generator")
-    p.add_argument("--n-strands", dest="n_strands", type=int, default=10000,
-                   help="strands per generated style (default 10000)")
-    p.add_argument("--light", choices=LIGHT_MODES, default="fixed",
-                   help="render light: fixed (default, as dataset version 3) or random per sample")
-    p.add_argument("--threads", type=int, default=1,
-                   help="torch/OpenCV threads in this process (default 1; run shards in parallel for more cores)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_synth)

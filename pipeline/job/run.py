@@ -30,11 +30,8 @@ import torch
 
 from kernels.grid import BASE_VOXEL_SIZE, HairGrid
 from kernels.strands import Strands
+from pipeline.paths import EXAMPLE_IMAGE, WEIGHTS_DIR  # noqa: F401  (re-exported: the CLI's default photo)
 
-#: Folder of the shipped weights.
-WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
-#: Default example portrait (skimage.data.astronaut()).
-EXAMPLE_IMAGE = Path(__file__).resolve().parent / "assets" / "example_portrait.png"
 #: Formats written by default; "usd" and "abc" need the optional extras.
 DEFAULT_FORMATS = ("data", "hair", "ply", "npz")
 KNOWN_FORMATS = ("data", "hair", "ply", "obj", "npz", "usda", "usdc", "usd", "abc")
@@ -53,7 +50,7 @@ class RunResult:
         strands: world-frame strands (metres, root first), pruned by occupancy.
         occupancy: (D, H, W) uint8 predicted occupancy at the run's resolution.
         orientation: (D, H, W, 3) float32 world-frame unit orientation field.
-        inputs: the preprocessing result (:class:`pipeline.preprocess.HairInputs`).
+        inputs: the preprocessing result (:class:`pipeline.photo.preprocess.HairInputs`).
         grid: the :class:`HairGrid` of the fields.
         timings: seconds per stage.
         report: the JSON report (also written as ``report.json``).
@@ -124,7 +121,7 @@ def _weights_path(weights, name: str) -> Path:
 def orient_roots(strands: Strands) -> Strands:
     """Reverse strands whose tip lies closer to the bust surface than their root, so every
     strand starts at the end nearest the scalp."""
-    from pipeline.bust import bust_sdf
+    from pipeline.data.bust import bust_sdf
 
     if strands.num_strands == 0:
         return strands
@@ -154,7 +151,7 @@ def bust_prior(grid: HairGrid, max_distance: float = BUST_PRIOR_MAX_M) -> torch.
     """(D,H,W) bool: voxel centres outside the bust and within ``max_distance`` metres of it."""
     key = (grid.scale, float(max_distance))
     if key not in _prior_cache:
-        from pipeline.bust import bust_sdf
+        from pipeline.data.bust import bust_sdf
 
         c = grid.voxel_centers().reshape(-1, 3)
         d = np.asarray(bust_sdf(c)).reshape(grid.shape)
@@ -262,9 +259,9 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         progress: optional callable(stage_name) told when each stage starts.
         flip_average: average IRHairNet's fields with those predicted from the mirrored
             photo (twice the network time; see ``weights/README.md`` for what it gives).
-        **preprocess_opts: passed to :func:`pipeline.preprocess.preprocess`.
+        **preprocess_opts: passed to :func:`pipeline.photo.preprocess.preprocess`.
     """
-    from pipeline.preprocess import preprocess
+    from pipeline.photo.preprocess import preprocess
 
     fmts = _check_params(grower, n_strands, resolution, formats)
     dev = _resolve_device(device)
@@ -297,7 +294,7 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
 
 def make_report(strands: Strands, inputs, occupancy, grid: HairGrid, grower: str, device, seed: int) -> Dict:
     """Counts, lengths and the paper's real-image metrics for a run."""
-    from pipeline.metrics import image_angle_error, image_orientation_l1
+    from pipeline.metrics.image import image_angle_error, image_orientation_l1
 
     L = strands.lengths()
     rep = {
@@ -344,7 +341,7 @@ def write_outputs(result: RunResult, out_dir: Path, formats: Sequence[str], prev
                             orientation=result.orientation.cpu().numpy().astype(np.float16))
         written["fields.npz"] = p
         if previews:
-            from pipeline.preview import write_previews
+            from pipeline.job.preview import write_previews
 
             for name, p in write_previews(result, stage).items():
                 written[name] = p

@@ -7,7 +7,7 @@ upper part of each face box. All coordinates are continuous photo pixels (pixel 
 covers ``[j, j+1)``, so a pixel centre is at ``j + 0.5``), x = column, y = row.
 
 Alignment: a similarity transform (rotation, uniform scale, translation) taking the two
-eye centres of the photo onto the bust's eye landmarks (``pipeline.bust.landmarks()``
+eye centres of the photo onto the bust's eye landmarks (``pipeline.data.bust.landmarks()``
 ``eye_image_left`` / ``eye_image_right``) projected into the grid image frame. Without
 a usable eye pair the eyes are placed at a fixed position in the Haar box,
 ``(x + (0.5 -+ EYE_BOX_DX) w, y + EYE_BOX_Y h)``, measured on ``skimage.data.astronaut()``
@@ -148,7 +148,7 @@ def bust_eye_pixels(size: int = 256, grid=None) -> np.ndarray:
     """(2, 2) float64: the bust's eye landmarks (image-left first) projected into the
     grid image frame of ``size`` px (continuous pixel coordinates)."""
     from kernels.grid import HairGrid
-    from pipeline.bust import landmarks
+    from pipeline.data.bust import landmarks
 
     grid = HairGrid.default() if grid is None else grid
     lm = landmarks()

@@ -52,7 +52,7 @@ def _bust_render(yaw: float, grid: HairGrid, size: int):
 
     from kernels.interop import init
     from kernels.raster import render_mesh_depth
-    from pipeline.bust import head_center, reference_bust
+    from pipeline.data.bust import head_center, reference_bust
 
     init()
     mesh = reference_bust()
@@ -74,7 +74,7 @@ def render_view(strands: Strands, yaw: float = 0.0, size: int = 512, grid: Optio
     """Strands over the bust seen from the front after turning both by ``yaw`` degrees about
     the vertical axis through the head centre. -> (size, size, 3) uint8."""
     from kernels.raster import rasterize_strands
-    from pipeline.bust import head_center
+    from pipeline.data.bust import head_center
 
     grid = grid or HairGrid.default()
     bdepth, bmask, bshade = _bust_render(yaw, grid, size)
@@ -113,7 +113,7 @@ def views_sheet(strands: Strands, size: int = 512, grid: Optional[HairGrid] = No
 def field_slices(occupancy, orientation, grid: HairGrid, upscale: int = 3) -> np.ndarray:
     """Orientation field on three slices through the head centre (sagittal x, coronal z,
     axial y), coloured RGB = 0.5 + 0.5 * direction where occupied. -> uint8 image."""
-    from pipeline.bust import head_center
+    from pipeline.data.bust import head_center
 
     occ = occupancy.cpu().numpy() if isinstance(occupancy, torch.Tensor) else np.asarray(occupancy)
     ori = orientation.cpu().numpy() if isinstance(orientation, torch.Tensor) else np.asarray(orientation)

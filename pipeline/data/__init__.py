@@ -1,0 +1,2 @@
+"""Training data: the reference bust, the procedural hairstyle generator, sample building
+(``hdhair synth``), the dataset reader and the contact sheet."""

@@ -1,0 +1,1 @@
+"""The main job (``pipeline.run``): photo -> fields -> strands -> files, report, previews."""
