@@ -14,8 +14,8 @@ from pipeline.io.info import describe
 
 from extras import need_module
 
-ALL_EXT = [".data", ".hair", ".ply", ".obj", ".npz", ".usda", ".usdc", ".usd", ".abc"]
-BINARY_EXACT = [".data", ".hair", ".ply", ".npz", ".usdc", ".usd"]
+ALL_EXT = [".data", ".bin", ".hair", ".ply", ".obj", ".npz", ".usda", ".usdc", ".usd", ".abc"]
+BINARY_EXACT = [".data", ".bin", ".hair", ".ply", ".npz", ".usdc", ".usd"]
 
 
 def _mixed(seed=0, n=60):
@@ -82,7 +82,10 @@ def test_ply_ascii_and_obj_text(tmp_path, mixed):
     polyline.save_obj(mixed, tmp_path / "s.obj")
     text = (tmp_path / "s.obj").read_text().splitlines()
     assert sum(t.startswith("v ") for t in text) == mixed.num_points
-    assert sum(t.startswith(("l ", "p ")) for t in text) == mixed.num_strands
+    lines = [t.split() for t in text if t.startswith("l ")]
+    assert all(len(t) == 3 for t in lines)  # one two-index line per segment
+    assert len(lines) == int((mixed.counts - 1).sum())
+    assert sum(t.startswith("p ") for t in text) == int((mixed.counts == 1).sum())
 
 
 def test_obj_from_other_tools(tmp_path):

@@ -11,7 +11,8 @@ segments array every strand has ``d_segments`` segments.
 Limits: a strand has at most 65,535 segments (uint16) and at least one point, so
 zero-point strands cannot be stored: the writer raises unless ``drop_empty=True``. The
 reader requires a points array and a file size that matches the header exactly.
-The writer always writes the segments and points arrays.
+The writer always writes the segments and points arrays; its header default thickness is
+:data:`~pipeline.io.attrs.DEFAULT_WIDTH` (metres, like the points).
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ import numpy as np
 from kernels.strands import Strands
 
 from .atomic import atomic_write
+from .attrs import DEFAULT_COLOR, DEFAULT_WIDTH, groom_arrays, per_strand_from_points, point_colors
 from .checks import check_writable, make_strands, per_point, read_bytes
 from .errors import StrandFileError
 
@@ -93,8 +95,17 @@ def parse_hair(data: bytes, path="<bytes>") -> Tuple[Strands, Dict]:
 
 
 def load_hair_file(path) -> Tuple[Strands, Dict]:
-    """Read a ``.hair`` file -> ``(Strands, attrs)`` (see :func:`parse_hair`)."""
-    return parse_hair(read_bytes(path), os.fspath(path))
+    """Read a ``.hair`` file -> ``(Strands, attrs)``: :func:`parse_hair`'s attrs plus the
+    groom keys it holds: ``widths`` (P,) = the thickness array, ``color`` (S, 3) = the
+    colour array where each strand has one colour."""
+    strands, attrs = parse_hair(read_bytes(path), os.fspath(path))
+    if attrs["thickness"] is not None:
+        attrs["widths"] = attrs["thickness"]
+    if attrs["colors"] is not None:
+        col = per_strand_from_points(attrs["colors"], strands)
+        if col is not None and (col.size == 0 or (col.min() >= 0 and col.max() <= 1)):
+            attrs["color"] = col
+    return strands, attrs
 
 
 def load_hair(path) -> Strands:
@@ -102,15 +113,28 @@ def load_hair(path) -> Strands:
     return load_hair_file(path)[0]
 
 
-def encode_hair(strands: Strands, path="<bytes>", thickness=None, transparency=None, colors=None,
-                info: str = "hdhair", default_thickness: float = 1.0,
-                default_transparency: float = 0.0, default_color=(1.0, 1.0, 1.0),
-                drop_empty: bool = False) -> bytes:
+def encode_hair(strands: Strands, path="<bytes>", *, widths=None, guide=None, group_id=None,
+                color=None, thickness=None, transparency=None, colors=None, info: str = "hdhair",
+                default_thickness: float = DEFAULT_WIDTH, default_transparency: float = 0.0,
+                default_color=DEFAULT_COLOR, drop_empty: bool = False) -> bytes:
     """``.hair`` bytes. ``thickness``/``transparency`` (P,) and ``colors`` (P, 3) are
-    optional per-point arrays (a scalar / 3-vector broadcasts to every point); the
-    ``default_*`` values go in the header. ``drop_empty`` drops zero-point strands
-    (otherwise they raise); attributes refer to the points, which are unchanged."""
-    if isinstance(strands, Strands) and drop_empty:
+    optional per-point arrays (a scalar / 3-vector broadcasts to every point); the groom
+    options fill them: ``widths`` (metres) is the thickness array, ``color`` (S, 3) the
+    colour array (each strand's colour on its points); ``guide``/``group_id`` are checked
+    and not stored. The ``default_*`` values go in the header (thickness in metres, like
+    the points). ``drop_empty`` drops zero-point strands (otherwise they raise);
+    attributes refer to the points, which are unchanged."""
+    check_writable(strands, path)
+    groom = groom_arrays(strands, path, widths, guide, group_id, color)
+    if thickness is not None and groom.widths is not None:
+        raise StrandFileError(path, "give widths or thickness, not both (they are the same array)")
+    if colors is not None and groom.color is not None:
+        raise StrandFileError(path, "give color (per strand) or colors (per point), not both")
+    if groom.widths is not None:
+        thickness = groom.widths
+    if groom.color is not None:
+        colors = point_colors(strands, groom.color)
+    if drop_empty:
         strands = strands.compact()
     check_writable(strands, path, allow_empty_strands=False)
     H, P = strands.num_strands, strands.num_points

@@ -1,5 +1,7 @@
 """``.npz`` strands: ``points (P, 3) float32`` + ``offsets (S+1,) int64`` (+ optional
-per-point ``thickness (P,)``, ``transparency (P,)``, ``colors (P, 3)``, ``widths (P,)``).
+per-point ``thickness (P,)``, ``transparency (P,)``, ``colors (P, 3)``, ``widths (P,)``
+metres, and per-strand ``guide (S,) bool``, ``group_id (S,) int32``, ``color (S, 3)``
+float32 sRGB).
 
 The reader also accepts the training-sample keys ``strands_points``/``strands_offsets``
 (see docs/ARCHITECTURE.md). Arrays are loaded without pickle, and every member's declared
@@ -17,10 +19,12 @@ import numpy as np
 from kernels.strands import Strands
 
 from .atomic import atomic_write
+from .attrs import groom_arrays
 from .checks import check_writable, file_size, make_strands, per_point
 from .errors import StrandFileError
 
-ATTRS = {"thickness": 1, "transparency": 1, "colors": 3, "widths": 1}
+ATTRS = {"thickness": 1, "transparency": 1, "colors": 3, "widths": 1}  # per point: width
+STRAND_ATTRS = {"guide": (1, np.bool_), "group_id": (1, np.int32), "color": (3, np.float32)}
 _KEYS = (("points", "offsets"), ("strands_points", "strands_offsets"))
 
 
@@ -69,7 +73,8 @@ def parse_npz(data: bytes, path="<bytes>") -> Tuple[Strands, Dict]:
         try:
             pts = _read_member(zf, f"{pk}.npy", path)
             off = _read_member(zf, f"{ok}.npy", path)
-            extra = {k: _read_member(zf, f"{k}.npy", path) for k in ATTRS if f"{k}.npy" in names}
+            extra = {k: _read_member(zf, f"{k}.npy", path) for k in (*ATTRS, *STRAND_ATTRS)
+                     if f"{k}.npy" in names}
         except (zipfile.BadZipFile, OSError, EOFError, ValueError, NotImplementedError) as exc:
             if isinstance(exc, StrandFileError):
                 raise
@@ -85,7 +90,17 @@ def parse_npz(data: bytes, path="<bytes>") -> Tuple[Strands, Dict]:
                                     f"count {P}")
     strands = make_strands(pts, np.diff(off), path)
     attrs = {}
+    S = strands.num_strands
     for k, arr in extra.items():
+        if k in STRAND_ATTRS:
+            width, dtype = STRAND_ATTRS[k]
+            shape = (S,) if width == 1 else (S, width)
+            if arr.shape != shape or arr.dtype.kind not in "biuf":
+                raise StrandFileError(path, f"{k} must be a numeric {shape} array, got {arr.dtype} {arr.shape}")
+            if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+                raise StrandFileError(path, f"{k} contains NaN or infinite values")
+            attrs[k] = arr.astype(dtype)
+            continue
         shape = (P,) if ATTRS[k] == 1 else (P, ATTRS[k])
         if arr.shape != shape or arr.dtype.kind not in "fiu":
             raise StrandFileError(path, f"{k} must be a numeric {shape} array, got {arr.dtype} {arr.shape}")
@@ -108,14 +123,18 @@ def load_npz(path) -> Strands:
     return load_npz_file(path)[0]
 
 
-def save_npz(strands: Strands, path, compressed: bool = False, **attrs) -> None:
-    """Write ``points``/``offsets`` (+ any of ``thickness``, ``transparency``, ``colors``,
-    ``widths`` given as per-point arrays or scalars) to ``path`` (atomic)."""
+def save_npz(strands: Strands, path, *, widths=None, guide=None, group_id=None, color=None,
+             compressed: bool = False, **attrs) -> None:
+    """Write ``points``/``offsets``, the groom options (checked by
+    :func:`~pipeline.io.attrs.groom_arrays`) and any of ``thickness``, ``transparency``,
+    ``colors`` given as per-point arrays or scalars to ``path`` (atomic)."""
     check_writable(strands, path)
+    groom = groom_arrays(strands, path, widths, guide, group_id, color)
     unknown = set(attrs) - set(ATTRS)
     if unknown:
         raise StrandFileError(path, f"unknown .npz attributes {sorted(unknown)} (known: {sorted(ATTRS)})")
     arrays = {"points": strands.points, "offsets": strands.offsets}
+    arrays.update({k: v for k, v in groom._asdict().items() if v is not None})
     for k, v in attrs.items():
         a = per_point(v, strands, k, path, width=ATTRS[k])
         if a is not None:

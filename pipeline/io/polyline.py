@@ -1,19 +1,22 @@
-"""Polyline strands in OBJ (``v`` + ``l``/``p`` lines) and PLY (``vertex`` + ``edge``).
+"""Polyline strands in OBJ (``v`` + ``l``/``p`` lines) and PLY (``vertex`` + ``strand`` +
+``edge``).
 
 OBJ writer: one ``v x y z`` per point (``%.9g``: float32 values round-trip exactly), one
-``l i j k ...`` line per strand of >= 2 points and ``p i`` for a 1-point strand. OBJ
-reader: ``v`` (a 4th ``w`` ignored), ``l`` (``v/vt`` forms and negative relative
-indices accepted) and ``p`` elements; an ``l`` whose first index equals the previous
-``l``'s last index continues that strand (tools that export one segment per line);
-other statements are ignored.
+``l a b`` line per segment (every OBJ reader keeps two-index lines; MeshLab and Blender 3.x
+keep only the first segment of a longer ``l``) and ``p i`` for a 1-point strand. OBJ
+reader: ``v`` (a 4th ``w`` ignored), ``l`` (``v/vt`` forms and negative relative indices
+accepted) and ``p`` elements; an ``l`` whose first index equals the previous ``l``'s last
+index continues that strand; other statements are ignored.
 
-PLY writer: ``binary_little_endian`` (or ``ascii=True``), ``element vertex`` (float x, y,
-z, in strand order) and ``element edge`` (int vertex1, vertex2) for every segment.
-PLY reader: ascii and binary (both endians); strands are rebuilt from edges by chaining
-consecutive edges ``(a, b), (b, c)``; vertices referenced by no edge become 1-point
-strands; alternatively a list element (``curve``/``strand``/``polyline``/``line`` with a
-``vertex_indices`` list) gives one strand per entry. Strands are ordered by their first
-vertex, which reproduces what the writer wrote.
+PLY writer: hairutil's layout (``vertex`` x, y, z in strand order, ``strand`` with
+``nsegs``) plus an ``edge`` element (vertex1, vertex2 per segment) that mesh viewers
+(Blender, MeshLab) draw; see :func:`save_ply` for the attributes. PLY has no up axis or
+unit: the file is in metres, +y up. PLY reader: ascii and binary (both endians); the
+strands come from, in this order, a ``strand`` element with ``nsegs`` (consecutive
+vertices), a list element (``curve``/``strand``/``polyline``/``line`` with a
+``vertex_indices`` list), or edges chained ``(a, b), (b, c)`` (vertices referenced by no
+edge become 1-point strands), ordered by their first vertex. A file with faces (a mesh) is
+refused.
 
 Zero-point strands cannot be stored in either format: the writers raise unless
 ``drop_empty=True``.
@@ -22,21 +25,23 @@ from __future__ import annotations
 
 import os
 import re
-from typing import List
+from typing import Dict, List, Tuple
 
 import numpy as np
 
 from kernels.strands import Strands
 
 from .atomic import atomic_write
+from .attrs import groom_arrays, per_strand_from_points, to_uchar
 from .checks import check_writable, make_strands, read_bytes
 from .errors import StrandFileError
 
 # ------------------------------------------------------------------ shared
 
 
-def _strands_from_chains(verts: np.ndarray, chains: List[np.ndarray], path, singles=True) -> Strands:
-    """Strands from vertex index chains; unreferenced vertices become 1-point strands."""
+def _strands_from_chains(verts: np.ndarray, chains: List[np.ndarray], path, singles=True):
+    """``(Strands, vertex index per point)`` from vertex index chains; unreferenced
+    vertices become 1-point strands when ``singles``; strands ordered by first vertex."""
     V = len(verts)
     used = np.zeros(V, bool)
     for c in chains:
@@ -47,9 +52,9 @@ def _strands_from_chains(verts: np.ndarray, chains: List[np.ndarray], path, sing
         chains = chains + [np.array([i], np.int64) for i in np.nonzero(~used)[0]]
     chains.sort(key=lambda c: int(c[0]))
     if not chains:
-        return make_strands(np.zeros((0, 3), np.float32), np.zeros(0, np.int64), path)
+        return make_strands(np.zeros((0, 3), np.float32), np.zeros(0, np.int64), path), np.zeros(0, np.int64)
     idx = np.concatenate(chains)
-    return make_strands(verts[idx], np.array([c.size for c in chains], np.int64), path)
+    return make_strands(verts[idx], np.array([c.size for c in chains], np.int64), path), idx
 
 
 def _chain_pairs(pairs: np.ndarray) -> List[np.ndarray]:
@@ -65,26 +70,33 @@ def _chain_pairs(pairs: np.ndarray) -> List[np.ndarray]:
     return [np.concatenate([[a[s]], b[s:e]]).astype(np.int64) for s, e in zip(starts, ends)]
 
 
-def _prepare(strands, path, drop_empty):
-    if isinstance(strands, Strands) and drop_empty:
+def _prepare(strands, path, drop_empty, widths, guide, group_id, color):
+    """Checked strands and groom attributes; zero-point strands dropped when asked."""
+    check_writable(strands, path)
+    groom = groom_arrays(strands, path, widths, guide, group_id, color)
+    if drop_empty:
+        groom = groom.for_strands(strands.counts > 0)
         strands = strands.compact()
-    return check_writable(strands, path, allow_empty_strands=False)
+    return check_writable(strands, path, allow_empty_strands=False), groom
 
 
 # ------------------------------------------------------------------ OBJ
 
 
-def save_obj(strands: Strands, path, drop_empty: bool = False) -> None:
-    """Write an OBJ with one ``l`` (or ``p``) element per strand (atomic)."""
-    strands = _prepare(strands, path, drop_empty)
-    lines = ["# hdhair strands: %d strands, %d points" % (strands.num_strands, strands.num_points)]
+def save_obj(strands: Strands, path, *, widths=None, guide=None, group_id=None, color=None,
+             drop_empty: bool = False) -> None:
+    """Write an OBJ: ``v`` per point, one ``l a b`` line per segment and ``p i`` for a
+    1-point strand, in point order (atomic). OBJ holds points only: the groom options are
+    checked and not stored."""
+    strands, _ = _prepare(strands, path, drop_empty, widths, guide, group_id, color)
+    lines = ["# hdhair strands: %d strands, %d points (metres, +y up, face toward +z)"
+             % (strands.num_strands, strands.num_points), "o hdhair_strands"]
     lines += ["v %.9g %.9g %.9g" % tuple(p) for p in strands.points.tolist()]
-    for i, c in enumerate(strands.counts.tolist()):
-        o = int(strands.offsets[i]) + 1
-        if c == 1:
-            lines.append(f"p {o}")
-        else:
-            lines.append("l " + " ".join(map(str, range(o, o + c))))
+    e0 = np.nonzero(strands.segment_mask())[0]
+    single = strands.offsets[:-1][strands.counts == 1]
+    keys = np.concatenate([e0, single])
+    texts = [f"l {a + 1} {a + 2}" for a in e0.tolist()] + [f"p {a + 1}" for a in single.tolist()]
+    lines += [texts[i] for i in np.argsort(keys, kind="stable").tolist()]
     with atomic_write(path, "w", encoding="ascii", newline="\n") as f:
         f.write("\n".join(lines) + "\n")
 
@@ -166,28 +178,73 @@ _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
 _LIST_ELEMENTS = ("curve", "curves", "strand", "strands", "polyline", "line", "lines", "hair")
 
 
-def save_ply(strands: Strands, path, ascii: bool = False, drop_empty: bool = False) -> None:
-    """Write a PLY with ``vertex`` (x, y, z float) and ``edge`` (vertex1, vertex2 int)
-    elements, binary little-endian unless ``ascii`` (atomic)."""
-    strands = _prepare(strands, path, drop_empty)
-    P = strands.num_points
-    m = strands.segment_mask()
-    e0 = np.nonzero(m)[0].astype(np.int64)
+def save_ply(strands: Strands, path, *, widths=None, guide=None, group_id=None, color=None,
+             ascii: bool = False, drop_empty: bool = False) -> None:
+    """Write a PLY (binary little-endian unless ``ascii``; atomic) laid out as hairutil
+    reads it, plus edges for mesh viewers: ``vertex`` (float x, y, z; uchar red, green,
+    blue when ``color`` is given; float thickness = ``widths`` in metres when given),
+    ``strand`` (ushort nsegs = points - 1, or uint when a strand has more than 65,535
+    segments; uchar guide and int group_id when given) and ``edge`` (int vertex1,
+    vertex2 for every segment)."""
+    strands, groom = _prepare(strands, path, drop_empty, widths, guide, group_id, color)
+    P, S = strands.num_points, strands.num_strands
     if P >= 2**31:
         raise StrandFileError(path, "too many points for int32 PLY edge indices")
-    edges = np.stack([e0, e0 + 1], axis=1)
+    e0 = np.nonzero(strands.segment_mask())[0].astype(np.int64)
+    nsegs = strands.counts - 1
+    seg_t = "u2" if not S or int(nsegs.max()) <= 65535 else "u4"
+    vfields = [("x", "f4"), ("y", "f4"), ("z", "f4")]
+    if groom.color is not None:
+        vfields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    if groom.widths is not None:
+        vfields += [("thickness", "f4")]
+    sfields = [("nsegs", seg_t)]
+    if groom.guide is not None:
+        sfields += [("guide", "u1")]
+    if groom.group_id is not None:
+        sfields += [("group_id", "i4")]
+    vert = np.zeros(P, [(n, "<" + t) for n, t in vfields])
+    for j, c in enumerate("xyz"):
+        vert[c] = strands.points[:, j]
+    if groom.color is not None:
+        rgb = np.repeat(to_uchar(groom.color), strands.counts, axis=0)
+        for j, c in enumerate(("red", "green", "blue")):
+            vert[c] = rgb[:, j]
+    if groom.widths is not None:
+        vert["thickness"] = groom.widths
+    strand = np.zeros(S, [(n, "<" + t) for n, t in sfields])
+    strand["nsegs"] = nsegs
+    if groom.guide is not None:
+        strand["guide"] = groom.guide
+    if groom.group_id is not None:
+        strand["group_id"] = groom.group_id
+    edges = np.zeros(len(e0), [("vertex1", "<i4"), ("vertex2", "<i4")])
+    edges["vertex1"], edges["vertex2"] = e0, e0 + 1
+    tname = {"f4": "float", "u1": "uchar", "u2": "ushort", "u4": "uint", "i4": "int"}
     fmt = "ascii" if ascii else "binary_little_endian"
-    header = (f"ply\nformat {fmt} 1.0\ncomment hdhair strands: {strands.num_strands} strands\n"
-              f"element vertex {P}\nproperty float x\nproperty float y\nproperty float z\n"
-              f"element edge {len(edges)}\nproperty int vertex1\nproperty int vertex2\nend_header\n")
+    head = [f"ply", f"format {fmt} 1.0", f"comment hdhair strands: {S} strands (metres, +y up, "
+            "face toward +z)", f"element vertex {P}"]
+    head += [f"property {tname[t]} {n}" for n, t in vfields]
+    head += [f"element strand {S}"] + [f"property {tname[t]} {n}" for n, t in sfields]
+    head += [f"element edge {len(e0)}", "property int vertex1", "property int vertex2", "end_header"]
     with atomic_write(path, "wb") as f:
-        f.write(header.encode("ascii"))
-        if ascii:
-            f.write("".join("%.9g %.9g %.9g\n" % tuple(p) for p in strands.points.tolist()).encode())
-            f.write("".join("%d %d\n" % tuple(e) for e in edges.tolist()).encode())
-        else:
-            f.write(strands.points.astype("<f4").tobytes())
-            f.write(edges.astype("<i4").tobytes())
+        f.write(("\n".join(head) + "\n").encode("ascii"))
+        for arr in (vert, strand, edges):
+            if ascii:
+                f.write(_ascii_rows(arr).encode("ascii"))
+            else:
+                f.write(arr.tobytes())
+
+
+def _ascii_rows(arr: np.ndarray) -> str:
+    """One text line per record; floats as %.9g (float32 round-trips exactly)."""
+    if not len(arr):
+        return ""
+    cols = []
+    for name in arr.dtype.names:
+        col = arr[name]
+        cols.append(["%.9g" % v for v in col.tolist()] if col.dtype.kind == "f" else list(map(str, col.tolist())))
+    return "".join(" ".join(r) + "\n" for r in zip(*cols))
 
 
 def _ply_header(data: bytes, path):
@@ -309,11 +366,18 @@ def _read_ply_ascii(data, pos, elements, path):
     return out
 
 
-def load_ply(path) -> Strands:
-    """Read polylines from a PLY file -> Strands (see the module docstring)."""
+def load_ply_file(path) -> Tuple[Strands, Dict]:
+    """Read polylines from a PLY file -> ``(Strands, attrs)`` (see the module docstring);
+    attrs: ``widths`` (P,) from a vertex ``thickness``, ``color`` (S, 3) from vertex
+    red/green/blue when each strand has one colour, ``guide`` / ``group_id`` (S,) from the
+    strand element, where the file holds them."""
     data = read_bytes(path)
     path = os.fspath(path)
     fmt, elements, pos = _ply_header(data, path)
+    counts = {e[0]: e[1] for e in elements}
+    if counts.get("face", 0) > 0:
+        raise StrandFileError(path, f"a surface mesh ({counts['face']} faces), not hair strands: "
+                                    "PLY strands are vertices with a 'strand' (nsegs) or 'edge' element")
     names = [e[0] for e in elements]
     if "vertex" not in names:
         raise StrandFileError(path, "no 'vertex' element")
@@ -332,6 +396,47 @@ def load_ply(path) -> Strands:
     if bad.any():
         raise StrandFileError(path, f"non-finite coordinate at vertex {int(np.argmax(bad))}")
     verts = verts.astype(np.float32)
+    strand_el = el.get("strand")
+    order = None  # vertex index of each strand point, when the strands reorder the vertices
+    if strand_el is not None and not isinstance(strand_el, list) and "nsegs" in _fields(strand_el):
+        nsegs = np.asarray(strand_el["nsegs"], np.float64)
+        if nsegs.size and (nsegs.min() < 0 or not np.all(nsegs == np.round(nsegs))):
+            raise StrandFileError(path, "strand nsegs must be whole numbers >= 0")
+        n = nsegs.astype(np.int64) + 1
+        if int(n.sum()) != len(verts):
+            raise StrandFileError(path, f"strand nsegs add up to {int(n.sum())} points but the file "
+                                        f"has {len(verts)} vertices")
+        strands = make_strands(verts, n, path)
+    else:
+        strands, order = _ply_chains(el, verts, path)
+    attrs = {}
+    vp = order if order is not None else slice(None)
+    if all(c in vprops for c in ("red", "green", "blue")):
+        rgb = np.stack([np.asarray(v[c], np.float64) for c in ("red", "green", "blue")], axis=1)[vp]
+        scale = 255.0 if dict((p[0], p[1]) for p in elements[names.index("vertex")][2])["red"] == "u1" else 1.0
+        col = per_strand_from_points(rgb, strands)
+        if col is not None:
+            attrs["color"] = np.clip(col / scale, 0, 1).astype(np.float32)
+    if "thickness" in vprops:
+        w = np.asarray(v["thickness"], np.float32)[vp]
+        if np.isfinite(w).all():
+            attrs["widths"] = np.ascontiguousarray(w)
+    if strand_el is not None and not isinstance(strand_el, list) and order is None:
+        if "guide" in _fields(strand_el):
+            attrs["guide"] = np.asarray(strand_el["guide"]) != 0
+        if "group_id" in _fields(strand_el):
+            attrs["group_id"] = np.asarray(strand_el["group_id"]).astype(np.int32)
+    return strands, attrs
+
+
+def _fields(element) -> tuple:
+    return element.dtype.names if hasattr(element, "dtype") else tuple(element)
+
+
+def _ply_chains(el, verts, path):
+    """Strands from a list element (vertex_indices) or from chained edges; returns the
+    strands and the vertex index of each of their points."""
+    V = len(verts)
     for name in _LIST_ELEMENTS:
         if name in el and isinstance(el[name], list):
             rows = el[name]
@@ -340,15 +445,19 @@ def load_ply(path) -> Strands:
                 raise StrandFileError(path, f"element {name!r} has no vertex_indices list")
             chains = [r[key] for r in rows if len(r[key])]
             return _strands_from_chains(verts, chains, path, singles=False)
+    chains = []
     if "edge" in el and not isinstance(el["edge"], list):
         e = el["edge"]
-        if "vertex1" in e.dtype.names if hasattr(e, "dtype") else "vertex1" in e:
-            pairs = np.stack([np.asarray(e["vertex1"]), np.asarray(e["vertex2"])], axis=1)
-        else:
+        if not {"vertex1", "vertex2"} <= set(_fields(e)):
             raise StrandFileError(path, "edge element lacks vertex1/vertex2")
-        pairs = pairs.astype(np.int64)
-        if pairs.size and (pairs.min() < 0 or pairs.max() >= len(verts)):
-            raise StrandFileError(path, f"edge vertex index out of range (file has {len(verts)} vertices)")
-        return _strands_from_chains(verts, _chain_pairs(pairs), path)
-    # vertices only: a point cloud, each vertex a 1-point strand
-    return _strands_from_chains(verts, [], path)
+        pairs = np.stack([np.asarray(e["vertex1"]), np.asarray(e["vertex2"])], axis=1).astype(np.int64)
+        if pairs.size and (pairs.min() < 0 or pairs.max() >= V):
+            raise StrandFileError(path, f"edge vertex index out of range (file has {V} vertices)")
+        chains = _chain_pairs(pairs)
+    # vertices that no edge uses: 1-point strands (a bare point cloud gives only these)
+    return _strands_from_chains(verts, chains, path)
+
+
+def load_ply(path) -> Strands:
+    """Read polylines from a PLY file -> Strands (attributes dropped)."""
+    return load_ply_file(path)[0]

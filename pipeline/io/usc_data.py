@@ -17,6 +17,7 @@ import numpy as np
 from kernels.strands import Strands
 
 from .atomic import atomic_write
+from .attrs import groom_arrays
 from .checks import check_writable, make_strands, read_bytes
 from .errors import StrandFileError
 
@@ -25,9 +26,17 @@ _I32_MAX = 2**31 - 1
 
 def parse_data(data: bytes, path="<bytes>") -> Strands:
     """Parse the bytes of a ``.data`` file; StrandFileError (naming ``path``) if invalid."""
+    return parse_counted(data, path, 3)
+
+
+def parse_counted(data: bytes, path, point_floats: int) -> Strands:
+    """Parse ``int32 S``, then per strand ``int32 n`` + ``n * point_floats`` float32 whose
+    first three are x, y, z (``.data``: 3; CT2Hair ``.bin``: 7). Every count is checked
+    against the bytes left before anything is allocated."""
     size = len(data)
+    stride = 4 * point_floats
     if size == 0:
-        raise StrandFileError(path, "empty file (a .data file starts with an int32 strand count)")
+        raise StrandFileError(path, "empty file (expected an int32 strand count first)")
     if size < 4:
         raise StrandFileError(path, f"truncated: {size} bytes, too short for the strand count")
     (S,) = struct.unpack_from("<i", data, 0)
@@ -47,21 +56,21 @@ def parse_data(data: bytes, path="<bytes>") -> Strands:
         if n < 0:
             raise StrandFileError(path, f"negative point count {n} for strand {i}")
         pos += 4
-        if n > (size - pos) // 12:
+        if n > (size - pos) // stride:
             raise StrandFileError(path, f"truncated: strand {i} claims {n} points but only "
                                         f"{size - pos} bytes remain")
         counts[i] = n
         starts[i] = pos
-        pos += 12 * n
+        pos += stride * n
     if pos != size:
         raise StrandFileError(path, f"{size - pos} unexpected trailing bytes after strand {S - 1}")
     # gather the float32 payload without the per-strand count words
     words = np.frombuffer(data, dtype="<f4")
     P = int(counts.sum())
     first = starts // 4
-    idx = np.repeat(first - 3 * np.concatenate([[0], np.cumsum(counts)[:-1]]), 3 * counts) if S else \
-        np.zeros(0, np.int64)
-    idx = idx + np.arange(3 * P)
+    before = np.concatenate([[0], np.cumsum(counts)[:-1]]) if S else np.zeros(0, np.int64)
+    point_word = np.repeat(first - point_floats * before, counts) + point_floats * np.arange(P)
+    idx = (point_word[:, None] + np.arange(3)[None, :]).reshape(-1)
     pts = words[idx].astype(np.float32).reshape(P, 3)
     return make_strands(pts, counts, path)
 
@@ -87,8 +96,10 @@ def encode_data(strands: Strands, path="<bytes>") -> bytes:
     return out.tobytes()
 
 
-def save_data(strands: Strands, path) -> None:
-    """Write ``strands`` as a USC-HairSalon ``.data`` file (atomic)."""
+def save_data(strands: Strands, path, *, widths=None, guide=None, group_id=None, color=None) -> None:
+    """Write ``strands`` as a USC-HairSalon ``.data`` file (atomic). The format holds
+    points only: the groom options are checked and not stored."""
     payload = encode_data(strands, path)
+    groom_arrays(strands, path, widths, guide, group_id, color)
     with atomic_write(path, "wb") as f:
         f.write(payload)
