@@ -40,3 +40,24 @@ def need_program(name: str, package: str) -> str:
     if path is None:
         missing(f"needs the program {name}: apt-get install {package}")
     return path
+
+
+def need_interpreter(module: str, extra: str, env_var: str, install: str) -> str:
+    """A Python interpreter that can import ``module`` (for extras that cannot share this
+    environment, such as ``bpy``, which needs numpy<2): this one, ``$env_var``, or
+    ``.venv-<extra>/bin/python`` in the repository. Skips (fails under
+    ``HDHAIR_REQUIRE_EXTRAS=1``) when none can; ``install`` says how to get one."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    if importlib.util.find_spec(module) is not None:
+        return sys.executable
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    for py in (os.environ.get(env_var), os.path.join(repo, f".venv-{extra}", "bin", "python")):
+        if py and os.path.exists(py):
+            r = subprocess.run([py, "-c", f"import {module}"], capture_output=True, timeout=300)
+            if r.returncode == 0:
+                return py
+    missing(f"needs the optional extra [{extra}] (module {module}) in some interpreter: {install}, "
+            f"or set {env_var} to one that has it")

@@ -12,7 +12,8 @@ from extras import need_module
 HOLDS = {".data": set(), ".bin": set(), ".obj": set(), ".hair": {"widths", "color"},
          ".ply": {"widths", "guide", "group_id", "color"}, ".npz": {"widths", "guide", "group_id", "color"},
          ".usda": {"widths", "guide", "group_id", "color"}, ".usdc": {"widths", "guide", "group_id", "color"},
-         ".usd": {"widths", "guide", "group_id", "color"}, ".abc": {"widths", "guide", "group_id", "color"}}
+         ".usd": {"widths", "guide", "group_id", "color"}, ".abc": {"widths", "guide", "group_id", "color"},
+         ".glb": {"guide", "group_id", "color"}}
 EXTRA = {".usda": ("pxr", "usd"), ".usdc": ("pxr", "usd"), ".usd": ("pxr", "usd"), ".abc": ("alembic3d", "alembic")}
 
 

@@ -14,8 +14,8 @@ from pipeline.io.info import describe
 
 from extras import need_module
 
-ALL_EXT = [".data", ".bin", ".hair", ".ply", ".obj", ".npz", ".usda", ".usdc", ".usd", ".abc"]
-BINARY_EXACT = [".data", ".bin", ".hair", ".ply", ".npz", ".usdc", ".usd"]
+ALL_EXT = [".data", ".bin", ".glb", ".hair", ".ply", ".obj", ".npz", ".usda", ".usdc", ".usd", ".abc"]
+BINARY_EXACT = [".data", ".bin", ".glb", ".hair", ".ply", ".npz", ".usdc", ".usd"]
 
 
 def _mixed(seed=0, n=60):
@@ -217,7 +217,7 @@ def test_alembic_groom_attributes(tmp_path, mixed):
     guide[::5] = True
     save_strands(mixed, tmp_path / "g.abc", widths=7e-5, guide=guide, group_id=2)
     arch = Abc.IArchive(str(tmp_path / "g.abc"))
-    schema = G.ICurves(arch.getTop(), "hair").getSchema()
+    schema = G.ICurves(G.IXform(arch.getTop(), "hair"), "strands").getSchema()
     arb = schema.getArbGeomParams()
     names = {arb.getPropertyHeader(i).getName() for i in range(arb.getNumProperties())}
     assert {"groom_width", "groom_guide", "groom_group_id", "groom_version_major"} <= names

@@ -9,7 +9,8 @@ records no unit: Blender's importer reads 1 file unit as 1 m, so a centimetre fi
 needs the importer's Scale set to 0.01 (Unreal's groom importer reads centimetres
 as they are).
 
-Writer, per ``OCurves`` (``/hair``): linear, non-periodic curves with **no basis**
+Writer: one ``OCurves`` ``/hair/strands`` under an identity ``OXform`` ``/hair``
+(Blender's importer applies its Scale option through the parent transform only): linear, non-periodic curves with **no basis**
 (``kNoBasis``; a linear curve with a Bezier basis is built as Bezier curves by Blender),
 standard vertex ``widths`` and the Unreal groom attributes (arbGeomParams):
 ``groom_width`` (float, vertex scope, file units), ``groom_guide`` (int16, uniform: 1
@@ -98,7 +99,9 @@ def save_alembic(strands: Strands, path, *, widths=None, guide=None, group_id=No
         raise StrandFileError(path, "coordinates overflow float32 after unit conversion")
     with atomic_path(path) as tmp:
         archive = Abc.OArchive(tmp)
-        curves = G.OCurves(archive.getTop(), "hair")
+        xform = G.OXform(archive.getTop(), "hair")
+        xform.getSchema().set(G.XformSample())  # identity; Blender applies its import Scale here
+        curves = G.OCurves(xform, "strands")
         schema = curves.getSchema()
         V, U, C = G.GeometryScope.kVertexScope, G.GeometryScope.kUniformScope, G.GeometryScope.kConstantScope
         wsamp = G.OFloatGeomParamSample(imath.FloatArrayFromBuffer(w), V)
@@ -127,7 +130,7 @@ def save_alembic(strands: Strands, path, *, widths=None, guide=None, group_id=No
             keep.append(p)
         unit_prop = Abc.OStringProperty(schema.getUserProperties(), "hdhair_units")
         unit_prop.setValue(units)
-        del keep, unit_prop, arb, schema, curves, archive  # closes and flushes the archive
+        del keep, unit_prop, arb, schema, curves, xform, archive  # closes and flushes the archive
 
 
 def _matrix(m) -> np.ndarray:

@@ -10,6 +10,7 @@
 | ``.npz`` | :mod:`.npz` | all four | points + offsets; opts per-point attrs, ``compressed`` |
 | ``.usda`` ``.usdc`` ``.usd`` | :mod:`.usd` | all four | BasisCurves, extra ``usd`` |
 | ``.abc`` | :mod:`.alembic` | all four | Unreal groom OCurves, extra ``alembic``; opt ``units`` (cm) |
+| ``.glb`` | :mod:`.gltf` | points, color, guide, group_id | binary glTF 2.0 LINES, metres, +y up |
 
 Every writer takes the four groom options ``widths`` (P,) metres, ``guide`` (S,) bool,
 ``group_id`` (S,) int32 and ``color`` (S, 3) sRGB (checked by
@@ -27,7 +28,7 @@ import numpy as np
 
 from kernels.strands import Strands
 
-from . import alembic, cem_hair, ct2hair, npz, polyline, usc_data, usd
+from . import alembic, cem_hair, ct2hair, gltf, npz, polyline, usc_data, usd
 from .attrs import GROOM_KEYS
 from .errors import StrandFileError
 
@@ -52,6 +53,7 @@ FORMATS: Dict[str, Format] = {
     ".npz": Format("NumPy .npz (points + offsets)", npz.load_npz, npz.load_npz_file, npz.save_npz),
     ".abc": Format("Alembic groom curves", alembic.load_alembic, alembic.load_alembic_file,
                    alembic.save_alembic),
+    ".glb": Format("binary glTF 2.0 lines", gltf.load_glb, gltf.load_glb_file, gltf.save_glb),
 }
 for _ext in usd.EXTENSIONS:
     FORMATS[_ext] = Format(f"USD BasisCurves {_ext}", usd.load_usd, usd.load_usd_file, usd.save_usd)
