@@ -5,9 +5,17 @@ Runs inside an interpreter that has Blender as a Python module (``bpy``, extra [
 
     python tests/blender_import.py JOBS.json
 
-``JOBS.json`` is a list of ``{"file": ..., "out": ..., "kwargs": {...}}``. For every job
-the factory settings are loaded (an empty scene), the file is imported with the importer
-of its extension and ``out`` (.npz) receives, for each object ``k`` (by name), ``k/type``,
+``JOBS.json`` is a list of jobs; before each the factory settings are loaded (an empty
+scene).
+
+- Import, ``{"file": ..., "out": ..., "kwargs": {...}}``: the file is imported with the
+  importer of its extension (``kwargs`` are its options).
+- Export, ``{"export": [files], "strands": npz, "curve_type": "POLY", "location": [3],
+  "rotation": [3] (XYZ Euler, radians), "scale": [3], "out": ...}``: a hair ``Curves``
+  object is built from the npz's ``points``/``offsets`` (object space) with that
+  transform and written with Blender's exporter of each file's extension.
+
+Either way ``out`` (.npz) receives, for each object ``k`` (by name), ``k/type``,
 ``k/scale`` (the object matrix's uniform scale) and: ``k/points`` (N, 3) world coordinates (the object's matrix applied, Blender units),
 for ``CURVES`` objects ``k/offsets`` (curves + 1) and ``k/radius`` (N,) when present; for
 ``MESH`` objects ``k/edges`` (E, 2), ``k/faces`` (number of polygons) and
@@ -76,11 +84,39 @@ def dump(obj) -> dict:
     return out
 
 
+EXPORTERS = {
+    "abc": lambda f: bpy.ops.wm.alembic_export(filepath=f),
+    "usda": lambda f: bpy.ops.wm.usd_export(filepath=f),
+    "usdc": lambda f: bpy.ops.wm.usd_export(filepath=f),
+}
+
+
+def build_and_export(job) -> None:
+    z = np.load(job["strands"])
+    pts, off = z["points"].astype(np.float32), z["offsets"]
+    curves = bpy.data.hair_curves.new("hair")
+    curves.add_curves(np.diff(off).tolist())
+    curves.points.foreach_set("position", pts.reshape(-1))
+    curves.set_types(type=job.get("curve_type", "POLY"))
+    obj = bpy.data.objects.new("hair", curves)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.location, obj.rotation_euler, obj.scale = job["location"], job["rotation"], job["scale"]
+    bpy.context.view_layer.update()
+    for f in job["export"]:
+        result = EXPORTERS[f.rsplit(".", 1)[-1].lower()](f)
+        if "FINISHED" not in result:
+            raise SystemExit(f"{f}: Blender's exporter returned {result}")
+
+
 def main(jobs_file: str) -> None:
     with open(jobs_file) as f:
         jobs = json.load(f)
     for job in jobs:
-        bpy.ops.wm.read_factory_settings(use_empty=True)  # a fresh, empty scene per import
+        bpy.ops.wm.read_factory_settings(use_empty=True)  # a fresh, empty scene per job
+        if "export" in job:
+            build_and_export(job)
+            np.savez(job["out"], **{f"{o.name}/{k}": v for o in bpy.data.objects for k, v in dump(o).items()})
+            continue
         ext = job["file"].rsplit(".", 1)[-1].lower()
         result = IMPORTERS[ext](job["file"], job.get("kwargs", {}))
         if "FINISHED" not in result:

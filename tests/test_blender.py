@@ -20,7 +20,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from kernels.strands import Strands
-from pipeline.io.formats import save_strands
+from pipeline.io.errors import StrandFileError
+from pipeline.io.formats import load_strands_file, save_strands
 
 from extras import need_interpreter, need_module
 
@@ -58,6 +59,24 @@ def _hair(seed=5, n=300):
     return s, attrs
 
 
+def _run_blender(py, jobs, d):
+    (d / "jobs.json").write_text(json.dumps(jobs))
+    env = dict(os.environ, PYTHONNOUSERSITE="1")
+    env.pop("PYTHONPATH", None)
+    r = subprocess.run([py, str(SCRIPT), str(d / "jobs.json")], capture_output=True, text=True, timeout=900,
+                       env=env)
+    assert r.returncode == 0, f"Blender subprocess failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+
+
+def _objects(npz_path):
+    z = np.load(npz_path)
+    objs = {}
+    for key in z.files:
+        name, field = key.rsplit("/", 1)
+        objs.setdefault(name, {})[field] = z[key]
+    return objs
+
+
 @pytest.fixture(scope="module")
 def imported(tmp_path_factory):
     """{ext: {object name: {key: array}}} from one Blender subprocess over all formats."""
@@ -70,21 +89,8 @@ def imported(tmp_path_factory):
     for ext, (kwargs, _, _) in CASES.items():
         save_strands(s, d / f"hair{ext}", **attrs)
         jobs.append({"file": str(d / f"hair{ext}"), "out": str(d / f"blender_{ext[1:]}.npz"), "kwargs": kwargs})
-    (d / "jobs.json").write_text(json.dumps(jobs))
-    env = dict(os.environ, PYTHONNOUSERSITE="1")
-    env.pop("PYTHONPATH", None)
-    r = subprocess.run([py, str(SCRIPT), str(d / "jobs.json")], capture_output=True, text=True, timeout=900,
-                       env=env)
-    assert r.returncode == 0, f"Blender subprocess failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
-    out = {}
-    for ext in CASES:
-        z = np.load(d / f"blender_{ext[1:]}.npz")
-        objs = {}
-        for key in z.files:
-            name, field = key.rsplit("/", 1)
-            objs.setdefault(name, {})[field] = z[key]
-        out[ext] = objs
-    return s, attrs, out
+    _run_blender(py, jobs, d)
+    return s, attrs, {ext: _objects(d / f"blender_{ext[1:]}.npz") for ext in CASES}
 
 
 def _only(objs, kind):
@@ -119,3 +125,62 @@ def test_blender_reads_the_strands(imported, ext):
     if ext in (".ply", ".glb"):  # vertex colours: PLY 8-bit sRGB, glTF linear float
         rgb = obj["color_srgb"][idx, :3]
         np.testing.assert_allclose(rgb, np.repeat(attrs["color"], s.counts, axis=0), atol=1.5e-3)
+
+
+# ---------------------------------------------------------------- files Blender writes
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """Hair curves built in Blender under a rotated, scaled, moved object and written by
+    Blender's Alembic and USD exporters (polylines, and Catmull-Rom curves)."""
+    need_module("pxr", "usd")
+    need_module("alembic3d", "alembic")
+    py = need_interpreter("bpy", "dcc", "HDHAIR_DCC_PYTHON", INSTALL)
+    d = tmp_path_factory.mktemp("blender_export")
+    s, _ = _hair(seed=8, n=60)
+    np.savez(d / "local.npz", points=(s.points - [0, 1.65, 0]).astype(np.float32), offsets=s.offsets)
+    xf = {"location": [0.05, -0.2, 1.4], "rotation": [0.3, -0.5, 1.1], "scale": [1.5, 1.5, 1.5]}
+    jobs = [dict(xf, export=[str(d / "poly.abc"), str(d / "poly.usda"), str(d / "poly.usdc")],
+                 strands=str(d / "local.npz"), curve_type="POLY", out=str(d / "poly.npz")),
+            dict(xf, export=[str(d / "cr.abc"), str(d / "cr.usda")], strands=str(d / "local.npz"),
+                 curve_type="CATMULL_ROM", out=str(d / "cr.npz"))]
+    _run_blender(py, jobs, d)
+    return d, s, _only(_objects(d / "poly.npz"), "CURVES")
+
+
+@pytest.mark.parametrize("name", ["poly.abc", "poly.usda", "poly.usdc"])
+def test_blender_written_files_read_with_their_transforms(exported, name):
+    """Blender's world (Z up, metres) is our world turned to +y up: (x, y, z) -> (x, z, -y)."""
+    d, s, blender = exported
+    with pytest.warns(UserWarning, match="records no units") if name.endswith(".abc") else _no_warning():
+        back, attrs = load_strands_file(d / name)
+    assert np.array_equal(back.offsets, s.offsets)
+    want = blender["points"] @ Z_UP.T  # Z_UP maps y-up -> z-up; its transpose maps back
+    err = np.abs(back.points - want).max()
+    assert err < TOL, f"max coordinate error {err * 1e3:.4f} mm"
+    assert attrs["units"] == "m" and attrs["units_source"] == ("default" if name.endswith(".abc") else "file")
+
+
+@pytest.mark.filterwarnings("ignore:.*records no units")
+@pytest.mark.parametrize("name", ["cr.abc", "cr.usda"])
+def test_blender_catmull_rom_curves_read_at_their_control_points(exported, name):
+    """Blender writes Catmull-Rom hair as linear (Alembic) or pinned cubic (USD) curves
+    with a Catmull-Rom basis; they pass through their control points, which are read as
+    the polyline, and a warning says so."""
+    d, s, blender = exported
+    with pytest.warns(UserWarning, match="Catmull-Rom"):
+        back, _ = load_strands_file(d / name)
+    assert np.array_equal(back.offsets, s.offsets)
+    assert np.abs(back.points - blender["points"] @ Z_UP.T).max() < TOL
+
+
+class _no_warning:
+    def __enter__(self):
+        import warnings
+
+        self._w = warnings.catch_warnings()
+        self._w.__enter__()
+        warnings.simplefilter("error")
+
+    def __exit__(self, *exc):
+        return self._w.__exit__(*exc)

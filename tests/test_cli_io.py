@@ -67,7 +67,7 @@ def test_convert_options(hair_file, tmp_path):
 def test_convert_alembic_units(hair_file, tmp_path):
     need_module(*EXTRA[".abc"])
     path, s = hair_file
-    assert cli.main(["convert", str(path), str(tmp_path / "m.abc"), "--units", "m"]) == 0
+    assert cli.main(["convert", str(path), str(tmp_path / "m.abc"), "--abc-units", "m"]) == 0
     assert load_strands(tmp_path / "m.abc").equals(s)
 
 
@@ -87,7 +87,7 @@ def test_errors_exit_2(hair_file, tmp_path, capsys, argv, match):
         assert "hdhair: error: " in err
 
 
-@pytest.mark.parametrize("opt, out, match", [(["--units", "cm"], "o.data", "--units applies only to .abc"),
+@pytest.mark.parametrize("opt, out, match", [(["--abc-units", "cm"], "o.data", "--abc-units applies only to .abc"),
                                               (["--ascii"], "o.obj", "--ascii applies only to .ply")])
 def test_convert_option_errors(hair_file, tmp_path, capsys, opt, out, match):
     assert cli.main(["convert", str(hair_file[0]), str(tmp_path / out)] + opt) == 2

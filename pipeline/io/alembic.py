@@ -24,8 +24,11 @@ Reader: every ``ICurves`` in the archive, depth-first, with the transforms of it
 ``IXform`` objects applied (first sample; ``inheritsXforms`` honoured). Units: the
 ``hdhair_units`` property where the file records it ("file"); otherwise ``units`` when
 given ("option"), else metres ("default", with a :class:`UserWarning` that says so and
-whether the hair's size looks like centimetres). Linear curves of any basis are
-polylines; cubic, variable-order (other than order 2) and periodic curves raise a
+whether the hair's size looks like centimetres or millimetres). Curve kinds: linear
+curves are polylines (a basis they carry is reported in a warning: Blender would build
+that basis's curves); Catmull-Rom curves (Blender writes its hair this way, as linear or
+cubic) pass through their control points and are read as polylines through them, with
+a warning; other cubic, variable-order (other than order 2) and periodic curves raise a
 StrandFileError naming their type and basis.
 """
 from __future__ import annotations
@@ -133,6 +136,18 @@ def save_alembic(strands: Strands, path, *, widths=None, guide=None, group_id=No
         del keep, unit_prop, arb, schema, curves, xform, archive  # closes and flushes the archive
 
 
+def unit_hint(height: float) -> str:
+    """A hint for a file read as metres whose hair is ``height`` tall: the unit that would
+    make it 2 cm to 1.5 m tall, if metres do not ("" when metres do)."""
+    if 0.02 <= height <= 1.5:
+        return ""
+    for u in ("cm", "mm"):
+        if 0.02 <= height / SCALE[u] <= 1.5:
+            return (f"; the hair is {height:.3g} m tall, which looks like {'centimetres' if u == 'cm' else 'millimetres'}: "
+                    f"pass units='{u}' (hdhair --units {u})")
+    return f"; the hair is {height:.3g} m tall"
+
+
 def _matrix(m) -> np.ndarray:
     """Imath M44d -> (4, 4) float64 (row-vector convention: p' = p @ M)."""
     return np.array([[m[i][j] for j in range(4)] for i in range(4)], np.float64)
@@ -144,8 +159,7 @@ def _prop_names(props):
 
 
 def _expanded(G, cls, arb, name, n_strands, n_points, width=1):
-    """An arbGeomParam as per-point (P, ...) and per-strand (S, ...) arrays (either may be
-    None: per-point values only exist for vertex scope)."""
+    """An arbGeomParam's expanded values (a constant one repeated per strand)."""
     p = cls(arb, name)
     vals = np.array(p.getExpandedValue().getVals(), np.float64)
     vals = vals.reshape(-1, width) if width > 1 else vals.reshape(-1)
@@ -155,18 +169,27 @@ def _expanded(G, cls, arb, name, n_strands, n_points, width=1):
 
 
 def _curve_kind_check(G, smp, name, path):
+    """None for polylines; a note for curves read at their control points (Catmull-Rom
+    curves pass through them); StrandFileError for curves that are not polylines."""
     ctype, basis, wrap = smp.getType(), smp.getBasis(), smp.getWrap()
+    bname = str(basis)[1:].replace("Basis", "")
     if wrap == G.CurvePeriodicity.kPeriodic:
         raise StrandFileError(path, f"{name}: periodic (closed) curves are not strands")
+    if basis == G.BasisType.kCatmullromBasis:
+        return (f"{name}: Catmull-Rom curves (Blender's default) read as polylines through their "
+                "control points, which the curves pass through")
     if ctype == G.CurveType.kLinear:
-        return
+        if basis not in (G.BasisType.kNoBasis,):
+            return (f"{name}: linear curves that carry a {bname} basis, read as polylines (the Alembic "
+                    f"meaning); Blender builds {bname} curves from such a file")
+        return None
     if ctype == G.CurveType.kVariableOrder:
         orders = np.array(smp.getOrders() or [], np.int64)
         if orders.size and np.all(orders == 2):
-            return
-    raise StrandFileError(path, f"{name}: {str(ctype)[1:].lower()} curves with basis "
-                                f"{str(basis)[1:]}; only linear curves (polylines) can be read as "
-                                "strands (resample them to linear curves in the tool that wrote them)")
+            return None
+    raise StrandFileError(path, f"{name}: {str(ctype)[1:].lower()} curves with basis {bname}; only "
+                                "linear and Catmull-Rom curves can be read as strands (resample them "
+                                "to linear curves in the tool that wrote them)")
 
 
 def load_alembic_file(path, units=None) -> Tuple[Strands, Dict]:
@@ -190,6 +213,7 @@ def load_alembic_file(path, units=None) -> Tuple[Strands, Dict]:
     except Exception as exc:
         raise StrandFileError(path, f"not a readable Alembic archive: {exc}") from exc
     parts = []  # per ICurves: dict(pts, counts, widths, guide, group_id, color, units)
+    notes = []
     try:
         stack = [(top, np.eye(4))]
         while stack:
@@ -204,7 +228,9 @@ def load_alembic_file(path, units=None) -> Tuple[Strands, Dict]:
                 continue
             schema = G.ICurves(obj.getParent(), obj.getName()).getSchema()
             smp = schema.getValue()
-            _curve_kind_check(G, smp, obj.getFullName(), path)
+            note = _curve_kind_check(G, smp, obj.getFullName(), path)
+            if note:
+                notes.append(note)
             pts = np.array(smp.getPositions(), np.float64).reshape(-1, 3)
             counts = np.array(smp.getCurvesNumVertices(), np.int64).reshape(-1)
             if (counts.size and counts.min() < 0) or int(counts.sum()) != len(pts):
@@ -266,12 +292,11 @@ def load_alembic_file(path, units=None) -> Tuple[Strands, Dict]:
             p["widths"] = p["widths"] / sc
     pts = np.concatenate([p["pts"] for p in parts])
     strands = make_strands(pts.astype(np.float32), np.concatenate([p["counts"] for p in parts]), path)
+    for note in notes:
+        warnings.warn(f"{os.fspath(path)}: {note}", UserWarning, stacklevel=2)
     if source == "default" and strands.num_points:
-        height = float(np.ptp(pts[:, 1]))
-        hint = (f"; the hair is {height:.3g} m tall, which looks like centimetres: pass units='cm' "
-                "(hdhair --units cm)") if height > 3.0 else ""
-        warnings.warn(f"{os.fspath(path)}: the file records no units; read as metres "
-                      f"(the default){hint}", UserWarning, stacklevel=2)
+        warnings.warn(f"{os.fspath(path)}: the file records no units; read as metres (the default)"
+                      + unit_hint(float(np.ptp(pts[:, 1]))), UserWarning, stacklevel=2)
 
     def cat(key, dtype):
         if any(p[key] is None for p in parts):

@@ -12,13 +12,16 @@ are not valid linear curves, so renderers skip them.
 Reader: every BasisCurves prim on the stage, in traversal order, with its
 local-to-world transform and ``metersPerUnit`` applied (a Z-up stage is rotated to Y-up);
 a stage that records no ``metersPerUnit`` is read in USD's fallback unit (centimetres)
-unless ``units`` says otherwise, and attrs say which. Only linear, non-periodic curves
-are read: cubic curves raise a StrandFileError that names their basis.
+unless ``units`` says otherwise, and attrs say which. Linear curves are read as
+polylines; pinned Catmull-Rom curves (Blender's export) pass through their control
+points and are read as polylines through them, with a warning; other cubic and periodic
+curves raise a StrandFileError that names their basis.
 """
 from __future__ import annotations
 
 import os
 import re
+import warnings
 from typing import Dict, Tuple
 
 import numpy as np
@@ -113,7 +116,8 @@ def load_usd_file(path, units=None) -> Tuple[Strands, Dict]:
     ``groom_group_id`` primvars (where every prim has them), ``units`` and
     ``units_source`` ("file": the stage's ``metersPerUnit``; "option": ``units`` ("m",
     "cm", "mm") for a stage that records none; "default": USD's fallback, centimetres).
-    Cubic or periodic curves raise StrandFileError (they are not polylines)."""
+    Cubic curves other than pinned Catmull-Rom, and periodic curves, raise
+    StrandFileError (they are not polylines)."""
     Usd, UsdGeom, Vt, Sdf, Gf = _pxr(f"reading {os.path.splitext(os.fspath(path))[1]}")
     file_size(path)
     if units is not None and units not in _UNITS_M:
@@ -141,12 +145,17 @@ def load_usd_file(path, units=None) -> Tuple[Strands, Dict]:
         if not prim.IsA(UsdGeom.BasisCurves):
             continue
         c = UsdGeom.BasisCurves(prim)
-        ctype, wrap = c.GetTypeAttr().Get(), c.GetWrapAttr().Get()
-        if ctype != UsdGeom.Tokens.linear:
-            raise StrandFileError(path, f"{prim.GetPath()}: {ctype} curves (basis {c.GetBasisAttr().Get()}); "
-                                        "only linear curves (polylines) can be read as strands")
+        ctype, wrap, basis = c.GetTypeAttr().Get(), c.GetWrapAttr().Get(), c.GetBasisAttr().Get()
         if wrap == UsdGeom.Tokens.periodic:
             raise StrandFileError(path, f"{prim.GetPath()}: periodic (closed) curves are not strands")
+        if ctype != UsdGeom.Tokens.linear:
+            if basis == UsdGeom.Tokens.catmullRom and wrap == UsdGeom.Tokens.pinned:
+                warnings.warn(f"{spath}: {prim.GetPath()}: pinned Catmull-Rom curves read as polylines "
+                              "through their control points, which the curves pass through",
+                              UserWarning, stacklevel=2)
+            else:
+                raise StrandFileError(path, f"{prim.GetPath()}: {ctype} {wrap} curves with basis {basis}; "
+                                            "only linear and pinned Catmull-Rom curves can be read as strands")
         counts = np.asarray(c.GetCurveVertexCountsAttr().Get() or [], np.int64)
         pts = np.asarray(c.GetPointsAttr().Get() or [], np.float64).reshape(-1, 3)
         if counts.size and counts.min() < 0:
