@@ -113,3 +113,31 @@ def test_parser_is_extensible(capsys):
     assert args.func(args) == 0 and capsys.readouterr().out.strip() == "hihi"
     assert {"info", "convert", "hello"} <= set(parser._subparsers._group_actions[0].choices)
     assert cli.main(["--help"]) == 0
+
+
+def test_convert_keeps_groom_attributes(hair_file, tmp_path, capsys):
+    """.ply (all four) -> .npz keeps them; --min-points drops the 1-point strand's values too."""
+    path, s = hair_file
+    rng = np.random.default_rng(1)
+    attrs = {"widths": rng.uniform(3e-5, 1e-4, s.num_points).astype(np.float32),
+             "guide": np.array([1, 0, 0, 1, 0], bool), "group_id": np.array([3, 1, 4, 1, 5], np.int32),
+             "color": (rng.integers(0, 256, (5, 3)) / 255).astype(np.float32)}
+    save_strands(s, tmp_path / "a.ply", **attrs)
+    assert cli.main(["convert", str(tmp_path / "a.ply"), str(tmp_path / "b.npz"), "--min-points", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "wrote 4 strands, 62 points" in out and "attributes passed on: widths, guide, group_id, color" in out
+    from pipeline.io.formats import load_strands_file
+
+    back, got = load_strands_file(tmp_path / "b.npz")
+    keep = s.counts >= 2
+    assert back.equals(s.subset(keep))
+    assert np.array_equal(got["widths"], attrs["widths"][np.repeat(keep, s.counts)])
+    for k in ("guide", "group_id"):
+        assert np.array_equal(got[k], attrs[k][keep])
+    np.testing.assert_allclose(got["color"], attrs["color"][keep], atol=1e-6)
+
+
+def test_convert_input_units(hair_file, tmp_path):
+    path, s = hair_file
+    assert cli.main(["convert", str(path), str(tmp_path / "mm.npz"), "--units", "mm"]) == 0
+    np.testing.assert_allclose(load_strands(tmp_path / "mm.npz").points, s.points / 1000, rtol=1e-6)

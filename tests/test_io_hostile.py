@@ -16,7 +16,7 @@ from pipeline.io import atomic, cem_hair, npz, usc_data
 from pipeline.io.errors import MissingExtraError, StrandFileError
 from pipeline.io.formats import load_strands, save_strands
 
-READABLE = [".data", ".hair", ".ply", ".obj", ".npz", ".usda", ".usdc", ".abc"]
+READABLE = [".data", ".bin", ".hair", ".ply", ".obj", ".npz", ".usda", ".usdc", ".abc", ".glb"]
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -223,7 +223,13 @@ def test_text_formats_hostile(tmp_path):
                        "property float z\nelement edge 1\nproperty int vertex1\nproperty int vertex2\n"
                        "end_header\n0 0 0\n1 1 1\n0 7\n", "out of range"),
              "e.ply": ("plx\n", "wrong magic"),
-             "f.ply": ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n", "end_header")}
+             "f.ply": ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n", "end_header"),
+             "g.ply": ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+                       "property float z\nelement strand 2\nproperty ushort nsegs\nend_header\n"
+                       "0 0 0\n1 1 1\n2 2 2\n1\n5\n", "nsegs add up to 8 points but the file has 3"),
+             "h.ply": ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+                       "property float z\nelement face 1\nproperty list uchar int vertex_indices\n"
+                       "end_header\n0 0 0\n1 1 1\n2 2 2\n3 0 1 2\n", "surface mesh")}
     for name, (text, match) in cases.items():
         (tmp_path / name).write_text(text)
         with pytest.raises(StrandFileError, match=match) as ei:
@@ -239,7 +245,7 @@ def test_unknown_extension(tmp_path):
 
 
 # ---------------------------------------------------------------- atomic writes
-@pytest.mark.parametrize("ext", [".data", ".hair", ".ply", ".obj", ".npz", ".usda", ".abc"])
+@pytest.mark.parametrize("ext", [".data", ".bin", ".hair", ".ply", ".obj", ".npz", ".usda", ".abc", ".glb"])
 def test_nan_points_write_nothing(tmp_path, ext):
     s = _small()
     pts = s.points.copy()
@@ -249,7 +255,7 @@ def test_nan_points_write_nothing(tmp_path, ext):
     assert os.listdir(tmp_path) == []
 
 
-@pytest.mark.parametrize("ext", [".data", ".hair", ".ply", ".obj", ".npz", ".usda", ".abc"])
+@pytest.mark.parametrize("ext", [".data", ".bin", ".hair", ".ply", ".obj", ".npz", ".usda", ".abc", ".glb"])
 def test_failure_mid_write_keeps_old_file(tmp_path, monkeypatch, ext):
     target = tmp_path / f"keep{ext}"
     save_strands(_small(0), target)

@@ -175,6 +175,11 @@ def test_hair_attrs_roundtrip_and_default_segments(tmp_path, mixed):
     assert s.counts.tolist() == [2, 2, 2] and np.array_equal(s.points.reshape(-1), pts)
 
 
+def test_hair_default_thickness_is_metres(mixed):
+    b = cem_hair.encode_hair(mixed)
+    assert struct.unpack_from("<f", b, 20)[0] == pytest.approx(1e-4)  # 0.1 mm, not 1 m
+
+
 def test_hair_segment_limit():
     s = Strands.from_list([np.zeros((65536, 3)), np.zeros((65537, 3))])
     with pytest.raises(ValueError, match="65535"):
@@ -203,6 +208,8 @@ def test_usd_layout_and_widths(tmp_path, mixed):
     c = UsdGeom.BasisCurves(stage.GetPrimAtPath("/Hair/Strands"))
     assert c.GetTypeAttr().Get() == "linear" and c.GetWrapAttr().Get() == "nonperiodic"
     assert c.GetWidthsInterpolation() == "vertex"
+    ext = np.array(c.GetExtentAttr().Get())  # the points' box grown by half the widest hair
+    np.testing.assert_allclose(ext, mixed.bbox() + np.array([[-1], [1]]) * w.max() / 2, rtol=1e-6)
     assert list(c.GetCurveVertexCountsAttr().Get()) == mixed.counts.tolist()
     del stage
     s, a = load_strands_file(tmp_path / "a.usda")
