@@ -30,11 +30,12 @@ import torch
 
 from kernels.grid import BASE_VOXEL_SIZE, HairGrid
 from kernels.strands import Strands
+from pipeline.io.formats import FORMATS as STRAND_FORMATS
 from pipeline.paths import EXAMPLE_IMAGE, WEIGHTS_DIR  # noqa: F401  (re-exported: the CLI's default photo)
 
 #: Formats written by default; "usd" and "abc" need the optional extras.
 DEFAULT_FORMATS = ("data", "hair", "ply", "npz")
-KNOWN_FORMATS = ("data", "hair", "ply", "obj", "npz", "usda", "usdc", "usd", "abc")
+KNOWN_FORMATS = tuple(ext.lstrip(".") for ext in STRAND_FORMATS)  # every writer of pipeline.io
 GROWERS = ("net", "trace")
 
 
@@ -249,7 +250,8 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         mask: optional user hair mask (path or array in the photo's pixels).
         grower: "net" (GrowingNet) or "trace" (the Warp tracer baseline).
         out_dir: folder for the outputs; None writes nothing.
-        formats: strand formats to write (data, hair, ply, obj, npz, usda/usdc/usd, abc).
+        formats: strand formats to write (any of :data:`KNOWN_FORMATS`: data, bin, hair, ply, obj, npz,
+            usda/usdc/usd, abc, glb).
         device: "cpu", "cuda" or None (CUDA when available).
         seed: seeds strand sampling.
         n_strands: number of seeds.
