@@ -83,3 +83,25 @@ def test_scalars_broadcast_and_drop_empty_keeps_strand_attrs(tmp_path):
     assert got["guide"].tolist() == [True, False, True] and got["group_id"].tolist() == [1, 3, 4]
     np.testing.assert_allclose(got["widths"], 5e-5)
     np.testing.assert_allclose(got["color"], np.round(np.array([[0.2, 0.4, 0.6]] * 3) * 255) / 255, atol=1e-6)
+
+
+@pytest.mark.parametrize("ascii", [False, True])
+def test_ply_layout_read_by_plyfile(tmp_path, ascii):
+    """plyfile (an independent PLY parser) sees hairutil's layout: vertex x y z + colour +
+    thickness, strand nsegs (ushort) + guide + group_id, and one edge per segment."""
+    plyfile = need_module("plyfile", "dev")
+    s, attrs = _groom(seed=4)
+    path = tmp_path / "a.ply"
+    save_strands(s, path, ascii=ascii, **attrs)
+    ply = plyfile.PlyData.read(str(path))
+    assert [e.name for e in ply.elements] == ["vertex", "strand", "edge"]
+    v, st, e = ply["vertex"].data, ply["strand"].data, ply["edge"].data
+    assert st.dtype["nsegs"] == np.dtype("<u2") if not ascii else st.dtype["nsegs"].kind == "u"
+    assert np.array_equal(np.stack([v["x"], v["y"], v["z"]], axis=1), s.points)
+    assert np.array_equal(st["nsegs"], s.counts - 1)
+    assert np.array_equal(st["guide"] != 0, attrs["guide"]) and np.array_equal(st["group_id"], attrs["group_id"])
+    rgb = np.stack([v["red"], v["green"], v["blue"]], axis=1)
+    assert np.array_equal(rgb, np.repeat(np.rint(attrs["color"] * 255), s.counts, axis=0))
+    assert np.array_equal(v["thickness"], attrs["widths"])
+    seg = np.nonzero(s.segment_mask())[0]
+    assert np.array_equal(e["vertex1"], seg) and np.array_equal(e["vertex2"], seg + 1)
