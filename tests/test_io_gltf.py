@@ -87,6 +87,16 @@ def test_trimesh_loads_it(written):
     assert geoms and all(np.array_equal(np.asarray(g.vertices, np.float32), s.points) for g in geoms)
 
 
+def test_extras_only_for_given_attributes(tmp_path, written):
+    _, s, attrs = written
+    s2 = s.filter_by_length(min_points=2)
+    save_strands(s2, tmp_path / "c.glb", color=attrs["color"][s.counts >= 2])
+    back, got = load_strands_file(tmp_path / "c.glb")
+    assert back.equals(s2) and "guide" not in got and "group_id" not in got and "color" in got
+    save_strands(s2, tmp_path / "g.glb", group_id=7)
+    assert load_strands_file(tmp_path / "g.glb")[1]["group_id"].tolist() == [7] * s2.num_strands
+
+
 def test_own_reader_roundtrip(written):
     path, s, attrs = written
     back, got = load_strands_file(path)

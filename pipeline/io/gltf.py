@@ -9,7 +9,7 @@ with min/max) and ``COLOR_0`` (float VEC3, linear RGB as glTF requires: the stra
 sRGB ``color`` decoded, or :data:`~pipeline.io.attrs.DEFAULT_COLOR`) accessor; one
 LINES primitive (mode 1) per strand set, a set being the strands sharing a
 (``group_id``, ``guide``) pair, with uint32 indices (two per segment) and
-``extras = {"group_id": g, "guide": bool}``. Widths are not stored (glTF lines have no
+``extras = {"group_id": g, "guide": bool}`` (the keys that were given). Widths are not stored (glTF lines have no
 width). 1-point strands keep their vertex, which no line uses.
 
 Reader (this layout and other files' LINES / LINE_STRIP primitives): points in metres;
@@ -93,8 +93,10 @@ def encode_glb(strands: Strands, path="<bytes>", *, widths=None, guide=None, gro
             continue
         idx = np.stack([sel, sel + 1], axis=1).astype("<u4").reshape(-1)
         ind = add(idx, 34963, UINT, "SCALAR")
-        prims.append({"mode": LINES, "attributes": {"POSITION": pos, "COLOR_0": col}, "indices": ind,
-                      "material": 0, "extras": {"group_id": g, "guide": b}})
+        extras = {k: v for k, v, given in (("group_id", g, groom.group_id is not None),
+                                           ("guide", b, groom.guide is not None)) if given}
+        prim = {"mode": LINES, "attributes": {"POSITION": pos, "COLOR_0": col}, "indices": ind, "material": 0}
+        prims.append(dict(prim, extras=extras) if extras else prim)
     if not prims:  # no segment at all: the points alone, as a POINTS primitive
         prims.append({"mode": 0, "attributes": {"POSITION": pos, "COLOR_0": col}, "material": 0})
     binary = b"".join(blobs)
@@ -221,8 +223,9 @@ def load_glb_file(path) -> Tuple[Strands, Dict]:
             else:
                 pairs = np.stack([idx[:-1], idx[1:]], axis=1) if idx.size > 1 else np.zeros((0, 2), np.int64)
             ex = prim.get("extras")
-            owner = (bool(ex["guide"]), int(ex["group_id"])) if isinstance(ex, dict) and \
-                "guide" in ex and "group_id" in ex else None
+            ex = ex if isinstance(ex, dict) else {}
+            owner = (bool(ex["guide"]) if "guide" in ex else None,
+                     int(ex["group_id"]) if "group_id" in ex else None)
             groups.setdefault(attrs["POSITION"], []).append((_chains(pairs), owner, attrs.get("COLOR_0")))
     if not groups:
         raise StrandFileError(path, "no line primitives found")
@@ -234,7 +237,7 @@ def load_glb_file(path) -> Tuple[Strands, Dict]:
         used = np.zeros(len(pts), bool)
         for c, _ in chains:
             used[c] = True
-        chains += [(np.array([i]), None) for i in np.nonzero(~used)[0]]
+        chains += [(np.array([i]), (None, None)) for i in np.nonzero(~used)[0]]
         chains.sort(key=lambda t: int(t[0][0]))
         if not chains:
             continue
@@ -253,9 +256,9 @@ def load_glb_file(path) -> Tuple[Strands, Dict]:
         col = per_strand_from_points(np.concatenate(col_all), strands)
         if col is not None:
             out["color"] = linear_to_srgb(col).astype(np.float32)
-    if owners and all(o is not None for o in owners):
-        out["guide"] = np.array([o[0] for o in owners], bool)
-        out["group_id"] = np.array([o[1] for o in owners], np.int32)
+    for j, (key, dtype) in enumerate((("guide", bool), ("group_id", np.int32))):
+        if owners and all(o[j] is not None for o in owners):
+            out[key] = np.array([o[j] for o in owners], dtype)
     return strands, out
 
 
