@@ -6,7 +6,8 @@ within 0.1 mm after the declared unit scale and axis conversion, plus widths and
 where Blender reads them.
 
 Blender is Z-up: its Alembic, USD, OBJ and glTF importers turn the files' +y up into +z
-up, ``(x, y, z) -> (x, -z, y)``; PLY has no up axis and comes in as it is. Alembic files
+up, ``(x, y, z) -> (x, -z, y)``; PLY has no up axis and comes in as it is unless the
+importer is told Up Axis Y, Forward Axis -Z (both are checked). Alembic files
 are in centimetres and are imported with Scale 0.01 (the import setting the README
 names); USD records metersPerUnit = 1.
 """
@@ -28,14 +29,15 @@ from extras import need_interpreter, need_module
 SCRIPT = Path(__file__).with_name("blender_import.py")
 TOL = 1e-4  # metres: 0.1 mm
 Z_UP = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], np.float64)  # p @ Z_UP = (x, -z, y)
-#: extension -> (Blender importer options, axis change, what Blender builds)
+#: case -> (file extension, Blender importer options, axis change, what Blender builds)
 CASES = {
-    ".abc": ({"scale": 0.01}, Z_UP, "CURVES"),
-    ".usda": ({}, Z_UP, "CURVES"),
-    ".usdc": ({}, Z_UP, "CURVES"),
-    ".ply": ({}, np.eye(3), "MESH"),
-    ".obj": ({}, Z_UP, "MESH"),
-    ".glb": ({}, Z_UP, "MESH"),
+    "abc": (".abc", {"scale": 0.01}, Z_UP, "CURVES"),
+    "usda": (".usda", {}, Z_UP, "CURVES"),
+    "usdc": (".usdc", {}, Z_UP, "CURVES"),
+    "ply": (".ply", {}, np.eye(3), "MESH"),  # no up axis in PLY: Blender's defaults keep it as it is
+    "ply_y_up": (".ply", {"up_axis": "Y", "forward_axis": "NEGATIVE_Z"}, Z_UP, "MESH"),  # upright
+    "obj": (".obj", {}, Z_UP, "MESH"),
+    "glb": (".glb", {}, Z_UP, "MESH"),
 }
 INSTALL = ("python3.11 -m venv .venv-dcc && .venv-dcc/bin/pip install bpy==5.0.1 "
            "(bpy 5.0.1 needs numpy<2, so it gets its own environment)")
@@ -79,18 +81,19 @@ def _objects(npz_path):
 
 @pytest.fixture(scope="module")
 def imported(tmp_path_factory):
-    """{ext: {object name: {key: array}}} from one Blender subprocess over all formats."""
+    """(strands, attrs, {case: {object name: {key: array}}}) from one Blender subprocess."""
     need_module("pxr", "usd")
     need_module("alembic3d", "alembic")
     py = need_interpreter("bpy", "dcc", "HDHAIR_DCC_PYTHON", INSTALL)
     d = tmp_path_factory.mktemp("blender")
     s, attrs = _hair()
     jobs = []
-    for ext, (kwargs, _, _) in CASES.items():
-        save_strands(s, d / f"hair{ext}", **attrs)
-        jobs.append({"file": str(d / f"hair{ext}"), "out": str(d / f"blender_{ext[1:]}.npz"), "kwargs": kwargs})
+    for case, (ext, kwargs, _, _) in CASES.items():
+        if not (d / f"hair{ext}").exists():
+            save_strands(s, d / f"hair{ext}", **attrs)
+        jobs.append({"file": str(d / f"hair{ext}"), "out": str(d / f"blender_{case}.npz"), "kwargs": kwargs})
     _run_blender(py, jobs, d)
-    return s, attrs, {ext: _objects(d / f"blender_{ext[1:]}.npz") for ext in CASES}
+    return s, attrs, {case: _objects(d / f"blender_{case}.npz") for case in CASES}
 
 
 def _only(objs, kind):
@@ -99,11 +102,11 @@ def _only(objs, kind):
     return found[0]
 
 
-@pytest.mark.parametrize("ext", sorted(CASES))
-def test_blender_reads_the_strands(imported, ext):
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_blender_reads_the_strands(imported, case):
     s, attrs, out = imported
-    _, axes, kind = CASES[ext]
-    obj = _only(out[ext], kind)
+    ext, _, axes, kind = CASES[case]
+    obj = _only(out[case], kind)
     want = s.points.astype(np.float64) @ axes
     got = obj["points"]
     assert len(got) == s.num_points
