@@ -14,9 +14,8 @@ from pipeline.io.formats import load_strands_file
 
 from extras import need_module
 
+#: hairutil's test files: ``../shared/data/peer-hair`` beside the repository, or $HDHAIR_PEER_HAIR
 PEER = Path(os.environ.get("HDHAIR_PEER_HAIR", Path(__file__).resolve().parents[2] / "shared/data/peer-hair"))
-if not PEER.is_dir():
-    PEER = Path("/work/shared/data/peer-hair")
 BANGS = ["Bangs_100.hair", "Bangs_100.abc", "Bangs_100.bin", "Bangs_100_ascii.ply", "Bangs_100_binary.ply"]
 
 
