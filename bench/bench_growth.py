@@ -9,8 +9,8 @@ GrowingNet w/o overlap 0.25 s; local sizes 4/8/16/32: 5.75/1.21/1.13/1.04 s, 10k
 Fields: (a) a procedural hairstyle (fixed style and seed), voxelized and hole-filled;
 (b) when ``DIR/irhairnet.pt`` exists, the fields IRHairNet predicts from that sample's
 rendered inputs (``pipeline.data.dataset.build_sample`` without augmentation), thresholded at
-the weights' calibrated ``occupancy_threshold`` as in ``pipeline.job.run`` (before the sixth
-lease's session the bench used 0.5, so older tables count a few more voxels). On each field and
+the weights' calibrated ``occupancy_threshold`` as in ``pipeline.job.run`` (before GPU run 6
+the bench used 0.5, so older tables count a few more voxels). On each field and
 for each strand count, every grower starts from the same random occupied seeds
 (``kernels.sampling.random_occupied_seeds``) and grows ``--steps`` steps of 1 voxel each
 way; timings are one warm-up round then the median of ``--runs`` rounds in this process,

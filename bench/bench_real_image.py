@@ -7,7 +7,7 @@
 The paper's real-image metric (``pipeline.metrics.image.image_orientation_l1``: projected strand
 directions against the photo's 2-D orientation map, inside the hair mask; paper 0.1458) is
 measured on a single photo, and on the shipped example portrait small changes to the photo
-move it by more than the differences between weight files: in the lease-6 comparison the
+move it by more than the differences between weight files: in GPU run 6's comparison the
 shipped weights scored 0.42 on the photo and 0.43-0.63 on its variants. This bench runs
 the whole pipeline (preprocess -> IRHairNet -> growth -> prune) on deterministic variants
 of the photo (mirror, +-6 deg rotation, 0.85x / 1.1x zoom about the centre, gamma 0.7,

@@ -434,7 +434,7 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
     that prediction back (:func:`mirror_fields`) and average: the mean of the two occupancy
     probabilities and the renormalised sum of the two orientations (the plain pass's where
     they cancel). Twice the cost. Off by default: it helped a little on held-out synthetic
-    samples and not on the example photo (``weights/README.md``, "Mirror test-time averaging")."""
+    samples and not on the example photo (``docs/training-history.md``, "Mirror test-time averaging")."""
     model = unwrap(model)
     dev = torch.device(device) if device is not None else next(model.parameters()).device
     if chunk is None:

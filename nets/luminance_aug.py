@@ -1,7 +1,7 @@
 """Training-time degradation of the fine module's luminance input.
 
 A training render's ``luminance_512`` shows single strands with dark gaps; the example
-photo's is smooth (``weights/README.md``, "Tenth lease"), and the fine module trained on
+photo's is smooth (``docs/training-history.md``, "GPU run 10"), and the fine module trained on
 renders gets worse than the coarse head alone when its input is flat. Blurring the
 training luminance by a random amount (per sample, Gaussian sigma drawn uniformly in
 ``[0, max_sigma]`` pixels of the luminance map) and stretching it again as photos and

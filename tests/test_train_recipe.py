@@ -153,8 +153,8 @@ def test_time_box_says_which_budget_ended(monkeypatch, time_limit, max_steps, ex
 
 
 def test_a_run_takes_in_samples_written_while_it_trains(recipe_run, tmp_path, monkeypatch, capsys):
-    """The lease's stream jobs build samples into the folder a run trains from: every chunk
-    re-lists it, so a sample that appears after the first chunk is preloaded by the next."""
+    """The streamed GPU jobs (``scripts/gpu/train.sh``) build samples into the folder a run
+    trains from: every chunk re-lists it, so a sample that appears after the first chunk is preloaded by the next."""
     import shutil
 
     import nets.train_irhairnet as T
