@@ -7,8 +7,8 @@ training luminance by a random amount (per sample, Gaussian sigma drawn uniforml
 ``[0, max_sigma]`` pixels of the luminance map) and stretching it again as photos and
 renders are (:func:`normalize_luminance`: the mask's 1..99th percentiles to [0, 1], zero
 outside; ``pipeline.photo.preprocess`` calls it for photos and renders) shows it inputs without
-strand texture. Not yet tried in a training run on a
-GPU. ``evaluate_irhairnet(luminance_blur=SIGMA)`` blurs by one fixed sigma: the check of how
+strand texture. GPU run 11 trained with it (``docs/training-history.md``).
+``evaluate_irhairnet(luminance_blur=SIGMA)`` blurs by one fixed sigma: the check of how
 much a weight file's fine module leans on strand texture.
 """
 from __future__ import annotations
