@@ -14,6 +14,8 @@ import torch
 
 from kernels.grid import HairGrid
 from kernels.strands import Strands
+from pipeline.viewer.colors import default_strand_colors
+from pipeline.viewer.colors import strand_id_colors as strand_colors  # noqa: F401  (one colour source with the viewer)
 
 VIEWS = (("front", 0.0), ("side", -90.0), ("back", 180.0))
 
@@ -28,13 +30,6 @@ def save_png(path, rgb: np.ndarray) -> Path:
     with atomic_write(path) as f:
         f.write(buf.tobytes())
     return Path(path)
-
-
-def strand_colors(n: int, seed: int = 0) -> np.ndarray:
-    """(n, 3) float32 distinct, saturated colours (golden-ratio hues)."""
-    h = (np.arange(n) * 0.61803398875 + 0.11 * seed) % 1.0
-    hsv = np.stack([h * 179, np.full(n, 170), np.full(n, 235)], axis=1).astype(np.uint8)[None]
-    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0].astype(np.float32) / 255.0
 
 
 def _yaw_matrix(deg: float, center: np.ndarray) -> np.ndarray:
@@ -103,9 +98,10 @@ def _label(img: np.ndarray, text: str, color=(30, 30, 30)) -> np.ndarray:
 
 
 def views_sheet(strands: Strands, size: int = 512, grid: Optional[HairGrid] = None,
-                views: Sequence = VIEWS) -> np.ndarray:
-    """Front / side / back renders side by side, (size, 3*size, 3) uint8."""
-    cols = strand_colors(strands.num_strands)
+                views: Sequence = VIEWS, color: Optional[np.ndarray] = None) -> np.ndarray:
+    """Front / side / back renders side by side, (size, 3*size, 3) uint8, in the viewer's
+    default colouring (``color`` (S, 3) hair colour when given, else strand-id hues)."""
+    cols = default_strand_colors(strands.num_strands, color)
     return np.concatenate([_label(render_view(strands, yaw, size, grid, cols), name)
                            for name, yaw in views], axis=1)
 
@@ -180,7 +176,8 @@ def write_previews(result, out_dir: Path) -> Dict[str, Path]:
     """Write ``preview_views.png``, ``preview_fields.png`` and ``preview_photo.png``."""
     out_dir = Path(out_dir)
     files = {
-        "preview_views.png": save_png(out_dir / "preview_views.png", views_sheet(result.strands)),
+        "preview_views.png": save_png(out_dir / "preview_views.png", views_sheet(
+            result.strands, color=getattr(getattr(result, "groom", None), "color", None))),
         "preview_fields.png": save_png(out_dir / "preview_fields.png",
                                        field_slices(result.occupancy, result.orientation, result.grid)),
         "preview_photo.png": save_png(out_dir / "preview_photo.png", overlay_on_photo(result.strands, result.inputs)),

@@ -347,6 +347,9 @@ def write_outputs(result: RunResult, out_dir: Path, formats: Sequence[str], prev
 
             for name, p in write_previews(result, stage).items():
                 written[name] = p
+            from pipeline.viewer.page import write_run_viewer
+
+            written["viewer.html"] = write_run_viewer(result, stage / "viewer.html")
         final = {}
         for name, p in written.items():
             dst = out_dir / p.name
