@@ -243,10 +243,12 @@ def test_chromium_draws_the_strands_where_the_hair_projects(rendered, hair, view
     assert drawn[near].sum() / drawn.sum() > 0.99  # nothing is drawn off the hair
     assert drawn[dense].mean() > 0.95  # where the hair is dense every pixel is covered
     assert not drawn[~cv2.dilate(near.astype(np.uint8), np.ones((31, 31), np.uint8)).astype(bool)].any()
-    other = "side" if view == "front" else "front"
-    q2 = camera.project(page_points(d), d["meta"]["cameras"][other], W, H)
-    near2 = cv2.dilate(_region(q2[:, :2], hair), np.ones((7, 7), np.uint8)) > 0
-    assert drawn[near2].sum() / drawn.sum() < 0.9  # the other preset's projection does not fit
+    iou = lambda m: (drawn & m).sum() / (drawn | m).sum()
+    assert iou(near) > 0.85
+    for other in set(camera.PRESETS) - {view}:  # every other preset's projection fits worse
+        q2 = camera.project(page_points(d), d["meta"]["cameras"][other], W, H)
+        near2 = cv2.dilate(_region(q2[:, :2], hair), np.ones((7, 7), np.uint8)) > 0
+        assert iou(near) - iou(near2) > 0.1, other
 
 
 def test_chromium_direction_colours_follow_the_tangents(rendered, hair):
