@@ -161,3 +161,20 @@ def test_growers_reach_the_length_of_long_hair(grower):
     # the reach is in metres: finer grids take proportionally more steps
     assert [growth_steps(HairGrid(r), 0.5) for r in (1, 2, 4)] == [200, 400, 800]
     assert [growth_steps(HairGrid(r), 1.0) for r in (1, 2, 4)] == [100, 200, 400]
+
+
+def test_run_writes_the_viewer_page(trace_run):
+    """``viewer.html``: the run's strands (int16 against their box), the aligned photo and its mask."""
+    import base64
+    import re
+
+    res, out = trace_run
+    html = (out / "viewer.html").read_text()
+    assert "http://" not in html and "https://" not in html
+    d = json.loads(re.search(r'id="hdhair-data">(.*?)</script>', html, re.S).group(1))
+    s = res.strands
+    assert d["meta"]["num_strands"] == s.num_strands and d["meta"]["num_points"] == s.num_points
+    q = np.frombuffer(base64.b64decode(d["points"]), "<i2").reshape(-1, 3).astype(np.float64)
+    back = np.asarray(d["lo"]) + (q + 32768) * np.asarray(d["step"])
+    assert np.abs(back - s.points).max() <= max(d["step"]) / 2 + 1e-6
+    assert d["photo"].startswith("data:image/jpeg;base64,") and d["mask"].startswith("data:image/png;base64,")
