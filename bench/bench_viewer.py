@@ -11,7 +11,10 @@ when its first frame is finished (a 1-pixel ``readPixels`` waits for it), with t
 before it (JSON parsed, GL context, strands decoded and uploaded, bust ready, draw issued)
 and the mean time of three further redraws (``#bench=3``). Reported: the median run's
 numbers, all runs' first-frame times, the Python build time and the page size; the 1-minute
-load average before each run is recorded because software rendering shares the CPU.
+load average before each run is recorded because software rendering shares the CPU. One more
+run with ``--in-process-gpu`` (the software rasteriser inside the browser process, so the
+operating system counts its work) gives ``cpu_s``: the CPU seconds (user + system) the whole
+Chromium process tree used from start to exit, a load-independent measure of the work.
 """
 from __future__ import annotations
 
@@ -20,7 +23,7 @@ import json
 import os
 import pathlib
 import platform
-import statistics
+import resource
 import sys
 import tempfile
 import time
@@ -53,6 +56,10 @@ def bench_count(n: int, points: int, runs: int, tmp: pathlib.Path, size=(800, 60
         if r["error"] or r["first_frame_ms"] is None:
             raise RuntimeError(f"page reported no first frame: {r}")
         rows.append(r)
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    r = headless.first_frame(page, "view=front", size, extra_flags=("--in-process-gpu",))
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_s = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     med = sorted(rows, key=lambda r: r["first_frame_ms"])[len(rows) // 2]
     return {
         "strands": n, "points": strands.num_points, "page_bytes": len(html.encode()),
@@ -63,12 +70,13 @@ def bench_count(n: int, points: int, runs: int, tmp: pathlib.Path, size=(800, 60
         "redraw_ms_median_run": med["redraw_ms"],
         "chromium_process_s_median_run": round(med["process_s"], 2),
         "load_avg_1min": [round(r["load_avg_1min"], 2) for r in rows],
+        "in_process_gpu": {"cpu_s": round(cpu_s, 2), "first_frame_ms": r["first_frame_ms"]},
     }
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--counts", default="1000,10000")
+    ap.add_argument("--counts", default="10,1000,10000")
     ap.add_argument("--points", type=int, default=30)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--json", help="write the results here (default: print)")

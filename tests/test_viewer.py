@@ -218,14 +218,17 @@ def _drawn(png) -> np.ndarray:
     return img, np.abs(img - BG).max(axis=2) > 12
 
 
+GUIDES = np.arange(2000) % 20 == 0  # one strand in 20 is a guide
+
+
 @pytest.fixture(scope="module")
 def rendered(hair, tmp_path_factory):
     need_program("chromium", "chromium")
     tmp = tmp_path_factory.mktemp("viewer")
-    page = write_page(tmp / "hair.html", hair, title="long_wavy")
+    page = write_page(tmp / "hair.html", hair, title="long_wavy", guide=GUIDES)
     shots = {}
     for name, hash_ in (("front", "view=front&bust=0&ui=0"), ("side", "view=side&bust=0&ui=0&color=direction"),
-                        ("front_bust", "view=front&ui=0")):
+                        ("front_bust", "view=front&ui=0"), ("guides", "view=front&bust=0&ui=0&guides=only")):
         shots[name] = _drawn(headless.screenshot(page, tmp / f"{name}.png", hash_, (W, H)))
     report = headless.first_frame(page, "view=back&color=depth", (W, H))
     return page, page_data(page.read_text()), shots, report
@@ -278,6 +281,17 @@ def test_chromium_draws_the_bust_inside_its_silhouette(rendered):
     assert new[sil].sum() / new.sum() > 0.99
     skin = img[new & sil]
     assert (skin[:, 0] > skin[:, 2]).mean() > 0.95  # warm skin tone (0.80, 0.68, 0.60) shaded
+
+
+def test_chromium_shows_only_the_guides_when_asked(rendered, hair):
+    page, d, shots, _ = rendered
+    _, drawn = shots["guides"]
+    _, all_drawn = shots["front"]
+    cam = d["meta"]["cameras"]["front"]
+    g = hair.subset(np.flatnonzero(GUIDES))
+    near = cv2.dilate(_region(camera.project(g.points, cam, W, H)[:, :2], g), np.ones((7, 7), np.uint8)) > 0
+    assert 500 < drawn.sum() < 0.3 * all_drawn.sum()
+    assert drawn[near].sum() / drawn.sum() > 0.99  # only guide strands are drawn
 
 
 def test_chromium_reports_the_first_frame(rendered):

@@ -26,12 +26,12 @@ def chromium_path() -> Optional[str]:
     return shutil.which("chromium")
 
 
-def _run(args, timeout: float) -> subprocess.CompletedProcess:
+def _run(args, timeout: float, extra=()) -> subprocess.CompletedProcess:
     exe = chromium_path()
     if exe is None:
         raise FileNotFoundError("chromium is not installed (apt-get install chromium)")
     env = dict(os.environ, HOME=os.environ.get("HOME", "/tmp"))
-    return subprocess.run([exe, *FLAGS, *args], capture_output=True, text=True, timeout=timeout, env=env)
+    return subprocess.run([exe, *FLAGS, *extra, *args], capture_output=True, text=True, timeout=timeout, env=env)
 
 
 def page_url(path, hash_: str = "") -> str:
@@ -51,12 +51,14 @@ def screenshot(path, out_png, hash_: str = "", size: Tuple[int, int] = (800, 600
     return out_png
 
 
-def first_frame(path, hash_: str = "", size: Tuple[int, int] = (800, 600), timeout: float = 240) -> Dict:
+def first_frame(path, hash_: str = "", size: Tuple[int, int] = (800, 600), timeout: float = 240,
+                extra_flags=()) -> Dict:
     """Open page ``path`` and return what it reports after its first frame (from the DOM):
     ``{"first_frame_ms": float or None, "phases": {...}, "error": str or None, "title": str}``.
     ``first_frame_ms`` is the page's ``performance.now()`` when the first frame was finished
-    (milliseconds since navigation start, real time)."""
-    r = _run([f"--window-size={size[0]},{size[1]}", "--dump-dom", page_url(path, hash_)], timeout)
+    (milliseconds since navigation start, real time). ``extra_flags`` are added to
+    :data:`FLAGS` (e.g. ``--in-process-gpu``)."""
+    r = _run([f"--window-size={size[0]},{size[1]}", "--dump-dom", page_url(path, hash_)], timeout, extra_flags)
     dom = r.stdout
     body = re.search(r"<body([^>]*)>", dom)
     attrs = dict(re.findall(r'([\w-]+)="([^"]*)"', body.group(1))) if body else {}
