@@ -218,7 +218,7 @@ def _drawn(png) -> np.ndarray:
     return img, np.abs(img - BG).max(axis=2) > 12
 
 
-GUIDES = np.arange(2000) % 20 == 0  # one strand in 20 is a guide
+GUIDES = np.arange(2000) % 50 == 0  # one strand in 50 is a guide
 
 
 @pytest.fixture(scope="module")
@@ -290,8 +290,10 @@ def test_chromium_shows_only_the_guides_when_asked(rendered, hair):
     cam = d["meta"]["cameras"]["front"]
     g = hair.subset(np.flatnonzero(GUIDES))
     near = cv2.dilate(_region(camera.project(g.points, cam, W, H)[:, :2], g), np.ones((7, 7), np.uint8)) > 0
-    assert 500 < drawn.sum() < 0.3 * all_drawn.sum()
+    assert drawn.sum() > 5000 and drawn.sum() < 0.8 * all_drawn.sum()
     assert drawn[near].sum() / drawn.sum() > 0.99  # only guide strands are drawn
+    others = all_drawn & ~(cv2.dilate(near.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0)
+    assert others.sum() > 3000 and drawn[others].mean() < 0.005  # the other strands are not
 
 
 def test_chromium_reports_the_first_frame(rendered):

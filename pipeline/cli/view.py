@@ -13,6 +13,21 @@ def _read_image(path, what: str, gray: bool = False):
     return img > 127 if gray else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def _strand_colors(color, strands):
+    """The groom ``color`` (S, 3); a per-point (P, 3) colour is averaged over each strand."""
+    import numpy as np
+
+    if color is None:
+        return None
+    c = np.asarray(color, np.float32)
+    if c.shape == (strands.num_points, 3) and strands.num_points != strands.num_strands:
+        n = np.maximum(strands.counts, 1)[:, None]
+        sums = np.zeros((strands.num_strands, 3), np.float64)
+        np.add.at(sums, strands.strand_ids(), c)
+        return (sums / n).astype(np.float32)
+    return c
+
+
 def _cmd_view(args) -> int:
     from pipeline.io.formats import load_strands_file
     from pipeline.viewer.page import write_page
@@ -23,7 +38,7 @@ def _cmd_view(args) -> int:
     photo = _read_image(args.photo, "photo") if args.photo else None
     mask = _read_image(args.mask, "mask", gray=True) if args.mask else None
     strands, attrs = load_strands_file(args.file)
-    color = attrs.get("color")
+    color = _strand_colors(attrs.get("color"), strands)
     guide = attrs.get("guide")
     write_page(out, strands, color=color, guide=guide, photo=photo, mask=mask,
                title=Path(args.file).name, bust=not args.no_bust, max_points=args.max_points)
