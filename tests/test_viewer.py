@@ -302,3 +302,4 @@ def test_chromium_reports_the_first_frame(rendered):
     assert report["first_frame_ms"] and report["first_frame_ms"] > 0
     assert report["view"] == "back" and report["color"] == "depth"  # the URL hash was applied
     assert "first frame" in report["title"]
+    assert report["antialias"] is False  # SwiftShader is recognised as a software renderer

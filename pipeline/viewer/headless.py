@@ -70,4 +70,5 @@ def first_frame(path, hash_: str = "", size: Tuple[int, int] = (800, 600), timeo
             "error": html.unescape(attrs["data-error"]) if "data-error" in attrs else None,
             "title": html.unescape(title.group(1)) if title else "",
             "view": attrs.get("data-view"), "color": attrs.get("data-color"),
+            "antialias": attrs.get("data-antialias") == "1",
             "redraw_ms": float(attrs["data-redraw-ms"]) if "data-redraw-ms" in attrs else None}
