@@ -171,14 +171,17 @@ def test_hdhair_view_on_a_data_file(tmp_path, capsys):
     assert not (tmp_path / "x.png").exists()
 
 
-def test_hdhair_view_on_an_abc_file_with_guides(tmp_path):
+def test_hdhair_view_on_an_abc_file_with_guides_and_colour(tmp_path):
     need_module("alembic3d", "alembic")
     s = random_strands(200, 12, seed=5)
     guide = np.arange(200) % 10 == 0
-    save_strands(s, tmp_path / "g.abc", guide=guide)
+    color = np.random.default_rng(0).random((200, 3)).astype(np.float32)
+    save_strands(s, tmp_path / "g.abc", guide=guide, color=color)
     assert cli_main(["view", str(tmp_path / "g.abc"), "-o", str(tmp_path / "g.html"), "--no-bust"]) == 0
     d = page_data((tmp_path / "g.html").read_text())
     assert "bust" not in d and d["meta"]["num_guides"] == 20
+    assert d["meta"]["default_color"] == "hair"  # the groom colour is the default colouring
+    np.testing.assert_allclose(decode(d["colors"]["hair"], "u1", 3) / 255, color, atol=0.5 / 255 + 1e-6)
     np.testing.assert_array_equal(decode(d["guide"], "u1"), guide.astype(np.uint8))
     assert np.abs(page_points(d) - s.points).max() < 1e-5  # .abc stores centimetres
 
