@@ -4,9 +4,12 @@
 
     preprocess (align, mask, Gabor orientation, luminance, bust depth)
     -> IRHairNet (occupancy + 3-D orientation fields at x1/x2/x4 resolution)
-    -> strands: GrowingNet ("net") or the Warp tracer ("trace"), seeded in the occupied volume
-    -> occupancy pruning, roots oriented toward the scalp
-    -> metrics, exports, previews
+    -> strands: GrowingNet ("net") or the Warp tracer ("trace"), grown from blue-noise roots
+       on the covered scalp with bust collisions during growth (``rooting="scalp"``,
+       :mod:`pipeline.groom.grow`), or seeded in the occupied volume, pruned and oriented
+       (``rooting="volume"``, the earlier behaviour)
+    -> groom attributes: guides, clumps, tapered widths, the photo's hair colour
+    -> metrics (incl. the asset numbers), exports, previews
 
 and returns a :class:`RunResult`. Every output file is written into a temporary folder
 inside ``out_dir`` and moved into place only when the whole run succeeded, so a failed
@@ -23,19 +26,21 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, Sequence
+from typing import Dict, Optional, Sequence
 
 import numpy as np
 import torch
 
 from kernels.grid import BASE_VOXEL_SIZE, HairGrid
 from kernels.strands import Strands
+from pipeline.groom.attributes import GroomAttributes
 from pipeline.paths import EXAMPLE_IMAGE, WEIGHTS_DIR  # noqa: F401  (re-exported: the CLI's default photo)
 
 #: Formats written by default; "usd" and "abc" need the optional extras.
 DEFAULT_FORMATS = ("data", "hair", "ply", "npz")
 KNOWN_FORMATS = ("data", "hair", "ply", "obj", "npz", "usda", "usdc", "usd", "abc")
 GROWERS = ("net", "trace")
+ROOTINGS = ("scalp", "volume")
 
 
 class RunError(ValueError):
@@ -55,6 +60,8 @@ class RunResult:
         timings: seconds per stage.
         report: the JSON report (also written as ``report.json``).
         files: output name -> path of every file written.
+        groom: per-point widths, guide flags, clump ids and colours passed to every writer.
+        growth: rooting facts (:class:`pipeline.groom.grow.GrowthInfo`) or None.
     """
 
     strands: Strands
@@ -65,6 +72,8 @@ class RunResult:
     timings: Dict[str, float] = field(default_factory=dict)
     report: Dict = field(default_factory=dict)
     files: Dict[str, Path] = field(default_factory=dict)
+    groom: Optional[GroomAttributes] = None
+    growth: Optional[object] = None
 
 
 class _Timer:
@@ -209,18 +218,30 @@ def growth_steps(grid: HairGrid, step_voxels: float) -> int:
 
 
 def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int, seed: int,
-         device, weights=None, dilate: int = 1) -> Strands:
-    """Seeds in the occupied volume -> strands by GrowingNet or the Warp tracer, pruned.
+         device, weights=None, dilate: int = 1, rooting: str = "scalp", info: Optional[list] = None) -> Strands:
+    """Strands by GrowingNet or the Warp tracer.
 
-    Growth and pruning use the occupancy dilated by ``dilate`` voxels: a hair layer is only
+    ``rooting="scalp"``: ``n_strands`` blue-noise roots on the scalp the volume covers,
+    grown root -> tip with bust collisions (:mod:`pipeline.groom.grow`); the rooting facts
+    (:class:`pipeline.groom.grow.GrowthInfo`) are appended to ``info`` when given.
+    ``rooting="volume"``: ``n_strands`` seeds in the occupied volume grown both ways,
+    pruned by occupancy and oriented so the end nearer the bust is the root (no rooting,
+    no collisions).
+
+    Growth (and pruning) use the occupancy dilated by ``dilate`` voxels: a hair layer is only
     a few voxels thick, and without the margin strands that curve with the layer leave it
     after a few steps (measured on voxelized synthetic styles: mean traced length doubles
     from one voxel of margin, more margin changes nothing)."""
     from kernels.prune import prune_strands
     from kernels.sampling import random_occupied_seeds
 
+    if rooting not in ROOTINGS:
+        raise RunError(f"rooting must be one of {ROOTINGS}, got {rooting!r}")
     if int(occupancy.sum()) == 0:
         raise RunError("the predicted occupancy is empty: no hair volume to grow strands in")
+    if rooting == "scalp":
+        return _grow_rooted(orientation, dilate_occupancy(occupancy, dilate), grid, grower=grower,
+                            n_strands=n_strands, seed=seed, device=device, weights=weights, info=info)
     seeds = random_occupied_seeds(occupancy, grid, n_strands, seed)
     occupancy = dilate_occupancy(occupancy, dilate)
     if grower == "net":
@@ -237,10 +258,42 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
     return orient_roots(strands)
 
 
+def _grow_rooted(orientation, occupancy, grid: HairGrid, *, grower, n_strands, seed, device, weights, info):
+    from pipeline.groom.grow import MAX_GAP_M, GrowthInfo, grow_from_roots
+    from pipeline.groom.scalp import RootingError, covered_scalp_roots
+
+    try:
+        roots, normals, frac = covered_scalp_roots(occupancy, grid, n_strands, seed, max_gap=MAX_GAP_M)
+    except RootingError as exc:
+        raise RunError(str(exc)) from exc
+    net = None
+    if grower == "net":
+        from nets.growingnet import load_growingnet
+
+        net = load_growingnet(_weights_path(weights, "growingnet.pt"), device)
+    # one-way growth from the root: twice the both-ways reach of a volume seed
+    strands, reached = grow_from_roots(orientation, occupancy, grid, roots, normals, grower=grower,
+                                       reach_m=2 * GROWTH_REACH_M, net=net, device=device)
+    if info is not None:
+        info.append(GrowthInfo(roots=len(roots), unreached=int((~reached).sum()), covered_scalp_fraction=frac))
+    return strands
+
+
+def make_groom(strands: Strands, inputs, seed: int) -> GroomAttributes:
+    """Guides, clumps, tapered widths and per-strand colours of the photo's hair."""
+    from pipeline.groom.color import estimate_hair_color, strand_colors
+    from pipeline.groom.structure import guides_and_clumps, tapered_widths
+
+    guide, group = guides_and_clumps(strands, seed=seed)
+    base = estimate_hair_color(inputs.image_fine, inputs.mask_fine)
+    return GroomAttributes(widths=tapered_widths(strands), guide=guide, group_id=group,
+                           color=strand_colors(base, group, seed)).check(strands.num_strands, strands.num_points)
+
+
 def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         formats: Sequence[str] = DEFAULT_FORMATS, device=None, seed: int = 0,
         n_strands: int = 10000, resolution: int = 1, weights=None, previews: bool = True,
-        progress=None, flip_average: bool = False, **preprocess_opts) -> RunResult:
+        progress=None, flip_average: bool = False, rooting: str = "scalp", **preprocess_opts) -> RunResult:
     """Portrait photo -> strands, fields, report and previews.
 
     Args:
@@ -251,14 +304,16 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         out_dir: folder for the outputs; None writes nothing.
         formats: strand formats to write (data, hair, ply, obj, npz, usda/usdc/usd, abc).
         device: "cpu", "cuda" or None (CUDA when available).
-        seed: seeds strand sampling.
-        n_strands: number of seeds.
+        seed: seeds root/strand sampling, guides and clump colours.
+        n_strands: number of roots on the scalp (``rooting="volume"``: seeds in the volume).
         resolution: field resolution multiplier 1, 2 or 4.
         weights: folder (or file) of weights; None uses the shipped ``weights/``.
         previews: write preview PNGs.
         progress: optional callable(stage_name) told when each stage starts.
         flip_average: average IRHairNet's fields with those predicted from the mirrored
             photo (twice the network time; see ``weights/README.md`` for what it gives).
+        rooting: "scalp" (strands rooted on the scalp, collisions during growth) or
+            "volume" (seeds in the volume, no rooting: the earlier behaviour).
         **preprocess_opts: passed to :func:`pipeline.photo.preprocess.preprocess`.
     """
     from pipeline.photo.preprocess import preprocess
@@ -273,15 +328,20 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         inputs = preprocess(image, mask=mask, **preprocess_opts)
     with timer.stage("irhairnet"):
         occ, ori = predict(inputs, grid, dev, weights, flip_average=flip_average)
+    info = []
     with timer.stage(f"grow_{grower}"):
         strands = grow(ori, occ, grid, grower=grower, n_strands=int(n_strands), seed=seed,
-                       device=dev, weights=weights)
+                       device=dev, weights=weights, rooting=rooting, info=info)
     if strands.num_strands == 0:
         raise RunError("no strand survived pruning: the predicted hair volume is too thin")
+    with timer.stage("groom"):
+        groom = make_groom(strands, inputs, seed)
     with timer.stage("metrics"):
         report = make_report(strands, inputs, occ, grid, grower, dev, seed)
         report["flip_average"] = bool(flip_average)
-    result = RunResult(strands, occ, ori, inputs, grid, timer.timings, report)
+        report["asset"] = asset_report(strands, groom, info[0] if info else None, rooting)
+    result = RunResult(strands, occ, ori, inputs, grid, timer.timings, report, groom=groom,
+                       growth=info[0] if info else None)
     if out_dir is not None:
         with timer.stage("write"):
             result.files = write_outputs(result, Path(out_dir), fmts, previews)
@@ -317,6 +377,24 @@ def make_report(strands: Strands, inputs, occupancy, grid: HairGrid, grower: str
     return rep
 
 
+def asset_report(strands: Strands, groom: Optional[GroomAttributes], growth, rooting: str) -> Dict:
+    """The report's "asset" section: :func:`pipeline.metrics.asset.asset_metrics` against
+    the reference bust, guide and clump counts, the hair colour and the rooting facts."""
+    from pipeline.metrics.asset import asset_metrics
+
+    rep = {"rooting": rooting, **asset_metrics(strands)}
+    if groom is not None:
+        rep["guides"] = int(np.count_nonzero(groom.guide)) if groom.guide is not None else 0
+        rep["clumps"] = int(len(np.unique(groom.group_id))) if groom.group_id is not None else 0
+        if groom.color is not None:
+            rep["hair_color_srgb"] = [round(float(c), 4) for c in np.median(groom.color, axis=0)]
+    if growth is not None:
+        rep["roots_placed"] = int(growth.roots)
+        rep["roots_not_reaching_hair"] = int(growth.unreached)
+        rep["covered_scalp_fraction"] = round(float(growth.covered_scalp_fraction), 4)
+    return rep
+
+
 def _write_json(path: Path, obj) -> None:
     from pipeline.io.atomic import atomic_write
 
@@ -334,7 +412,7 @@ def write_outputs(result: RunResult, out_dir: Path, formats: Sequence[str], prev
     try:
         for f in formats:
             p = stage / f"strands.{f}"
-            save_strands(result.strands, p)
+            save_strands(result.strands, p, **(result.groom.options() if result.groom is not None else {}))
             written[f"strands.{f}"] = p
         p = stage / "fields.npz"
         np.savez_compressed(p, occupancy=result.occupancy.cpu().numpy(),
