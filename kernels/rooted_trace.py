@@ -5,12 +5,13 @@ outward along the orientation field; the body's signed-distance grid
 (:class:`kernels.sdf_grid.SdfGridTable`) is the collider. Per step, from point ``p``
 with previous direction ``prev`` (the root's outward normal at the start):
 
-1. direction ``d`` = trilinear orientation at ``p``, sign-aligned with ``prev`` (the
-   field is treated as undirected; a strand never reverses), normalised. Where the
+1. direction ``d`` = trilinear orientation at ``p``, normalised: at the strand's first
+   field sample as predicted (the field is directed root -> tip), afterwards
+   sign-aligned with ``prev`` (a strand never reverses on a noisy sign). Where the
    field is weaker than ``min_field`` (outside the predicted volume):
    before the strand has entered the hair volume ``d`` is the outward SDF gradient
    (the *bridge* from the scalp to the hair layer); after it, the strand stops.
-2. turn test (only inside the volume): ``dot(d, prev) < cos(stop_angle)`` stops.
+2. turn test (from the second field sample on): ``dot(d, prev) < cos(stop_angle)`` stops.
 3. collision-aware direction: when ``p`` is within ``offset + step`` of the body and
    ``d`` points into it, the inward normal component of ``d`` is removed (the strand
    slides along the surface); a direction that vanishes becomes the outward gradient.
@@ -82,19 +83,23 @@ def _rooted_kernel(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint
     out[i, 0] = p
     prev = _unit_or(normals[i], wp.vec3(0.0, 1.0, 0.0))
     entered = int(0)
+    started = int(0)
     outside = int(0)
     n = int(1)
     for _k in range(max_steps):
         f = trilinear_vec3(ori, world_to_voxel(p, origin, inv_s, H, D), D, H, W)
-        if wp.dot(f, prev) < 0.0:
-            f = -f
         s = _lookup(table, lo, hs, margin, 0, 0.0, p)
         g = _unit_or(wp.vec3(s[1], s[2], s[3]), prev)
         d = wp.vec3(0.0, 0.0, 0.0)
         if wp.length(f) >= min_field:
+            if started == 0:
+                started = 1  # first field sample: its own (root -> tip) direction
+            else:
+                if wp.dot(f, prev) < 0.0:
+                    f = -f
+                if wp.dot(wp.normalize(f), prev) < cos_stop:
+                    break
             d = wp.normalize(f)
-            if entered != 0 and wp.dot(d, prev) < cos_stop:
-                break
         else:
             if entered != 0:
                 break

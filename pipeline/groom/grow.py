@@ -9,8 +9,9 @@ only in how a step's displacement is made:
 
 - ``trace``: :func:`kernels.rooted_trace.trace_from_roots` (one Warp thread per root;
   field direction, half-voxel steps);
-- ``net``: GrowingNet's learned step (:meth:`nets.growingnet.GrowingNet` forward decoder,
-  or its inverse where the forward step points back toward the previous direction), in a
+- ``net``: GrowingNet's learned step (:meth:`nets.growingnet.GrowingNet` forward decoder;
+  after the first field step its inverse where the forward step points back against the
+  previous direction), in a
   torch loop over the live strands with the same rules as the tracer (bridge along the
   SDF gradient from the scalp to the hair layer, turn stop, occupancy stop), Warp
   collider lookups and pushes per step.
@@ -129,6 +130,7 @@ def _grow_net(net, orientation, occupancy, grid: HairGrid, roots, normals, colli
     pos = r.clone()
     count = torch.ones(K, dtype=torch.long, device=dev)
     entered = torch.zeros(K, dtype=torch.bool, device=dev)
+    started = torch.zeros(K, dtype=torch.bool, device=dev)  # has taken a field step
     outside = torch.zeros(K, dtype=torch.long, device=dev)
     live = torch.arange(K, device=dev)
     with torch.no_grad():
@@ -140,7 +142,7 @@ def _grow_net(net, orientation, occupancy, grid: HairGrid, roots, normals, colli
             p, pv, ent = pos[live], prev[live], entered[live]
             xv = grid.world_to_voxel(p)
             d = net._decode(xv, tf, wf, net.G, lat) * flip * s
-            back = (d * pv).sum(1) < 0
+            back = started[live] & ((d * pv).sum(1) < 0)
             if bool(back.any()):
                 bi = torch.nonzero(back).reshape(-1)
                 d[bi] = net._decode(xv[bi], tb, wb, net.G_inv, lat) * flip * s
@@ -151,7 +153,7 @@ def _grow_net(net, orientation, occupancy, grid: HairGrid, roots, normals, colli
             g = torch.where(g.norm(dim=1, keepdim=True) > 0, g, pv)
             d = torch.where(has[:, None], d, step * g)
             du = torch.nn.functional.normalize(d, dim=1)
-            stop = ent & (~has | ((du * pv).sum(1) < cos_stop))
+            stop = (ent & ~has) | (started[live] & has & ((du * pv).sum(1) < cos_stop))
             near = dist < COLLISION_OFFSET_M + step
             dn = (d * g).sum(1, keepdim=True)
             slide = near[:, None] & (dn < 0)
@@ -164,6 +166,7 @@ def _grow_net(net, orientation, occupancy, grid: HairGrid, roots, normals, colli
             gi = live[go]
             outside[gi] += (~ent[go] & out_now[go]).long()
             entered[gi] |= ins[go]
+            started[gi] |= has[go]
             buf[t, gi] = q[go]
             count[gi] += 1
             prev[gi] = torch.nn.functional.normalize(q[go] - p[go], dim=1)
