@@ -12,6 +12,8 @@ with previous direction ``prev`` (the root's outward normal at the start):
    before the strand has entered the hair volume ``d`` is the outward SDF gradient
    (the *bridge* from the scalp to the hair layer); after it, the strand stops.
 2. turn test (from the second field sample on): ``dot(d, prev) < cos(stop_angle)`` stops.
+   ``prev`` is the previous step's heading *before* the collision response (a strand
+   deflected by the head turns with the surface, not with the field).
 3. collision-aware direction: when ``p`` is within ``offset + step`` of the body and
    ``d`` points into it, the inward normal component of ``d`` is removed (the strand
    slides along the surface); a direction that vanishes becomes the outward gradient.
@@ -104,6 +106,7 @@ def _rooted_kernel(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint
             if entered != 0:
                 break
             d = g
+        heading = d
         if s[0] < offset + h:
             dn = wp.dot(d, g)
             if dn < 0.0:
@@ -120,7 +123,7 @@ def _rooted_kernel(ori: wp.array3d(dtype=wp.vec3), occ: wp.array3d(dtype=wp.uint
                 break
         out[i, n] = q
         n += 1
-        prev = _unit_or(q - p, d)
+        prev = heading
         p = q
     count[i] = n
     entered_out[i] = entered

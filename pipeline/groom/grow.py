@@ -76,14 +76,15 @@ def _csr(points: torch.Tensor, counts: torch.Tensor, keep: torch.Tensor) -> Stra
 
 
 def grow_from_roots(orientation, occupancy, grid: HairGrid, roots, normals, *, grower: str,
-                    reach_m: float, net=None, device=None):
+                    reach_m: float, net=None, device=None, collider=None):
     """Grow one strand per root (module docstring) -> ``(Strands, reached (K,) bool)``.
 
     ``orientation`` (D,H,W,3) / ``occupancy`` (D,H,W) of ``grid`` (the run's dilated
     occupancy), roots/normals (K,3) world, ``reach_m`` the longest strand in metres;
-    ``net`` the GrowingNet for ``grower="net"``."""
+    ``net`` the GrowingNet for ``grower="net"``; ``collider`` an SDF grid table (default
+    the reference bust's, :func:`bust_collider`)."""
     dev = torch.device(device) if device is not None else orientation.device
-    collider = bust_collider(dev)
+    collider = bust_collider(dev) if collider is None else collider
     if grower == "trace":
         from kernels.rooted_trace import trace_from_roots
 
@@ -169,7 +170,7 @@ def _grow_net(net, orientation, occupancy, grid: HairGrid, roots, normals, colli
             started[gi] |= has[go]
             buf[t, gi] = q[go]
             count[gi] += 1
-            prev[gi] = torch.nn.functional.normalize(q[go] - p[go], dim=1)
+            prev[gi] = du[go]  # the heading before the collision response
             pos[gi] = q[go]
             live = gi
     order = torch.arange(steps + 1, device=dev)[None, :] < count[:, None]

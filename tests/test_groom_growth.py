@@ -1,0 +1,120 @@
+"""Scalp-rooted growth with collisions on constructed fields where the answer is known:
+straight hair hanging from a sphere's top, and a field pointing into the head."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from kernels.grid import HairGrid
+from kernels.sdf_grid import SdfGridTable
+
+GRID = HairGrid(1)
+C = np.array([0.0, 1.70, 0.0])
+R = 0.08
+OFFSET = 0.001
+
+
+def sphere_sdf(p):
+    return np.linalg.norm(np.asarray(p, np.float64) - C, axis=-1) - R
+
+
+def sphere_collider(device):
+    h = 0.004
+    lo = C - 0.2
+    n = int(round(0.4 / h)) + 1
+    ax = [lo[i] + h * np.arange(n) for i in range(3)]
+    X, Y, Z = np.meshgrid(*ax, indexing="ij")
+    q = np.stack([X, Y, Z], -1) - C
+    r = np.linalg.norm(q, axis=-1, keepdims=True)
+    table = np.concatenate([r - R, q / np.maximum(r, 1e-9)], -1).astype(np.float32)
+    return SdfGridTable(table, lo, h, 0.05, torch.device(device))
+
+
+def fields(direction):
+    """Occupancy = every voxel reaching outside the sphere (centre less than a voxel
+    inside: what the run's one-voxel dilation gives at the scalp); orientation from
+    ``direction`` (world points (N,3) -> unit vectors (N,3))."""
+    c = GRID.voxel_centers().reshape(-1, 3)
+    occ = (sphere_sdf(c) > -GRID.voxel_size).reshape(GRID.shape).astype(np.uint8)
+    ori = direction(c).reshape(GRID.shape + (3,)).astype(np.float32)
+    return torch.from_numpy(ori), torch.from_numpy(occ)
+
+
+def cap_roots(n=40, polar=(20.0, 60.0), seed=0):
+    rng = np.random.default_rng(seed)
+    th = np.radians(rng.uniform(*polar, n))
+    ph = rng.uniform(-math.pi, math.pi, n)
+    nrm = np.stack([np.sin(th) * np.sin(ph), np.cos(th), np.sin(th) * np.cos(ph)], 1)
+    return (C + (R + 0.0005) * nrm).astype(np.float32), nrm.astype(np.float32)
+
+
+def _grow(grower, ori, occ, roots, normals, device):
+    from pipeline.groom.grow import grow_from_roots
+    from pipeline.job.run import GROWTH_REACH_M
+
+    net = None
+    if grower == "net":
+        from nets.growingnet import load_growingnet
+        from pipeline.job.run import WEIGHTS_DIR
+
+        net = load_growingnet(WEIGHTS_DIR / "growingnet.pt", device)
+    return grow_from_roots(ori.to(device), occ.to(device), GRID, roots, normals, grower=grower,
+                           reach_m=2 * GROWTH_REACH_M, net=net, device=device, collider=sphere_collider(device))
+
+
+@pytest.mark.parametrize("grower", ["trace", "net"])
+def test_straight_hair_hangs_from_a_sphere(grower, device):
+    """Field -y everywhere: each strand slides down over the sphere (never inside it) and
+    hangs vertically below the equator at the sphere's radius + offset, at its root's
+    azimuth, down to the bottom of the grid."""
+    ori, occ = fields(lambda c: np.tile([0.0, -1.0, 0.0], (len(c), 1)))
+    roots, normals = cap_roots()
+    strands, reached = _grow(grower, ori, occ, roots, normals, device)
+    assert reached.all() and strands.num_strands == len(roots)
+    np.testing.assert_allclose(strands.roots(), roots, atol=1e-6)  # the root is the first point
+    d = sphere_sdf(strands.points)
+    not_root = np.ones(strands.num_points, bool)
+    not_root[strands.offsets[:-1]] = False
+    assert d[not_root].min() > OFFSET - 2e-4, d[not_root].min()  # the grid's interpolation error
+    assert d.min() > 0.0004  # roots sit 0.5 mm off the surface
+    bottom = GRID.origin[1]  # the grid's lowest y
+    for k in range(strands.num_strands):
+        s = strands[k]
+        low = s[s[:, 1] < C[1] - 0.03]
+        assert len(low) > 20
+        rh = np.hypot(low[:, 0] - C[0], low[:, 2] - C[2])
+        # at the silhouette: R + offset, plus the outward drift of tangent steps (each
+        # half-voxel chord leaves the sphere by h^2 / 2R; over the quarter arc < pi h / 4)
+        # (GrowingNet: a learned 1-voxel step, which also wanders by < 1 mm per 10 cm)
+        h = (0.5 if grower == "trace" else 1.0) * GRID.voxel_size
+        assert rh.min() > R + OFFSET - 2e-4 and rh.max() < R + OFFSET + math.pi * h / 4, (rh.min(), rh.max())
+        assert np.ptp(rh) < (1e-4 if grower == "trace" else 1e-3)  # vertical below the equator
+        az_root = math.atan2(roots[k, 0] - C[0], roots[k, 2] - C[2])
+        az_tip = math.atan2(s[-1, 0] - C[0], s[-1, 2] - C[2])
+        assert abs((az_tip - az_root + math.pi) % (2 * math.pi) - math.pi) < math.radians(1.0)
+        assert s[-1, 1] < bottom + 0.01  # it hangs to the bottom of the hair volume
+        assert np.all(np.diff(s[1:, 1]) <= 1e-6)  # always downward after the root
+
+
+@pytest.mark.parametrize("grower", ["trace", "net"])
+def test_field_into_the_head_never_enters_it(grower, device):
+    """Field pointing at the sphere's centre everywhere: collisions keep every point
+    outside (the strand cannot follow the field into the head) and the strands grow out
+    along the line field instead, radially."""
+    ori, occ = fields(lambda c: -(c - C) / np.linalg.norm(c - C, axis=1, keepdims=True))
+    roots, normals = cap_roots(polar=(10.0, 80.0))
+    strands, reached = _grow(grower, ori, occ, roots, normals, device)
+    assert strands.num_strands == int(reached.sum()) >= 0.9 * len(roots)
+    d = sphere_sdf(strands.points)
+    assert d.min() > 0.0004, d.min()
+    r = strands.roots()
+    rd = np.abs(sphere_sdf(r))
+    assert rd.max() < 0.002
+    tip = strands.tips()
+    out = (tip - C) / np.linalg.norm(tip - C, axis=1, keepdims=True)
+    nrm = (r - C) / np.linalg.norm(r - C, axis=1, keepdims=True)
+    assert np.median(strands.lengths()) > 0.05
+    assert np.median(np.linalg.norm(tip - C, axis=1)) > R + 0.03  # grown away from the head
+    if grower == "trace":  # the exact line field: radially out (GrowingNet never saw a converging field)
+        assert np.median((out * nrm).sum(1)) > 0.98
