@@ -103,9 +103,10 @@ def _label(img: np.ndarray, text: str, color=(30, 30, 30)) -> np.ndarray:
 
 
 def views_sheet(strands: Strands, size: int = 512, grid: Optional[HairGrid] = None,
-                views: Sequence = VIEWS) -> np.ndarray:
-    """Front / side / back renders side by side, (size, 3*size, 3) uint8."""
-    cols = strand_colors(strands.num_strands)
+                views: Sequence = VIEWS, colors: Optional[np.ndarray] = None) -> np.ndarray:
+    """Front / side / back renders side by side, (size, 3*size, 3) uint8; ``colors`` (S,3)
+    sRGB in [0,1] per strand (the groom's hair colour), default distinct hues."""
+    cols = strand_colors(strands.num_strands) if colors is None else np.asarray(colors, np.float32)
     return np.concatenate([_label(render_view(strands, yaw, size, grid, cols), name)
                            for name, yaw in views], axis=1)
 
@@ -146,9 +147,11 @@ def visible_points(points: np.ndarray, bust_depth: np.ndarray, grid: HairGrid, t
     return q[:, 2] <= bust_depth[iy, ix] + tol_voxels
 
 
-def overlay_on_photo(strands: Strands, inputs, max_strands: int = 3000, seed: int = 0) -> np.ndarray:
+def overlay_on_photo(strands: Strands, inputs, max_strands: int = 3000, seed: int = 0,
+                     colors: Optional[np.ndarray] = None) -> np.ndarray:
     """The strands projected into the original photo through the inverse alignment; the
-    parts hidden behind the head and body (``inputs.bust_depth_256``) are not drawn."""
+    parts hidden behind the head and body (``inputs.bust_depth_256``) are not drawn.
+    ``colors`` (S,3) sRGB in [0,1] per strand, default distinct hues."""
     photo = np.ascontiguousarray(inputs.photo.copy())
     grid = HairGrid.default()
     if strands.num_strands == 0:
@@ -161,7 +164,8 @@ def overlay_on_photo(strands: Strands, inputs, max_strands: int = 3000, seed: in
     q = grid.world_to_pixel(sub.points.astype(np.float64), 256)[:, :2]
     xy = np.asarray(inputs.to_photo(q), np.float64)
     vis = visible_points(sub.points, np.asarray(inputs.bust_depth_256, np.float64), grid)
-    cols = (strand_colors(strands.num_strands)[idx] * 255).astype(int)
+    cols = strand_colors(strands.num_strands) if colors is None else np.asarray(colors, np.float32)
+    cols = (cols[idx] * 255).astype(int)
     scale = max(1, int(round(max(photo.shape[:2]) / 512)))
     for k in range(sub.num_strands):
         a, b = int(sub.offsets[k]), int(sub.offsets[k + 1])
@@ -179,10 +183,12 @@ def overlay_on_photo(strands: Strands, inputs, max_strands: int = 3000, seed: in
 def write_previews(result, out_dir: Path) -> Dict[str, Path]:
     """Write ``preview_views.png``, ``preview_fields.png`` and ``preview_photo.png``."""
     out_dir = Path(out_dir)
+    groom = getattr(result, "groom", None)
+    cols = groom.color if groom is not None else None  # the photo's hair colour per strand
     files = {
-        "preview_views.png": save_png(out_dir / "preview_views.png", views_sheet(result.strands)),
+        "preview_views.png": save_png(out_dir / "preview_views.png", views_sheet(result.strands, colors=cols)),
         "preview_fields.png": save_png(out_dir / "preview_fields.png",
                                        field_slices(result.occupancy, result.orientation, result.grid)),
-        "preview_photo.png": save_png(out_dir / "preview_photo.png", overlay_on_photo(result.strands, result.inputs)),
+        "preview_photo.png": save_png(out_dir / "preview_photo.png", overlay_on_photo(result.strands, result.inputs, colors=cols)),
     }
     return files
