@@ -133,6 +133,9 @@ def main(argv=None):
     ap.add_argument("--growers", default="net,trace")
     ap.add_argument("--rootings", default="volume,scalp")
     ap.add_argument("--fields-only", action="store_true", help="only fill the field cache")
+    ap.add_argument("--cached-only", action="store_true", help="skip photos whose fields are not cached yet")
+    ap.add_argument("--reuse-rows", action="store_true",
+                    help="reuse per-run rows already in the cache (rows/PHOTO.GROWER.ROOTING.json)")
     ap.add_argument("--json", type=pathlib.Path, default=None)
     args = ap.parse_args(argv)
     from pipeline.photo.face import NoFaceError
@@ -141,13 +144,24 @@ def main(argv=None):
     args.cache.mkdir(parents=True, exist_ok=True)
     dev = torch.device(args.device)
     rows, used, skipped = [], [], []
+    (args.cache / "rows").mkdir(exist_ok=True)
     for name, image, mask in photo_list(args.data):
         if len(used) >= args.photos + 1:
+            break
+        if args.cached_only and not (args.cache / f"{name}.pkl").is_file():
+            if any(s["photo"] == name for s in skipped):
+                continue
+            bad = (args.cache / f"{name}.skip").is_file()
+            if bad:
+                skipped.append({"photo": name, "reason": (args.cache / f"{name}.skip").read_text()})
+                continue
+            print(f"not cached yet: {name}", flush=True)
             break
         try:
             inputs, occ, ori = fields_for(name, image, mask, args.cache, dev)
         except (NoFaceError, PreprocessError, ValueError) as exc:
             skipped.append({"photo": name, "reason": str(exc)[:200]})
+            (args.cache / f"{name}.skip").write_text(str(exc)[:200])
             print(f"skip {name}: {exc}", flush=True)
             continue
         if int(occ.sum()) == 0:
@@ -159,8 +173,13 @@ def main(argv=None):
             continue
         for grower in args.growers.split(","):
             for rooting in args.rootings.split(","):
-                r = measure(inputs, occ, ori, grower, rooting, args.strands, dev)
-                r.update(photo=name, grower=grower, rooting=rooting)
+                rf = args.cache / "rows" / f"{name}.{grower}.{rooting}.{args.strands}.json"
+                if args.reuse_rows and rf.is_file():
+                    r = json.loads(rf.read_text())
+                else:
+                    r = measure(inputs, occ, ori, grower, rooting, args.strands, dev)
+                    r.update(photo=name, grower=grower, rooting=rooting)
+                    rf.write_text(json.dumps(r))
                 rows.append(r)
                 print(json.dumps({k: r[k] for k in ("photo", "grower", "rooting", "valid_roots",
                                                      "penetration_points_0p5mm", "orientation_l1")}), flush=True)

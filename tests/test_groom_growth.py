@@ -120,3 +120,23 @@ def test_field_into_the_head_never_enters_it(grower, device):
         assert np.median((out * nrm).sum(1)) > 0.98
     # (GrowingNet never saw a converging field: its steps keep pointing inward and the
     # collider makes the strands slide over the surface instead: still never inside)
+
+
+def test_example_portrait_is_groom_ready():
+    """End to end on the shipped portrait at the default 10,000 strands: every root on the
+    scalp and (almost) no point inside the head, checked with the bust's plain numpy SDF."""
+    from pipeline.data.bust import bust_sdf_reference
+    from pipeline.job.run import EXAMPLE_IMAGE, run
+
+    res = run(EXAMPLE_IMAGE, grower="trace", n_strands=10000, device="cpu", previews=False)
+    a = res.report["asset"]
+    assert a["num_strands"] >= 9950 and a["roots_placed"] == 10000
+    assert a["valid_roots"] >= 0.995
+    d = bust_sdf_reference(res.strands.points)
+    assert np.mean(d < -0.0005) <= 0.005 and a["penetration_points_0p5mm"] <= 0.005
+    assert 100 <= a["guides"] <= 400 and a["clumps"] == a["guides"]
+    g = res.groom
+    assert g.widths.shape == (res.strands.num_points,) and g.color.shape == (res.strands.num_strands, 3)
+    # a brown-haired portrait: the colour is darker than mid-grey and warm (R > B)
+    c = np.asarray(a["hair_color_srgb"])
+    assert c.mean() < 0.6 and c[0] > c[2]

@@ -44,12 +44,20 @@ def test_end_to_end_trace(trace_run):
     s = res.strands
     assert s.num_strands > 50
     assert np.isfinite(s.points).all() and g.contains_world(s.points).all()
-    # pruned by occupancy (with the one-voxel growth margin): every point's voxel is occupied
-    from pipeline.job.run import dilate_occupancy
+    # rooted on the scalp, never inside the head (the reference bust's own SDF)
+    from pipeline.data.bust import bust_sdf_reference
 
-    ix = g.voxel_index(s.points)
-    occ = dilate_occupancy(res.occupancy, 1).numpy()
-    assert occ[ix[:, 2], ix[:, 1], ix[:, 0]].all()
+    assert bust_sdf_reference(s.points).min() > 0
+    assert res.report["asset"]["valid_roots"] >= 0.995
+    # the groom attributes reach the writers (npz holds all four)
+    from pipeline.io import load_strands_file
+
+    back, attrs = load_strands_file(out / "strands.npz")
+    assert back.equals(s)
+    np.testing.assert_allclose(attrs["widths"], res.groom.widths)
+    np.testing.assert_array_equal(attrs["guide"], res.groom.guide)
+    np.testing.assert_array_equal(attrs["group_id"], res.groom.group_id)
+    np.testing.assert_allclose(attrs["color"], res.groom.color, atol=1e-6)
     # files load back
     for ext in ("data", "npz"):
         back = load_strands(out / f"strands.{ext}")
@@ -153,6 +161,11 @@ def test_growers_reach_the_length_of_long_hair(grower):
     ori, occ = fill_holes(vf.orientation, vf.occupancy)
     strands = grow(ori, occ, grid, grower=grower, n_strands=3000, seed=0, device="cpu")
     lg, ls = gt.lengths(), strands.lengths()
+    # grown from the scalp like the ground truth, and never through the head
+    from pipeline.metrics.asset import asset_metrics
+
+    a = asset_metrics(strands)
+    assert a["num_strands"] == 3000 and a["valid_roots"] == 1.0 and a["penetration_points"] == 0.0
     old_cap = 2 * 100 * 0.5 * grid.voxel_size
     assert lg.max() > old_cap  # the style is long enough to tell
     assert ls.mean() == pytest.approx(lg.mean(), rel=0.12)

@@ -9,7 +9,7 @@ def _cmd_run(args) -> int:
     from pipeline.job.run import EXAMPLE_IMAGE, run
 
     image = args.image or str(EXAMPLE_IMAGE)
-    stages = ["preprocess", "irhairnet", f"grow_{args.grower}", "metrics", "write"]
+    stages = ["preprocess", "irhairnet", f"grow_{args.grower}", "groom", "metrics", "write"]
     t0 = [time.perf_counter()]
     seen = []
 
@@ -31,6 +31,10 @@ def _cmd_run(args) -> int:
     m = res.report["metrics"]
     print(f"{res.strands.num_strands} strands, {res.strands.num_points} points "
           f"(orientation L1 {m['orientation_l1']:.4f}, angle error {m['angle_error_deg']:.1f} deg)")
+    a = res.report.get("asset")
+    if a:
+        print(f"roots on the scalp {100 * a['valid_roots']:.1f} %, points inside the head "
+              f"{100 * a['penetration_points']:.2f} %, {a.get('guides', 0)} guides, {a.get('clumps', 0)} clumps")
     for name, path in sorted(res.files.items()):
         print(f"  {path}")
     return 0
