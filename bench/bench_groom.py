@@ -1,7 +1,7 @@
 """Groom-readiness before/after: scalp rooting + collisions against volume seeding.
 
     python bench/bench_groom.py [--photos N] [--data DIR] [--strands 10000] [--device cpu|cuda]
-        [--cache DIR] [--json FILE]
+        [--cache DIR] [--no-example] [--growers net,trace] [--rootings volume,scalp] [--json FILE]
 
 For the shipped example portrait and the first ``--photos`` photos (sorted by name) of
 ``DIR`` (default the FIGARO-1k test split) that the pipeline accepts, with the photo's
@@ -101,7 +101,9 @@ def measure(inputs, occ, ori, grower, rooting, n_strands, device, seed=0):
 
 
 def summarise(rows):
-    out = {}
+    failed = [r for r in rows if "error" in r]
+    rows = [r for r in rows if "error" not in r]
+    out = {"failed_runs": [{k: r[k] for k in ("photo", "grower", "rooting", "error")} for r in failed]}
     for key in sorted({(r["grower"], r["rooting"]) for r in rows}):
         rs = [r for r in rows if (r["grower"], r["rooting"]) == key]
         col = lambda k: np.array([r[k] for r in rs], np.float64)
@@ -130,6 +132,7 @@ def main(argv=None):
     ap.add_argument("--strands", type=int, default=10000)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--cache", type=pathlib.Path, default=pathlib.Path("/tmp/hdhair_bench_groom_cache"))
+    ap.add_argument("--no-example", action="store_true", help="leave the example portrait out")
     ap.add_argument("--growers", default="net,trace")
     ap.add_argument("--rootings", default="volume,scalp")
     ap.add_argument("--fields-only", action="store_true", help="only fill the field cache")
@@ -139,14 +142,16 @@ def main(argv=None):
     ap.add_argument("--json", type=pathlib.Path, default=None)
     args = ap.parse_args(argv)
     from pipeline.photo.face import NoFaceError
+    from pipeline.job.run import RunError
     from pipeline.photo.preprocess import PreprocessError
 
     args.cache.mkdir(parents=True, exist_ok=True)
     dev = torch.device(args.device)
     rows, used, skipped = [], [], []
     (args.cache / "rows").mkdir(exist_ok=True)
-    for name, image, mask in photo_list(args.data):
-        if len(used) >= args.photos + 1:
+    photos = photo_list(args.data)[1 if args.no_example else 0:]
+    for name, image, mask in photos:
+        if name != "example_portrait" and len([u for u in used if u != "example_portrait"]) >= args.photos:
             break
         if args.cached_only and not (args.cache / f"{name}.pkl").is_file():
             if any(s["photo"] == name for s in skipped):
@@ -177,10 +182,16 @@ def main(argv=None):
                 if args.reuse_rows and rf.is_file():
                     r = json.loads(rf.read_text())
                 else:
-                    r = measure(inputs, occ, ori, grower, rooting, args.strands, dev)
+                    try:
+                        r = measure(inputs, occ, ori, grower, rooting, args.strands, dev)
+                    except RunError as exc:
+                        r = {"error": str(exc)}
+                        print(f"{name} {grower} {rooting}: {exc}", flush=True)
                     r.update(photo=name, grower=grower, rooting=rooting)
                     rf.write_text(json.dumps(r))
                 rows.append(r)
+                if "error" in r:
+                    continue
                 print(json.dumps({k: r[k] for k in ("photo", "grower", "rooting", "valid_roots",
                                                      "penetration_points_0p5mm", "orientation_l1")}), flush=True)
     out = {"bench": "groom", "device": str(dev), "cpu_count": os.cpu_count(), "platform": platform.platform(),

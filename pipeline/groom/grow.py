@@ -32,7 +32,8 @@ from kernels.strands import Strands
 
 #: metres every grown point keeps from the bust surface
 COLLISION_OFFSET_M = 0.001
-#: metres a root may bridge along its normal to reach the hair layer
+#: metres a root may bridge along its normal to reach the hair layer (default; a run
+#: uses the gap :func:`pipeline.groom.scalp.covered_scalp_roots` chose)
 MAX_GAP_M = 0.03
 #: growth stops at a turn sharper than this (degrees) inside the volume
 STOP_ANGLE_DEG = 60.0
@@ -43,11 +44,12 @@ MIN_FIELD = 0.3
 @dataclass
 class GrowthInfo:
     """Rooting facts of one growth: roots placed, roots whose strand never reached the
-    hair volume, and the covered share of the scalp."""
+    hair volume, the covered share of the scalp and the scalp-to-hair gap allowed."""
 
     roots: int
     unreached: int
     covered_scalp_fraction: float
+    gap_m: float = MAX_GAP_M
 
 
 def bust_collider(device) -> "object":
@@ -76,13 +78,14 @@ def _csr(points: torch.Tensor, counts: torch.Tensor, keep: torch.Tensor) -> Stra
 
 
 def grow_from_roots(orientation, occupancy, grid: HairGrid, roots, normals, *, grower: str,
-                    reach_m: float, net=None, device=None, collider=None):
+                    reach_m: float, net=None, device=None, collider=None, max_gap: float = MAX_GAP_M):
     """Grow one strand per root (module docstring) -> ``(Strands, reached (K,) bool)``.
 
     ``orientation`` (D,H,W,3) / ``occupancy`` (D,H,W) of ``grid`` (the run's dilated
     occupancy), roots/normals (K,3) world, ``reach_m`` the longest strand in metres;
     ``net`` the GrowingNet for ``grower="net"``; ``collider`` an SDF grid table (default
-    the reference bust's, :func:`bust_collider`)."""
+    the reference bust's, :func:`bust_collider`); ``max_gap`` metres a root may bridge
+    along its normal before reaching the volume."""
     dev = torch.device(device) if device is not None else orientation.device
     collider = bust_collider(dev) if collider is None else collider
     if grower == "trace":
@@ -92,17 +95,19 @@ def grow_from_roots(orientation, occupancy, grid: HairGrid, roots, normals, *, g
         pts, counts, entered = trace_from_roots(
             orientation.to(dev), occupancy.to(dev), roots, normals, grid, collider, step=step,
             max_steps=int(math.ceil(reach_m / (step * grid.voxel_size))), stop_angle=STOP_ANGLE_DEG,
-            min_field=MIN_FIELD, offset=COLLISION_OFFSET_M, bridge_steps=int(math.ceil(MAX_GAP_M / (step * grid.voxel_size))))
+            min_field=MIN_FIELD, offset=COLLISION_OFFSET_M, bridge_steps=int(math.ceil(max_gap / (step * grid.voxel_size))))
     elif grower == "net":
         if net is None:
             raise ValueError("grower 'net' needs the GrowingNet")
-        pts, counts, entered = _grow_net(net, orientation, occupancy, grid, roots, normals, collider, reach_m)
+        pts, counts, entered = _grow_net(net, orientation, occupancy, grid, roots, normals, collider, reach_m,
+                                         max_gap)
     else:
         raise ValueError(f"unknown grower {grower!r}")
     return _csr(pts, counts, entered), entered.cpu().numpy()
 
 
-def _grow_net(net, orientation, occupancy, grid: HairGrid, roots, normals, collider, reach_m: float):
+def _grow_net(net, orientation, occupancy, grid: HairGrid, roots, normals, collider, reach_m: float,
+              max_gap: float):
     from kernels.field import sample_field
 
     dev = net.encoder.convs[0].weight.device
@@ -114,7 +119,7 @@ def _grow_net(net, orientation, occupancy, grid: HairGrid, roots, normals, colli
     flip = torch.tensor([1.0, -1.0, -1.0], device=dev)  # world <-> voxel axis signs
     step = net.step_size * s
     steps = int(math.ceil(reach_m / step))
-    bridge = int(math.ceil(MAX_GAP_M / step))
+    bridge = int(math.ceil(max_gap / step))
     cos_stop = math.cos(math.radians(STOP_ANGLE_DEG))
 
     def inside(p):

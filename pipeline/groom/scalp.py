@@ -6,8 +6,9 @@ and blue-noise roots over the part of the scalp the hair volume covers.
 1. ``candidates``: points drawn uniformly by area on the bust mesh's scalp triangles,
    projected onto the analytic surface (``pipeline.data.bust.bust_sdf``), kept where
    above the hairline; normals are the SDF gradient.
-2. covered: an occupied voxel lies within ``max_gap`` metres along the normal
-   (:func:`kernels.roots.covered_roots`): the hair layer starts there.
+2. covered: an occupied voxel lies within ``gap`` metres along the normal
+   (:func:`kernels.roots.covered_roots`): the hair layer starts there. The gap is the
+   first of :data:`GAPS_M` that covers :data:`MIN_COVERED` of the scalp.
 3. the candidate count is raised until at least ``oversample * n`` candidates are
    covered, then ``n`` of them are chosen by farthest-point sampling (blue noise) starting
    from the covered candidate nearest the crown; roots are lifted ``lift`` metres off
@@ -24,6 +25,10 @@ from pipeline.data import bust
 
 #: metres a root sits above the scalp surface (within the 2 mm of a valid root)
 ROOT_LIFT_M = 0.0005
+#: gaps (metres) between scalp and hair layer tried in turn (the bust prior's shell is 12 cm)
+GAPS_M = (0.03, 0.06, 0.12)
+#: share of the scalp that must be covered before a larger gap is tried
+MIN_COVERED = 0.1
 
 
 class RootingError(ValueError):
@@ -66,16 +71,19 @@ def scalp_candidates(m: int, seed: int) -> Tuple[np.ndarray, np.ndarray]:
     return p, np.asarray(bust.bust_sdf_gradient(p), np.float64)
 
 
-def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap: float = 0.03,
-                        oversample: int = 4, lift: float = ROOT_LIFT_M) -> Tuple[np.ndarray, np.ndarray, float]:
+def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap=GAPS_M,
+                        oversample: int = 4, lift: float = ROOT_LIFT_M) -> Tuple[np.ndarray, np.ndarray, float, float]:
     """``n`` blue-noise roots over the covered scalp (steps in the module docstring).
 
     Args:
         occupancy: (D,H,W) hair occupancy of ``grid`` (tensor, any device).
-        n: number of roots; seed: candidate sampling seed; max_gap: metres.
+        n: number of roots; seed: candidate sampling seed.
+        max_gap: metres, or increasing metres to try in turn: the first gap under which
+            at least :data:`MIN_COVERED` of the scalp is covered is used (else the largest
+            that covers any of it): a volume predicted off the head still gets roots.
     Returns:
-        ``(roots (n,3) float32, normals (n,3) float32, covered_fraction)``: world metres,
-        and the covered share of the scalp's area (from the candidates).
+        ``(roots (n,3) float32, normals (n,3) float32, covered_fraction, gap)``: world
+        metres, the covered share of the scalp's area (from the candidates) and the gap.
     """
     from kernels.roots import covered_roots, farthest_point_sampling
 
@@ -85,13 +93,21 @@ def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap: float =
 
     def covered(m, s):
         p, nr = scalp_candidates(m, s)
-        c = covered_roots(occupancy, p, nr, grid, max_gap).cpu().numpy()
-        return p, nr, c
+        return p, nr, covered_roots(occupancy, p, nr, grid, gap).cpu().numpy()
 
-    p, nr, c = covered(max(20000, 2 * n), seed)
-    frac = float(c.mean()) if len(c) else 0.0
-    if not c.any():
-        raise RootingError("the predicted hair volume covers no part of the scalp: no root can be placed")
+    gaps = [float(g) for g in np.atleast_1d(max_gap)]
+    p, nr = scalp_candidates(max(20000, 2 * n), seed)
+    gap, c = gaps[-1], None
+    for g in gaps:
+        cg = covered_roots(occupancy, p, nr, grid, g).cpu().numpy()
+        if cg.any():
+            gap, c = g, cg
+        if cg.mean() >= MIN_COVERED:
+            break
+    if c is None:
+        raise RootingError(f"the predicted hair volume lies farther than {100 * gaps[-1]:.0f} cm from every "
+                           "part of the scalp: no root can be placed")
+    frac = float(c.mean())
     want = oversample * n
     if c.sum() < want:
         m = int(np.ceil(1.1 * want / frac))
@@ -102,4 +118,4 @@ def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap: float =
     n_take = min(n, len(p))
     idx = farthest_point_sampling(p, n_take, int(np.argmax(p[:, 1])))
     roots = p[idx] + lift * nr[idx]
-    return roots.astype(np.float32), nr[idx].astype(np.float32), frac
+    return roots.astype(np.float32), nr[idx].astype(np.float32), frac, gap

@@ -259,11 +259,11 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
 
 
 def _grow_rooted(orientation, occupancy, grid: HairGrid, *, grower, n_strands, seed, device, weights, info):
-    from pipeline.groom.grow import MAX_GAP_M, GrowthInfo, grow_from_roots
+    from pipeline.groom.grow import GrowthInfo, grow_from_roots
     from pipeline.groom.scalp import RootingError, covered_scalp_roots
 
     try:
-        roots, normals, frac = covered_scalp_roots(occupancy, grid, n_strands, seed, max_gap=MAX_GAP_M)
+        roots, normals, frac, gap = covered_scalp_roots(occupancy, grid, n_strands, seed)
     except RootingError as exc:
         raise RunError(str(exc)) from exc
     net = None
@@ -273,9 +273,10 @@ def _grow_rooted(orientation, occupancy, grid: HairGrid, *, grower, n_strands, s
         net = load_growingnet(_weights_path(weights, "growingnet.pt"), device)
     # one-way growth from the root: twice the both-ways reach of a volume seed
     strands, reached = grow_from_roots(orientation, occupancy, grid, roots, normals, grower=grower,
-                                       reach_m=2 * GROWTH_REACH_M, net=net, device=device)
+                                       reach_m=2 * GROWTH_REACH_M, net=net, device=device, max_gap=gap)
     if info is not None:
-        info.append(GrowthInfo(roots=len(roots), unreached=int((~reached).sum()), covered_scalp_fraction=frac))
+        info.append(GrowthInfo(roots=len(roots), unreached=int((~reached).sum()), covered_scalp_fraction=frac,
+                               gap_m=gap))
     return strands
 
 
@@ -392,6 +393,7 @@ def asset_report(strands: Strands, groom: Optional[GroomAttributes], growth, roo
         rep["roots_placed"] = int(growth.roots)
         rep["roots_not_reaching_hair"] = int(growth.unreached)
         rep["covered_scalp_fraction"] = round(float(growth.covered_scalp_fraction), 4)
+        rep["scalp_gap_m"] = float(growth.gap_m)
     return rep
 
 
