@@ -140,3 +140,29 @@ def test_example_portrait_is_groom_ready():
     # a brown-haired portrait: the colour is darker than mid-grey and warm (R > B)
     c = np.asarray(a["hair_color_srgb"])
     assert c.mean() < 0.6 and c[0] > c[2]
+
+
+def test_covered_scalp_roots_blue_noise_and_gap():
+    """Hair layer 5-9 cm off the head: a 3 cm gap covers nothing, so the 6 cm gap is used;
+    the roots lie on the scalp, 0.5 mm off the surface, evenly spread (blue noise: the
+    nearest-neighbour distance never falls far below the mean spacing)."""
+    from scipy.spatial import cKDTree
+
+    from pipeline.data.bust import bust_sdf, bust_sdf_reference, in_scalp
+    from pipeline.groom.scalp import RootingError, covered_scalp_roots, scalp_mesh
+
+    c = GRID.voxel_centers().reshape(-1, 3)
+    d = np.asarray(bust_sdf(c)).reshape(GRID.shape)
+    occ = torch.from_numpy(((d > 0.05) & (d < 0.09)).astype(np.uint8))
+    roots, normals, frac, gap = covered_scalp_roots(occ, GRID, 300, seed=0)
+    assert gap == 0.06 and frac > 0.5 and roots.shape == (300, 3)
+    assert in_scalp(roots - 0.0005 * normals).all()  # on the scalp before the lift
+    np.testing.assert_allclose(bust_sdf_reference(roots), 0.0005, atol=1e-4)
+    v, f = scalp_mesh()
+    tri = v[f].astype(np.float64)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    nn = cKDTree(roots).query(roots, k=2)[0][:, 1]
+    spacing = np.sqrt(frac * area / 300)
+    assert nn.min() > 0.6 * spacing and nn.mean() > 0.9 * spacing
+    with pytest.raises(RootingError, match="farther than 12 cm"):
+        covered_scalp_roots(torch.zeros(GRID.shape, dtype=torch.uint8), GRID, 10)
