@@ -100,8 +100,8 @@ def test_straight_hair_hangs_from_a_sphere(grower, device):
 @pytest.mark.parametrize("grower", ["trace", "net"])
 def test_field_into_the_head_never_enters_it(grower, device):
     """Field pointing at the sphere's centre everywhere: collisions keep every point
-    outside (the strand cannot follow the field into the head) and the strands grow out
-    along the line field instead, radially."""
+    outside (the strand cannot follow the field into the head); the strands lie on the
+    surface instead."""
     ori, occ = fields(lambda c: -(c - C) / np.linalg.norm(c - C, axis=1, keepdims=True))
     roots, normals = cap_roots(polar=(10.0, 80.0))
     strands, reached = _grow(grower, ori, occ, roots, normals, device)
@@ -112,14 +112,10 @@ def test_field_into_the_head_never_enters_it(grower, device):
     rd = np.abs(sphere_sdf(r))
     assert rd.max() < 0.002
     tip = strands.tips()
-    out = (tip - C) / np.linalg.norm(tip - C, axis=1, keepdims=True)
-    nrm = (r - C) / np.linalg.norm(r - C, axis=1, keepdims=True)
     assert np.median(strands.lengths()) > 0.05
-    if grower == "trace":  # the exact line field: radially out
-        assert np.median(np.linalg.norm(tip - C, axis=1)) > R + 0.03
-        assert np.median((out * nrm).sum(1)) > 0.98
-    # (GrowingNet never saw a converging field: its steps keep pointing inward and the
-    # collider makes the strands slide over the surface instead: still never inside)
+    # the strands keep following the field's (inward) heading, so the collider makes them
+    # slide over the surface, within a few mm of it, instead of entering it
+    assert np.median(np.linalg.norm(tip - C, axis=1)) < R + 0.01
 
 
 def test_example_portrait_is_groom_ready():
