@@ -26,11 +26,18 @@ def _cmd_run(args) -> int:
     res = run(image, mask=args.mask, grower=args.grower, out_dir=args.out, formats=formats,
               device=args.device, seed=args.seed, n_strands=args.strands, resolution=args.resolution,
               weights=args.weights, previews=not args.no_previews, progress=progress,
-              aligned=args.aligned, flip_average=args.flip_average)
+              aligned=args.aligned, flip_average=args.flip_average, face_index=args.face_index,
+              hairseg_weights=args.hairseg_weights)
     print(f"      done in {time.perf_counter() - t0[0]:.2f} s", file=sys.stderr, flush=True)
+    from pipeline.photo.checks import format_warning
+
+    for w in res.report.get("warnings", []):
+        print(format_warning(w), file=sys.stderr, flush=True)
     m = res.report["metrics"]
-    print(f"{res.strands.num_strands} strands, {res.strands.num_points} points "
-          f"(orientation L1 {m['orientation_l1']:.4f}, angle error {m['angle_error_deg']:.1f} deg)")
+    l1, ang = m["orientation_l1"], m["angle_error_deg"]
+    score = (f"orientation L1 {l1:.4f}, angle error {ang:.1f} deg" if l1 is not None and ang is not None
+             else "orientation metrics: none (no strand point inside the hair mask)")
+    print(f"{res.strands.num_strands} strands, {res.strands.num_points} points ({score})")
     for name, path in sorted(res.files.items()):
         print(f"  {path}")
     return 0
@@ -44,7 +51,8 @@ def register(subparsers) -> None:
                     "example portrait is used.")
     p.add_argument("image", nargs="?", help="portrait photo (default: the shipped example)")
     p.add_argument("-o", "--out", default="out", help="output folder (default: ./out)")
-    p.add_argument("--mask", help="hair mask image in the photo's pixels (default: automatic)")
+    p.add_argument("--mask", help="hair mask image in the photo's pixels (default: automatic, from the "
+                                 "hair segmenter; every run writes the mask it used as OUT/mask.png)")
     p.add_argument("--grower", choices=("net", "trace"), default="net",
                    help="GrowingNet ('net', default) or the traditional Warp tracer ('trace')")
     p.add_argument("--format", default="data,hair,ply,npz",
@@ -57,6 +65,10 @@ def register(subparsers) -> None:
     p.add_argument("--weights", help="folder with irhairnet.pt and growingnet.pt (default: shipped)")
     p.add_argument("--aligned", action="store_true",
                    help="the photo is already aligned to the bust frame (skip face detection)")
+    p.add_argument("--face-index", type=int, default=0,
+                   help="which detected face to use, 0 = the largest (default)")
+    p.add_argument("--hairseg-weights", default=None,
+                   help="hair-segmenter weights for the automatic mask (default: weights/hairseg.pt)")
     p.add_argument("--no-previews", action="store_true", help="skip the preview PNGs")
     p.add_argument("--flip-average", action="store_true",
                    help="average IRHairNet's fields with those of the mirrored photo (twice its time)")

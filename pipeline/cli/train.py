@@ -1,5 +1,5 @@
 """``hdhair train ...`` and ``hdhair eval ...``: the trainers of ``nets`` on the command line
-(IRHairNet, GrowingNet). ``register(subparsers)`` adds the ``train`` and ``eval`` groups.
+(IRHairNet, GrowingNet, the hair segmenter). ``register(subparsers)`` adds the ``train`` and ``eval`` groups.
 """
 from __future__ import annotations
 
@@ -174,7 +174,88 @@ def _register_growingnet(subparsers) -> None:
     t.set_defaults(func=_cmd_train_growingnet)
 
 
+def _write_json_file(path, obj) -> None:
+    from pipeline.io.atomic import atomic_write
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(out, "w") as f:
+        f.write(json.dumps(obj, indent=2, allow_nan=False) + "\n")
+
+
+def _cmd_train_hairseg(args) -> int:
+    from nets.hairseg import HairSegConfig
+    from nets.train_hairseg import train_hairseg
+
+    if not Path(args.data).exists():
+        raise ValueError(f"--data {args.data}: no such folder or file")
+    config = HairSegConfig.full() if args.config == "full" else HairSegConfig.tiny()
+    res = train_hairseg(args.data, args.out, steps=args.steps, time_limit_s=args.time_limit,
+                        batch_size=args.batch, lr=args.lr, device=args.device, resume=args.resume,
+                        size=args.size, config=config, log_every=args.log_every, ckpt_every=args.ckpt_every,
+                        num_workers=args.workers, seed=args.seed)
+    print(f"trained the hair segmenter to step {res['step']} (stopped by {res['stopped']}; best held-out "
+          f"IoU {res['best_val_iou']:.4f}); weights: {res['weights']}")
+    return 0
+
+
+def _cmd_eval_hairseg(args) -> int:
+    from nets.hairseg import load_hairseg
+    from nets.train_hairseg import evaluate_hairseg
+
+    if not Path(args.data).exists():
+        raise ValueError(f"--data {args.data}: no such folder or file")
+    try:
+        model = load_hairseg(args.weights, args.device or "cpu")
+    except FileNotFoundError as e:
+        raise ValueError(str(e)) from None
+    res = evaluate_hairseg(model, args.data, split=args.split, device=args.device or "cpu", flip=args.flip)
+    res["weights"] = str(args.weights or "weights/hairseg.pt")
+    res["data"] = str(args.data)
+    if args.json:
+        _write_json_file(args.json, res)
+    print(json.dumps(res, indent=2))
+    return 0
+
+
+def _register_hairseg(subparsers) -> None:
+    """Add ``train hairseg`` and ``eval hairseg``."""
+    t = _group(subparsers, "train", "train a network").add_parser(
+        "hairseg", help="train the hair segmenter on photos with hair masks",
+        description="Train the hair segmenter (nets.hairseg) on NAME.jpg + NAME_hair.png pairs (a folder "
+                    "tree with */train splits, one split folder, or a packed .npz). Resumable with --resume "
+                    "(OUT/checkpoints/latest.pt); stops at --steps or after --time-limit seconds.")
+    t.add_argument("--data", required=True, help="photos with hair masks (folder tree, split folder or .npz)")
+    t.add_argument("--out", required=True, help="output folder (checkpoints, log.csv, hairseg.pt)")
+    t.add_argument("--steps", type=int, default=20000, help="total optimizer steps (default 20000)")
+    t.add_argument("--time-limit", type=float, default=None, metavar="S", help="stop after S seconds")
+    t.add_argument("--batch", type=int, default=32)
+    t.add_argument("--lr", type=float, default=2e-3)
+    t.add_argument("--size", type=int, default=None, help="network input px (multiple of 32)")
+    t.add_argument("--config", choices=("full", "tiny"), default="full")
+    t.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
+    t.add_argument("--workers", type=int, default=0, help="DataLoader workers")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--log-every", type=int, default=50)
+    t.add_argument("--ckpt-every", type=int, default=1000)
+    t.set_defaults(func=_cmd_train_hairseg)
+
+    e = _group(subparsers, "eval", "evaluate a network").add_parser(
+        "hairseg", help="hair IoU / precision / recall of the segmenter",
+        description="Mean hair IoU, precision and recall of segmenter weights on photos with hair masks, "
+                    "each scored in the photo's own pixels.")
+    e.add_argument("--data", required=True, help="photos with hair masks (folder tree, split folder or .npz)")
+    e.add_argument("--split", default="test", help="split folder name inside a tree (default test)")
+    e.add_argument("--weights", default=None, help="hairseg weights (default: weights/hairseg.pt)")
+    e.add_argument("--json", default=None, help="also write the metrics to this JSON file")
+    e.add_argument("--device", default=None)
+    e.add_argument("--flip", action="store_true", help="average with the mirrored photo's prediction")
+    e.set_defaults(func=_cmd_eval_hairseg)
+
+
 def register(subparsers) -> None:
     """Add the ``train`` and ``eval`` groups and every trainer's commands."""
     _register_irhairnet(subparsers)
     _register_growingnet(subparsers)
+    _register_hairseg(subparsers)

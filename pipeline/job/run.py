@@ -286,6 +286,8 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         with timer.stage("write"):
             result.files = write_outputs(result, Path(out_dir), fmts, previews)
     report["timings_s"] = dict(timer.timings)
+    report = strict_report(report)
+    result.report = report
     if out_dir is not None:
         _write_json(Path(out_dir) / "report.json", report)
         result.files["report"] = Path(out_dir) / "report.json"
@@ -313,15 +315,44 @@ def make_report(strands: Strands, inputs, occupancy, grid: HairGrid, grower: str
             "angle_error_deg": image_angle_error(strands, inputs.theta_256, inputs.mask_256),
         },
         "face_found": inputs.face is not None,
+        "face": inputs.face.to_dict() if inputs.face is not None else None,
+        "aligned_by": getattr(inputs, "aligned_by", None),
+        "mask_source": getattr(inputs, "mask_source", None),
+        "warnings": list(getattr(inputs, "warnings", [])),
     }
     return rep
+
+
+def strict_report(report: Dict) -> Dict:
+    """``report`` as strict JSON: every NaN / inf becomes null, and ``null_reasons`` says
+    which keys and why (e.g. an orientation metric with no strand pixel inside the mask)."""
+    from pipeline.photo.checks import strict_json
+
+    reasons: Dict[str, str] = {}
+    out = strict_json(report, reasons)
+    for k in list(reasons):
+        if k.startswith("metrics."):
+            reasons[k] = "no projected strand point inside the hair mask: nothing to score"
+    if reasons:
+        out["null_reasons"] = reasons
+    return out
 
 
 def _write_json(path: Path, obj) -> None:
     from pipeline.io.atomic import atomic_write
 
     with atomic_write(path, "w") as f:
-        json.dump(obj, f, indent=2)
+        json.dump(obj, f, indent=2, allow_nan=False)
+
+
+def write_mask_png(mask, path) -> None:
+    """(H,W) bool mask -> uint8 0/255 single-channel PNG (readable back by ``--mask``)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", np.where(np.asarray(mask, bool), 255, 0).astype(np.uint8))
+    if not ok:
+        raise RunError(f"PNG encoding of the hair mask failed ({path})")
+    Path(path).write_bytes(buf.tobytes())
 
 
 def write_outputs(result: RunResult, out_dir: Path, formats: Sequence[str], previews: bool) -> Dict[str, Path]:
@@ -340,6 +371,13 @@ def write_outputs(result: RunResult, out_dir: Path, formats: Sequence[str], prev
         np.savez_compressed(p, occupancy=result.occupancy.cpu().numpy(),
                             orientation=result.orientation.cpu().numpy().astype(np.float16))
         written["fields.npz"] = p
+        if getattr(result.inputs, "mask_photo", None) is not None:
+            p = stage / "mask.png"
+            write_mask_png(result.inputs.mask_photo, p)
+            written["mask.png"] = p
+        from pipeline.photo.debug_sheet import debug_sheet
+
+        written["preprocess.png"] = Path(debug_sheet(result.inputs, stage / "preprocess.png"))
         if previews:
             from pipeline.job.preview import write_previews
 

@@ -1,144 +1,205 @@
-"""Face detection (OpenCV Haar cascades) and alignment to the reference bust.
+"""Face detection with landmarks (dlib) and alignment to the reference bust.
 
-Detection: ``haarcascade_frontalface_alt2`` with ``haarcascade_frontalface_default`` as
-fallback, run on a copy scaled so its longer side is at most ``DETECT_MAX_SIDE`` px;
-eyes from ``haarcascade_eye`` (then ``haarcascade_eye_tree_eyeglasses``) inside the
-upper part of each face box. All coordinates are continuous photo pixels (pixel ``j``
-covers ``[j, j+1)``, so a pixel centre is at ``j + 0.5``), x = column, y = row.
+Detection: dlib's HOG frontal-face detector (``dlib.get_frontal_face_detector``, built into
+the ``dlib-bin`` wheel) on a copy scaled so its longer side is at most ``DETECT_MAX_SIDE``
+px, upsampled once when nothing is found (faces down to about 40 px). Landmarks: dlib's
+5-point shape predictor (``shape_predictor_5_face_landmarks.dat`` from the
+``face-recognition-models`` package; the model and its training data are CC0): the two
+corners of each eye and the bottom of the nose. Both model files come inside the pip
+packages; nothing is downloaded. (The 68-point model of the same package is never loaded:
+its training data forbids commercial use.)
+
+Coordinates are continuous photo pixels (pixel ``j`` covers ``[j, j+1)``, so a pixel centre
+is at ``j + 0.5``), x = column, y = row; dlib's integer pixel-centre coordinates get
+``+ 0.5``.
 
 Alignment: a similarity transform (rotation, uniform scale, translation) taking the two
-eye centres of the photo onto the bust's eye landmarks (``pipeline.data.bust.landmarks()``
-``eye_image_left`` / ``eye_image_right``) projected into the grid image frame. Without
-a usable eye pair the eyes are placed at a fixed position in the Haar box,
-``(x + (0.5 -+ EYE_BOX_DX) w, y + EYE_BOX_Y h)``, measured on ``skimage.data.astronaut()``
-(alt2 box (178, 69, 92, 92) and its two detected eyes; see ``measure_eye_relation``).
+eye centres (the mean of each eye's two corners) onto the bust's eye landmarks
+(``pipeline.data.bust.landmarks()`` ``eye_image_left`` / ``eye_image_right``) projected into
+the grid image frame; the rotation undoes the head's roll.
+
+Yaw: the nose point's offset from the eye midpoint along the eye line, in interocular
+distances (``FaceBox.nose_offset``; 0 for a frontal face). With the bust's nose depth
+``NOSE_DEPTH_M`` in front of the eyes and its 64 mm interocular distance this gives a rough
+angle, ``FaceBox.yaw_deg = asin(offset * 0.064 / NOSE_DEPTH_M)`` (sign: + when the nose is
+image-right of the eye midpoint).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import importlib.util
+import os
+from dataclasses import dataclass
 from typing import List, Optional, Tuple
 
 import cv2
 import numpy as np
 
 DETECT_MAX_SIDE = 640
-#: Eye centres relative to a Haar frontal-face box (fractions of w and h), measured on
-#: the astronaut photo: eyes at x = 0.5 -+ 0.236 w, y = 0.356 h.
-EYE_BOX_DX = 0.236
-EYE_BOX_Y = 0.356
+#: dlib's 5-point model: points 0-1 and 2-3 are the corners of the two eyes, 4 the nose bottom.
+LANDMARK_MODEL = "shape_predictor_5_face_landmarks.dat"
+#: depth of the bust's nose tip in front of its eyes (``bust.landmarks()``), metres.
+NOSE_DEPTH_M = 0.031
+#: the bust's interocular distance, metres.
+BUST_IOD_M = 0.064
 
 
 class NoFaceError(ValueError):
     """No face was found in the photo."""
 
 
+class FaceModelError(OSError):
+    """dlib or its landmark model file is not installed."""
+
+
 @dataclass
 class FaceBox:
-    """A detected face: box ``(x, y, w, h)`` in photo pixels (top-left corner, size) and
-    ``eyes``: list of eye centres ``(x, y)`` in photo pixels, image-left first; two
-    entries when a plausible eye pair was found, else empty."""
+    """A detected face.
+
+    Attributes:
+        x, y, w, h: box (top-left corner, size) in photo pixels.
+        landmarks: (5, 2) float64 photo pixels: eye corners (0-1, 2-3) and nose bottom (4),
+            in dlib's order.
+        score: the detector's score (higher = surer).
+    """
 
     x: float
     y: float
     w: float
     h: float
-    eyes: List[Tuple[float, float]] = field(default_factory=list)
+    landmarks: np.ndarray
+    score: float = 0.0
 
     @property
     def center(self) -> Tuple[float, float]:
         return (self.x + 0.5 * self.w, self.y + 0.5 * self.h)
 
+    @property
+    def size(self) -> float:
+        """Face size in photo pixels: the box's mean side."""
+        return 0.5 * (self.w + self.h)
+
     def eye_points(self) -> np.ndarray:
-        """(2, 2) float64 eye centres (image-left first): the detected pair, or the
-        fixed box relation when no pair was found."""
-        if len(self.eyes) == 2:
-            return np.asarray(self.eyes, dtype=np.float64)
-        y = self.y + EYE_BOX_Y * self.h
-        return np.array([[self.x + (0.5 - EYE_BOX_DX) * self.w, y],
-                         [self.x + (0.5 + EYE_BOX_DX) * self.w, y]], dtype=np.float64)
+        """(2, 2) float64 eye centres (image-left first), each the mean of its two corners."""
+        lm = np.asarray(self.landmarks, np.float64)
+        e = np.stack([lm[0:2].mean(0), lm[2:4].mean(0)])
+        return e[np.argsort(e[:, 0], kind="stable")]
+
+    @property
+    def nose(self) -> np.ndarray:
+        """(2,) float64 the nose-bottom landmark."""
+        return np.asarray(self.landmarks[4], np.float64)
+
+    @property
+    def interocular(self) -> float:
+        """Distance between the eye centres, photo pixels."""
+        e = self.eye_points()
+        return float(np.hypot(*(e[1] - e[0])))
+
+    @property
+    def roll_deg(self) -> float:
+        """Angle of the eye line, degrees, clockwise on screen (rows grow downward)."""
+        e = self.eye_points()
+        d = e[1] - e[0]
+        return float(np.degrees(np.arctan2(d[1], d[0])))
+
+    @property
+    def nose_offset(self) -> float:
+        """Nose offset from the eye midpoint along the eye line, in interocular distances."""
+        e = self.eye_points()
+        d = e[1] - e[0]
+        n = float(np.hypot(*d))
+        if n <= 1e-9:
+            return 0.0
+        return float((self.nose - e.mean(0)) @ (d / n) / n)
+
+    @property
+    def yaw_deg(self) -> float:
+        """Rough head yaw from :attr:`nose_offset` (module docstring), degrees."""
+        s = np.clip(self.nose_offset * BUST_IOD_M / NOSE_DEPTH_M, -1.0, 1.0)
+        return float(np.degrees(np.arcsin(s)))
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (box, eyes, nose, roll, yaw)."""
+        return {"box_xywh": [float(self.x), float(self.y), float(self.w), float(self.h)],
+                "eyes_xy": self.eye_points().tolist(), "nose_xy": self.nose.tolist(),
+                "score": float(self.score), "roll_deg": self.roll_deg, "yaw_deg": self.yaw_deg}
 
 
-_CASCADES: dict = {}
+_MODELS: dict = {}
 
 
-def _cascade(name: str) -> cv2.CascadeClassifier:
-    c = _CASCADES.get(name)
-    if c is None:
-        c = cv2.CascadeClassifier(cv2.data.haarcascades + name)
-        if c.empty():
-            raise RuntimeError(f"OpenCV Haar cascade {name!r} could not be loaded from {cv2.data.haarcascades}")
-        _CASCADES[name] = c
-    return c
+def landmark_model_path() -> str:
+    """Path of the 5-point model inside the installed ``face-recognition-models`` package
+    (found without importing it: its ``__init__`` needs ``pkg_resources``)."""
+    spec = importlib.util.find_spec("face_recognition_models")
+    if spec is None or not spec.submodule_search_locations:
+        raise FaceModelError("the face landmark model is missing: pip install face-recognition-models "
+                             "(or pass --aligned / --mask with an explicit transform)")
+    p = os.path.join(list(spec.submodule_search_locations)[0], "models", LANDMARK_MODEL)
+    if not os.path.isfile(p):
+        raise FaceModelError(f"{LANDMARK_MODEL} not found in the face-recognition-models package ({p})")
+    return p
 
 
-def _gray_u8(image) -> np.ndarray:
+def _models():
+    if not _MODELS:
+        try:
+            import dlib
+        except ImportError:
+            raise FaceModelError("dlib is not installed: pip install dlib-bin") from None
+        _MODELS["detector"] = dlib.get_frontal_face_detector()
+        _MODELS["predictor"] = dlib.shape_predictor(landmark_model_path())
+        _MODELS["dlib"] = dlib
+    return _MODELS["dlib"], _MODELS["detector"], _MODELS["predictor"]
+
+
+def _rgb_u8(image) -> np.ndarray:
     img = np.asarray(image)
     if img.dtype != np.uint8:
         img = np.clip(np.nan_to_num(img.astype(np.float32)) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    if img.ndim == 3:
-        img = cv2.cvtColor(img[..., :3], cv2.COLOR_RGB2GRAY)
-    if img.ndim != 2:
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    if img.ndim != 3 or img.shape[2] < 3:
         raise ValueError(f"detect_faces needs an (H,W) or (H,W,3) image, got shape {np.asarray(image).shape}")
-    return img
+    return np.ascontiguousarray(img[..., :3])
 
 
-def _eye_pair(gray: np.ndarray, x: int, y: int, w: int, h: int):
-    """Best eye pair (2 centres, image-left first) in a face box of ``gray``, or []."""
-    y1 = y + int(0.6 * h)
-    roi = gray[max(y, 0):y1, max(x, 0):x + w]
-    if roi.size == 0:
-        return []
-    for name in ("haarcascade_eye.xml", "haarcascade_eye_tree_eyeglasses.xml"):
-        found = _cascade(name).detectMultiScale(roi, 1.1, 3, minSize=(max(w // 10, 4),) * 2,
-                                                maxSize=(max(w // 2, 5),) * 2)
-        cands = [(max(x, 0) + ex + ew / 2.0, max(y, 0) + ey + eh / 2.0) for ex, ey, ew, eh in found]
-        left = [c for c in cands if c[0] < x + 0.5 * w]
-        right = [c for c in cands if c[0] >= x + 0.5 * w]
-        best, best_score = None, None
-        for a in left:
-            for b in right:
-                dx, dy = b[0] - a[0], b[1] - a[1]
-                dist = np.hypot(dx, dy)
-                # plausible: 0.3-0.7 box widths apart, eye line within 25 deg of level
-                if not (0.3 * w <= dist <= 0.7 * w) or abs(dy) > np.tan(np.radians(25)) * abs(dx):
-                    continue
-                score = abs(dist - 0.48 * w) + abs(0.5 * (a[1] + b[1]) - (y + EYE_BOX_Y * h))
-                if best_score is None or score < best_score:
-                    best, best_score = [a, b], score
-        if best is not None:
-            return best
-    return []
+def detect_faces(image, upsample: Optional[int] = None) -> List[FaceBox]:
+    """Frontal faces with 5 landmarks in an RGB/gray photo ((H,W[,3]) uint8 or float in
+    [0,1]), largest first; [] when none is found (:func:`find_face` raises instead).
 
-
-def detect_faces(image) -> List[FaceBox]:
-    """Frontal faces in an RGB/gray photo ((H,W[,3]) uint8 or float [0,1]), largest first.
-
-    Returns [] when none is found (see :func:`find_face` for the raising variant)."""
-    gray = _gray_u8(image)
-    s = min(1.0, DETECT_MAX_SIDE / float(max(gray.shape)))
-    small = cv2.resize(gray, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1.0 else gray
-    small = cv2.equalizeHist(small)
-    min_side = max(24, int(0.08 * min(small.shape)))
-    boxes = ()
-    for name in ("haarcascade_frontalface_alt2.xml", "haarcascade_frontalface_default.xml"):
-        boxes = _cascade(name).detectMultiScale(small, 1.1, 5, minSize=(min_side, min_side))
-        if len(boxes):
+    ``upsample``: dlib's pyramid upsampling (None: 0, then 1 when nothing was found)."""
+    dlib, det, sp = _models()
+    img = _rgb_u8(image)
+    s = min(1.0, DETECT_MAX_SIDE / float(max(img.shape[:2])))
+    small = cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1.0 else img
+    tries = (0, 1) if upsample is None else (int(upsample),)
+    rects, scores = [], []
+    for up in tries:
+        rects, scores, _ = det.run(small, up, 0.0)
+        if len(rects):
             break
     faces = []
-    for bx, by, bw, bh in boxes:
-        eyes = [(float(ex / s), float(ey / s)) for ex, ey in _eye_pair(small, int(bx), int(by), int(bw), int(bh))]
-        faces.append(FaceBox(float(bx / s), float(by / s), float(bw / s), float(bh / s), eyes))
+    for r, sc in zip(rects, scores):
+        shape = sp(small, r)
+        lm = np.array([[shape.part(i).x + 0.5, shape.part(i).y + 0.5] for i in range(shape.num_parts)],
+                      np.float64) / s
+        faces.append(FaceBox(r.left() / s, r.top() / s, (r.right() - r.left() + 1) / s,
+                             (r.bottom() - r.top() + 1) / s, lm, float(sc)))
     faces.sort(key=lambda f: f.w * f.h, reverse=True)
     return faces
 
 
+NO_FACE_HINT = ("pass --aligned for a photo already in the bust frame, or --mask with a hair mask "
+                "(the photo is then aligned from the mask)")
+
+
 def find_face(image, face_index: int = 0) -> FaceBox:
-    """The ``face_index``-th largest face; raises :class:`NoFaceError` if there is none
-    (or fewer than ``face_index + 1``)."""
+    """The ``face_index``-th largest face; raises :class:`NoFaceError` (naming ``--aligned``
+    and ``--mask``) when there is none or fewer than ``face_index + 1``."""
     faces = detect_faces(image)
     if not faces:
-        raise NoFaceError("no face found in the photo (OpenCV Haar frontal-face cascades); "
-                          "pass a transform, a pre-aligned image (aligned=True) or a clearer frontal portrait")
+        raise NoFaceError(f"no face found in the photo (dlib HOG frontal-face detector); {NO_FACE_HINT}")
     if not 0 <= int(face_index) < len(faces):
         raise NoFaceError(f"face_index {face_index} requested but only {len(faces)} face(s) found")
     return faces[int(face_index)]
@@ -174,15 +235,5 @@ def similarity_from_points(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 
 def alignment_transform(face: FaceBox, size: int = 256, grid=None) -> np.ndarray:
     """2x3 float64 similarity from photo pixels to the grid image frame of ``size`` px,
-    putting the face's eyes (detected, or from the box relation) on the bust's eyes."""
+    putting the face's eye centres on the bust's eyes (roll undone)."""
     return similarity_from_points(face.eye_points(), bust_eye_pixels(size, grid))
-
-
-def measure_eye_relation(image) -> Tuple[float, float]:
-    """(dx, y) of the detected eye pair relative to the largest face box: eyes at
-    ``x + (0.5 -+ dx) w`` and ``y + y_rel h`` (how EYE_BOX_DX / EYE_BOX_Y were set)."""
-    f = find_face(image)
-    if len(f.eyes) != 2:
-        raise NoFaceError("no eye pair detected in the largest face")
-    e = np.asarray(f.eyes)
-    return float((e[1, 0] - e[0, 0]) / (2 * f.w)), float((e[:, 1].mean() - f.y) / f.h)

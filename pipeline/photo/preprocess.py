@@ -12,8 +12,8 @@ mask so its 1st..99th percentiles span [0, 1] (clipped), zero outside the mask.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
-from typing import Optional
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional
 
 import cv2
 import numpy as np
@@ -21,7 +21,6 @@ import torch
 
 from kernels.grid import HairGrid
 from pipeline.photo.face import FaceBox, NoFaceError, alignment_transform, find_face
-from pipeline.photo.hairmask import auto_hair_mask
 from pipeline.photo.orientation import encode_orientation, pooled_orientation_map
 
 FRAME_SIZE = 256
@@ -59,7 +58,10 @@ class HairInputs:
     ``luminance_fine`` (F,F) float32 in [0,1] (zero outside the mask),
     ``bust_depth_256`` (256,256) float32 voxel units (D where empty) and
     ``bust_mask_256`` bool, ``transform`` (2,3) float64 photo px -> 256-frame px,
-    ``face`` the :class:`FaceBox` used (or None), ``photo`` the original RGB uint8."""
+    ``face`` the :class:`FaceBox` used (or None), ``photo`` the original RGB uint8,
+    ``mask_photo`` (H,W) bool the hair mask in the photo's pixels, ``mask_source``
+    ("user", "segmenter"), ``aligned_by`` ("face", "mask", "transform", "aligned") and
+    ``warnings`` (list of ``{"code", "message"}``, :mod:`pipeline.photo.checks`)."""
 
     image_256: np.ndarray
     image_fine: np.ndarray
@@ -74,6 +76,10 @@ class HairInputs:
     transform: np.ndarray
     face: Optional[FaceBox]
     photo: np.ndarray
+    mask_photo: Optional[np.ndarray] = None
+    mask_source: str = "user"
+    aligned_by: str = "face"
+    warnings: List[Dict[str, str]] = field(default_factory=list)
 
     @property
     def fine_size(self) -> int:
@@ -228,21 +234,28 @@ def normalize_luminance(L: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------- main entry
 def preprocess(image, mask=None, *, transform=None, aligned: bool = False, face_index: int = 0,
-               fine_size: int = 512, device=None) -> HairInputs:
+               fine_size: int = 512, device=None, hairseg_weights=None) -> HairInputs:
     """Photo -> :class:`HairInputs`.
 
     Args:
         image: path, numpy array (RGB/RGBA/gray; uint8 or float in [0,1]) or PIL image.
-        mask: optional user hair mask (path or array) in the ORIGINAL photo's pixels;
-            it wins over the automatic :func:`pipeline.photo.hairmask.auto_hair_mask`.
+        mask: optional user hair mask (path or array) in the ORIGINAL photo's pixels; it
+            wins over the segmenter's (:func:`pipeline.photo.segment.auto_hair_mask`).
+            With a mask and no face found the photo is aligned from the mask
+            (:mod:`pipeline.photo.mask_align`) with a ``no_face`` warning.
         transform: optional 2x3 photo px -> 256-frame px (skips face alignment).
         aligned: the image already is the grid image frame (square, any size).
         face_index: which detected face (0 = largest).
         fine_size: size of ``image_fine`` / ``mask_fine`` / ``luminance_fine`` (256, 512, 1024).
         device: torch device for the Gabor filtering (default CPU).
+        hairseg_weights: hair-segmenter weights (file or folder; None: the shipped
+            ``weights/hairseg.pt``).
     Raises:
         PreprocessError (subclasses ImageError, ImageSizeError, FaceNotFoundError, MaskError).
     """
+    from pipeline.photo.checks import input_warnings
+    from pipeline.photo.mask_align import mask_alignment_transform
+
     grid = HairGrid.default()
     try:
         fine_size = grid.check_image_size(fine_size)
@@ -256,24 +269,35 @@ def preprocess(image, mask=None, *, transform=None, aligned: bool = False, face_
     if aligned:
         if H != W:
             raise ImageError(f"aligned=True needs a square image in the grid frame, got {W}x{H}")
-        M = np.array([[FRAME_SIZE / W, 0.0, 0.0], [0.0, FRAME_SIZE / H, 0.0]])
+        M, aligned_by = np.array([[FRAME_SIZE / W, 0.0, 0.0], [0.0, FRAME_SIZE / H, 0.0]]), "aligned"
     elif transform is not None:
-        M = _check_transform(transform)
+        M, aligned_by = _check_transform(transform), "transform"
     else:
-        M = None
-    if M is None or user_mask is None:
-        try:
-            face = find_face(photo, face_index)
-        except NoFaceError as e:
-            if M is None:
-                raise FaceNotFoundError(str(e)) from None
-            raise FaceNotFoundError(f"{e}; the automatic hair mask needs a face, pass mask=") from None
-        if M is None:
+        M, aligned_by = None, "face"
+    try:
+        face = find_face(photo, face_index)
+    except NoFaceError as e:
+        if M is None and user_mask is None:
+            raise FaceNotFoundError(str(e)) from None
+        if "face_index" in str(e):
+            raise FaceNotFoundError(str(e)) from None
+    if M is None:
+        if face is not None:
             M = alignment_transform(face, FRAME_SIZE, grid)
+        else:
+            M, aligned_by = mask_alignment_transform(user_mask, FRAME_SIZE), "mask"
+    mask_source = "user"
     if user_mask is None:
-        user_mask = auto_hair_mask(photo, face)
+        from pipeline.photo.segment import SegmenterError, auto_hair_mask
+
+        try:
+            user_mask = auto_hair_mask(photo, face, weights=hairseg_weights)
+        except SegmenterError as e:
+            raise MaskError(f"{e}") from None
+        mask_source = "segmenter"
         if not user_mask.any():
-            raise MaskError("the automatic hair mask found no hair; pass mask=")
+            raise MaskError("the automatic hair mask found no hair; draw one and pass it with --mask (mask=)")
+    warnings = input_warnings(user_mask, face, aligned_from_mask=aligned_by == "mask")
 
     M_fine = M * (fine_size / FRAME_SIZE)
     image_256 = _warp(photo, M, FRAME_SIZE)
@@ -297,4 +321,5 @@ def preprocess(image, mask=None, *, transform=None, aligned: bool = False, face_
         image_256=image_256, image_fine=image_fine, mask_256=mask_256, mask_fine=mask_fine,
         theta_256=theta, confidence_256=conf, orientation_256=encode_orientation(theta, mask_256),
         luminance_fine=luminance_map(image_fine, mask_fine), bust_depth_256=depth, bust_mask_256=bmask,
-        transform=M, face=face, photo=photo)
+        transform=M, face=face, photo=photo, mask_photo=user_mask, mask_source=mask_source,
+        aligned_by=aligned_by, warnings=warnings)

@@ -1,0 +1,111 @@
+"""Automatic hair mask from the learned segmenter (``nets.hairseg``), in the photo's pixels.
+
+1. ``nets.hairseg.segment_hair``: hair probability (H,W) float32 of the whole photo.
+2. Threshold at ``THRESHOLD``.
+3. Keep the connected parts (8-connected) that reach the head zone: an ellipse around the
+   face box, centre ``(x + w/2, y + 0.35 h)``, semi-axes ``HEAD_ZONE`` x (w, h) (hair grows
+   from the scalp, so every part of a head's hair touches it; hands, other people and
+   hair-coloured background away from the head drop out). Without a face: the largest part
+   and every part at least ``KEEP_FRACTION`` of its area.
+4. Fill holes smaller than ``HOLE_FRACTION`` of the mask's area (specular gaps).
+
+The network is loaded once per weights file (``load_segmenter``) and cached.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Optional
+
+import cv2
+import numpy as np
+
+THRESHOLD = 0.5
+#: head-zone semi-axes in face-box widths / heights
+HEAD_ZONE = (1.0, 1.0)
+KEEP_FRACTION = 0.2
+HOLE_FRACTION = 0.01
+
+_CACHE: dict = {}
+
+
+class SegmenterError(RuntimeError):
+    """The hair-segmenter weights are missing or unreadable."""
+
+
+def load_segmenter(weights=None, device="cpu"):
+    """The :class:`nets.hairseg.HairSegNet` of ``weights`` (a ``hairseg.pt`` file, a folder
+    holding one, or None for the shipped file), cached per file and modification time."""
+    from nets.hairseg import DEFAULT_WEIGHTS, load_hairseg
+
+    p = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+    if p.is_dir():
+        p = p / "hairseg.pt"
+    try:
+        key = (str(p.resolve()), os.stat(p).st_mtime_ns, str(device))
+    except OSError:
+        raise SegmenterError(f"hair-segmenter weights not found: {p} (train them with `hdhair train hairseg` "
+                             "or pass a hair mask with --mask)") from None
+    model = _CACHE.get(key)
+    if model is None:
+        try:
+            model = load_hairseg(p, device)
+        except (FileNotFoundError, ValueError) as e:
+            raise SegmenterError(f"hair-segmenter weights {p}: {e}") from None
+        _CACHE.clear()
+        _CACHE[key] = model
+    return model
+
+
+def hair_probability(photo: np.ndarray, model=None, weights=None) -> np.ndarray:
+    """(H,W) float32 hair probability in [0,1] of an (H,W,3) uint8 RGB photo."""
+    from nets.hairseg import segment_hair
+
+    model = load_segmenter(weights) if model is None else model
+    return segment_hair(model, np.ascontiguousarray(photo))
+
+
+def head_zone(shape, face) -> np.ndarray:
+    """(H,W) bool ellipse around the face box where the head's hair must reach."""
+    H, W = shape
+    cx, cy = face.x + 0.5 * face.w, face.y + 0.35 * face.h
+    ax, ay = HEAD_ZONE[0] * face.w, HEAD_ZONE[1] * face.h
+    X = (np.arange(W) + 0.5 - cx) / ax
+    Y = (np.arange(H) + 0.5 - cy) / ay
+    return (X[None, :] ** 2 + Y[:, None] ** 2) <= 1.0
+
+
+def clean_mask(raw: np.ndarray, face=None) -> np.ndarray:
+    """Steps 3-4 of the module docstring on a thresholded (H,W) bool mask."""
+    m = np.ascontiguousarray(raw, np.uint8)
+    n, lbl, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 1:
+        return np.zeros(raw.shape, bool)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    if face is not None:
+        keep = np.unique(lbl[head_zone(raw.shape, face) & (lbl > 0)])
+    else:
+        keep = 1 + np.nonzero(areas >= KEEP_FRACTION * areas.max())[0]
+    out = np.isin(lbl, keep)
+    if out.any():
+        inv = (~out).astype(np.uint8)
+        k, hl, hs, _ = cv2.connectedComponentsWithStats(inv, connectivity=4)
+        small = np.nonzero(hs[:, cv2.CC_STAT_AREA] < HOLE_FRACTION * out.sum())[0]
+        border = np.unique(np.concatenate([hl[0], hl[-1], hl[:, 0], hl[:, -1]]))
+        fill = np.setdiff1d(small, border)
+        fill = fill[fill > 0] if len(fill) else fill
+        if len(fill):
+            out |= np.isin(hl, fill) & (inv > 0)
+    return out
+
+
+def auto_hair_mask(photo: np.ndarray, face=None, *, model=None, weights=None,
+                   threshold: float = THRESHOLD, probability: Optional[np.ndarray] = None) -> np.ndarray:
+    """Hair mask (H,W) bool of an (H,W,3) uint8 RGB photo: the segmenter's probability
+    thresholded and kept where connected to the head of ``face`` (module docstring).
+    ``probability`` skips the network when already computed."""
+    img = np.asarray(photo)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise ValueError(f"auto_hair_mask needs an (H,W,3) uint8 RGB image, got {img.shape} {img.dtype}")
+    prob = hair_probability(img, model, weights) if probability is None else probability
+    return clean_mask(prob >= threshold, face)
