@@ -1,7 +1,10 @@
-"""Automatic hair mask: an offline fallback (GrabCut seeded from the face box).
+"""GrabCut hair masks: the old face-box-seeded mask (kept for comparison in
+``bench/bench_photos.py --grabcut``) and a GrabCut refinement of the segmenter's probability.
 
-No hair-segmentation model can be downloaded here, so :func:`auto_hair_mask` segments
-with OpenCV GrabCut on a crop around the head, scaled so the face box is about
+The automatic mask of ``pipeline.photo.preprocess`` is the learned segmenter's
+(``pipeline.photo.segment``); neither function here is on that path (the refinement was
+measured against the plain segmenter mask in ``bench/bench_photos.py --refine``, see
+``docs/bench/``). :func:`auto_hair_mask` segments with OpenCV GrabCut on a crop around the head, scaled so the face box is about
 ``WORK_FACE_PX`` px wide. Seeds, in face-box units ``(u, v) = ((X - x)/w, (Y - y)/h)``:
 
 - sure hair: a band above the box, ``u in [0.3, 0.7], v in [-0.35, -0.12]``;
@@ -121,3 +124,29 @@ def auto_hair_mask(image, face) -> np.ndarray:
     full = cv2.resize(keep.astype(np.uint8) * 255, (cx1 - cx0, cy1 - cy0), interpolation=cv2.INTER_LINEAR)
     out[cy0:cy1, cx0:cx1] = full >= 128
     return out
+
+
+def refine_with_grabcut(image, probability, *, work_side: int = 256, iters: int = 3) -> np.ndarray:
+    """GrabCut started from a hair probability (H,W) in [0,1] of an (H,W,3) uint8 RGB photo:
+    ``p >= 0.9`` sure hair, ``p <= 0.1`` sure background, the rest probable hair/background
+    by ``p >= 0.5``; run on a copy whose longer side is ``work_side`` px. Returns (H,W) bool."""
+    img = np.asarray(image)
+    prob = np.asarray(probability, np.float32)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8 or prob.shape != img.shape[:2]:
+        raise ValueError(f"refine_with_grabcut needs (H,W,3) uint8 and (H,W) probability, got {img.shape}, {prob.shape}")
+    H, W = prob.shape
+    s = min(1.0, work_side / float(max(H, W)))
+    size = (max(1, int(round(W * s))), max(1, int(round(H * s))))
+    work = cv2.resize(img, size, interpolation=cv2.INTER_AREA) if s < 1.0 else img.copy()
+    p = cv2.resize(prob, size, interpolation=cv2.INTER_AREA) if s < 1.0 else prob
+    gc = np.where(p >= 0.5, cv2.GC_PR_FGD, cv2.GC_PR_BGD).astype(np.uint8)
+    gc[p >= 0.9] = cv2.GC_FGD
+    gc[p <= 0.1] = cv2.GC_BGD
+    if not ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).any() or not ((gc == cv2.GC_BGD) | (gc == cv2.GC_PR_BGD)).any():
+        return prob >= 0.5
+    bgd = np.zeros((1, 65), np.float64)
+    fgd = np.zeros((1, 65), np.float64)
+    cv2.setRNGSeed(0)
+    cv2.grabCut(cv2.cvtColor(work, cv2.COLOR_RGB2BGR), gc, None, bgd, fgd, int(iters), cv2.GC_INIT_WITH_MASK)
+    m = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8) * 255
+    return cv2.resize(m, (W, H), interpolation=cv2.INTER_LINEAR) >= 128

@@ -1,0 +1,377 @@
+"""Real photos through the front end (and the whole pipeline): masks, faces, strands.
+
+    python bench/bench_photos.py --photos DIR [--photos DIR2 ...] [--weights HAIRSEG.pt]
+        --json OUT [--sheet PNG] [--limit N] [--masks-only] [--grabcut] [--refine]
+        [--strands 10000] [--device cpu]
+    python bench/bench_photos.py --calibrate --photos DIR [--limit N] --json OUT
+
+Every photo of DIR (``*.jpg`` / ``*.png``, ``NAME_hair.png`` beside it is its ground-truth
+hair mask, uint8 0/255 in the photo's pixels); ``--limit N`` takes N photos evenly spaced
+over the sorted list (a fixed subset). Per photo:
+
+- ``face_found``, ``faces``, the face's size (px) and rough yaw, the input warnings
+  (``pipeline.photo.checks``), seconds for face detection and for the segmenter;
+- ``mask``: IoU / precision / recall of the automatic mask (``pipeline.photo.segment``)
+  against the ground truth, in the photo's pixels; ``mask_raw`` the same for the thresholded
+  probability before the head-connected filtering; ``--grabcut``: the old face-box GrabCut
+  mask (``pipeline.photo.hairmask.auto_hair_mask``, photos with a face); ``--refine``: the
+  GrabCut refinement of the segmenter's probability (``refine_with_grabcut``);
+- without ``--masks-only``: ``pipeline.run`` (previews off) with the automatic mask and with
+  the ground-truth mask: orientation L1 and angle error (``pipeline.metrics.image``),
+  silhouette IoU of the projected strands (parts hidden by the bust removed) against the
+  ground-truth mask in the photo's pixels, occupied voxels, strand count, seconds per stage.
+
+``summary`` holds the means per folder and over all photos (a metric's mean skips photos
+where it is null, and ``n`` says over how many). ``--sheet``: a contact sheet, one tile per
+photo (automatic mask outline green, ground truth red; with the 3-D stages, the strands
+projected onto the photo beside it).
+
+``--calibrate``: the constants of ``pipeline.photo.mask_align`` and ``pipeline.photo.checks``
+measured on ground-truth masks of photos with a detected face (use training photos).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import platform
+import sys
+import time
+from typing import Dict, List, Optional
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp-cache"))
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+TILE = 192
+
+
+def list_photos(folder, limit: Optional[int] = None) -> List[pathlib.Path]:
+    """Photos of ``folder`` (not ``*_hair.png``), sorted; ``limit`` evenly spaced ones."""
+    d = pathlib.Path(folder)
+    if not d.is_dir():
+        raise ValueError(f"--photos {folder}: not a folder")
+    files = sorted(p for p in d.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png")
+                   and not p.stem.endswith("_hair"))
+    if limit is not None and 0 < limit < len(files):
+        idx = np.unique(np.round(np.linspace(0, len(files) - 1, int(limit))).astype(int))
+        files = [files[i] for i in idx]
+    return files
+
+
+def read_rgb(path) -> np.ndarray:
+    from pipeline.photo.preprocess import load_photo
+
+    return load_photo(path)
+
+
+def ground_truth(photo_path: pathlib.Path, shape) -> Optional[np.ndarray]:
+    """The ``NAME_hair.png`` mask beside the photo as (H,W) bool, or None."""
+    p = photo_path.with_name(photo_path.stem + "_hair.png")
+    if not p.is_file():
+        return None
+    m = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+    if m is None or m.shape != tuple(shape):
+        raise ValueError(f"{p}: unreadable or not the photo's size {tuple(shape)}")
+    return m > 127
+
+
+def mask_scores(pred: np.ndarray, gt: Optional[np.ndarray]) -> Optional[Dict[str, float]]:
+    """IoU / precision / recall of bool masks (an empty prediction has precision 0 unless the
+    truth is empty too); None without a ground truth."""
+    if gt is None:
+        return None
+    tp = int(np.count_nonzero(pred & gt))
+    npred, ngt = int(np.count_nonzero(pred)), int(np.count_nonzero(gt))
+    union = npred + ngt - tp
+    return {"iou": tp / union if union else 1.0,
+            "precision": tp / npred if npred else (1.0 if ngt == 0 else 0.0),
+            "recall": tp / ngt if ngt else (1.0 if npred == 0 else 0.0)}
+
+
+def frame_to_photo_mask(frame_mask: np.ndarray, transform: np.ndarray, shape) -> np.ndarray:
+    """Look a (N,N) bool mask of the grid frame up at every photo pixel centre through the
+    2x3 ``transform`` (photo px -> 256-frame px); (H,W) bool."""
+    H, W = shape
+    n = frame_mask.shape[0]
+    M = np.asarray(transform, np.float64) * (n / 256.0)
+    X, Y = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    fx = M[0, 0] * X + M[0, 1] * Y + M[0, 2]
+    fy = M[1, 0] * X + M[1, 1] * Y + M[1, 2]
+    ix, iy = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+    ok = (ix >= 0) & (ix < n) & (iy >= 0) & (iy < n)
+    out = np.zeros((H, W), bool)
+    out[ok] = frame_mask[iy[ok], ix[ok]]
+    return out
+
+
+def strand_silhouette(strands, inputs, size: int = 256) -> np.ndarray:
+    """(size,size) bool front view of the strands, the parts behind the bust hidden."""
+    from kernels.grid import HairGrid
+    from kernels.raster import rasterize_strands
+
+    r = rasterize_strands(strands.points, strands.offsets, HairGrid.default(), size, width_px=1.5,
+                          occluder_depth=np.asarray(inputs.bust_depth_256, np.float32))
+    return r.mask.cpu().numpy().astype(bool)
+
+
+def _outline(img: np.ndarray, mask: Optional[np.ndarray], colour) -> None:
+    if mask is None or not mask.any():
+        return
+    cnts, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cv2.drawContours(img, cnts, -1, colour, max(1, int(round(max(img.shape[:2]) / 256))))
+
+
+def _tile(img: np.ndarray, text: str) -> np.ndarray:
+    h, w = img.shape[:2]
+    s = TILE / max(h, w)
+    small = cv2.resize(img, (max(1, int(w * s)), max(1, int(h * s))), interpolation=cv2.INTER_AREA)
+    t = np.full((TILE, TILE, 3), 255, np.uint8)
+    t[:small.shape[0], :small.shape[1]] = small
+    cv2.rectangle(t, (0, TILE - 14), (TILE - 1, TILE - 1), (0, 0, 0), -1)
+    cv2.putText(t, text[:34], (3, TILE - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.33, (255, 255, 255), 1, cv2.LINE_AA)
+    return t
+
+
+def contact_sheet(tiles: List[np.ndarray], columns: int = 8) -> np.ndarray:
+    """Tiles (TILE,TILE,3) in rows of ``columns``; (rows*TILE, columns*TILE, 3) uint8."""
+    if not tiles:
+        return np.full((TILE, TILE, 3), 255, np.uint8)
+    rows = (len(tiles) + columns - 1) // columns
+    sheet = np.full((rows * TILE, columns * TILE, 3), 255, np.uint8)
+    for k, t in enumerate(tiles):
+        r, c = divmod(k, columns)
+        sheet[r * TILE:(r + 1) * TILE, c * TILE:(c + 1) * TILE] = t
+    return sheet
+
+
+def _full_run(photo, mask, *, strands: int, device, hairseg_weights):
+    """``pipeline.run`` (previews off, nothing written) -> (RunResult, seconds)."""
+    from pipeline.job.run import run
+
+    t0 = time.perf_counter()
+    res = run(photo, mask=mask, n_strands=strands, device=device, previews=False, out_dir=None,
+              hairseg_weights=hairseg_weights)
+    return res, time.perf_counter() - t0
+
+
+def _run_row(res, gt, shape) -> Dict:
+    sil = frame_to_photo_mask(strand_silhouette(res.strands, res.inputs), res.inputs.transform, shape)
+    m = res.report["metrics"]
+    return {"orientation_l1": m["orientation_l1"], "angle_error_deg": m["angle_error_deg"],
+            "silhouette": mask_scores(sil, gt), "occupied_voxels": res.report["occupied_voxels"],
+            "num_strands": res.report["num_strands"], "timings_s": dict(res.report["timings_s"])}
+
+
+def bench_photo(path: pathlib.Path, model, *, masks_only: bool, grabcut: bool, refine: bool,
+                strands: int, device, hairseg_weights, tiles: Optional[list]) -> Dict:
+    """One photo's row (module docstring)."""
+    from pipeline.photo.checks import input_warnings
+    from pipeline.photo.face import detect_faces
+    from pipeline.photo.segment import auto_hair_mask, hair_probability
+
+    photo = read_rgb(path)
+    gt = ground_truth(path, photo.shape[:2])
+    row: Dict = {"photo": path.name, "folder": path.parent.parent.name + "/" + path.parent.name,
+                 "size_hw": list(photo.shape[:2])}
+    t0 = time.perf_counter()
+    faces = detect_faces(photo)
+    row["seconds_face"] = time.perf_counter() - t0
+    face = faces[0] if faces else None
+    row.update(face_found=face is not None, faces=len(faces),
+               face=face.to_dict() if face is not None else None)
+    t0 = time.perf_counter()
+    prob = hair_probability(photo, model)
+    row["seconds_segmenter"] = time.perf_counter() - t0
+    mask = auto_hair_mask(photo, face, probability=prob)
+    row["mask"] = mask_scores(mask, gt)
+    row["mask_raw"] = mask_scores(prob >= 0.5, gt)
+    row["mask_area_px"] = int(mask.sum())
+    row["warnings"] = [w["code"] for w in input_warnings(mask, face)] if mask.any() else ["empty_mask"]
+    if grabcut:
+        from pipeline.photo.hairmask import auto_hair_mask as grabcut_mask
+
+        row["mask_grabcut"] = mask_scores(grabcut_mask(photo, face), gt) if face is not None else None
+    if refine:
+        from pipeline.photo.hairmask import refine_with_grabcut
+
+        t0 = time.perf_counter()
+        ref = clean_refined = refine_with_grabcut(photo, prob)
+        from pipeline.photo.segment import clean_mask
+
+        clean_refined = clean_mask(ref, face)
+        row["seconds_refine"] = time.perf_counter() - t0
+        row["mask_refined"] = mask_scores(clean_refined, gt)
+    overlay = None
+    if not masks_only:
+        for key, m in (("auto", None), ("gt", gt)):
+            if key == "gt" and gt is None:
+                continue
+            try:
+                res, sec = _full_run(photo, m, strands=strands, device=device, hairseg_weights=hairseg_weights)
+            except ValueError as e:  # no face, empty mask, empty prediction: recorded, not fatal
+                row[f"run_{key}"] = {"error": str(e)}
+                continue
+            r = _run_row(res, gt, photo.shape[:2])
+            r["seconds_total"] = sec
+            row[f"run_{key}"] = r
+            if key == "auto":
+                from pipeline.job.preview import overlay_on_photo
+
+                overlay = overlay_on_photo(res.strands, res.inputs, max_strands=1500)
+    if tiles is not None:
+        img = photo.copy()
+        _outline(img, gt, (255, 0, 0))
+        _outline(img, mask, (0, 255, 0))
+        iou = row["mask"]["iou"] if row["mask"] else None
+        tiles.append(_tile(img, f"{path.stem[:22]} IoU {iou:.2f}" if iou is not None else path.stem))
+        if overlay is not None:
+            tiles.append(_tile(overlay, "strands"))
+    return row
+
+
+def _get(row: Dict, dotted: str):
+    v = row
+    for k in dotted.split("."):
+        if not isinstance(v, dict) or v.get(k) is None:
+            return None
+        v = v[k]
+    return v
+
+
+SUMMARY_KEYS = ("face_found", "mask.iou", "mask.precision", "mask.recall", "mask_raw.iou",
+                "mask_grabcut.iou", "mask_grabcut.precision", "mask_grabcut.recall", "mask_refined.iou",
+                "seconds_face", "seconds_segmenter", "seconds_refine",
+                "run_auto.orientation_l1", "run_auto.angle_error_deg", "run_auto.silhouette.iou",
+                "run_auto.occupied_voxels", "run_auto.num_strands", "run_auto.seconds_total",
+                "run_auto.timings_s.preprocess", "run_auto.timings_s.irhairnet", "run_auto.timings_s.grow_net",
+                "run_gt.orientation_l1", "run_gt.angle_error_deg", "run_gt.silhouette.iou",
+                "run_gt.occupied_voxels", "run_gt.num_strands")
+
+
+def summarize(rows: List[Dict]) -> Dict:
+    """Means (and counts) of :data:`SUMMARY_KEYS` over ``rows``, nulls skipped."""
+    out: Dict = {"photos": len(rows)}
+    for k in SUMMARY_KEYS:
+        vals = [_get(r, k) for r in rows]
+        vals = [float(v) for v in vals if v is not None]
+        if vals:
+            out[k] = {"mean": float(np.mean(vals)), "median": float(np.median(vals)), "n": len(vals)}
+    return out
+
+
+def run_bench(folders, *, weights=None, limit=None, masks_only=False, grabcut=False, refine=False,
+              strands=10000, device="cpu", sheet=None, progress=True) -> Dict:
+    """The whole bench (module docstring) -> the JSON-ready result."""
+    import torch
+
+    from pipeline.photo.checks import strict_json
+    from pipeline.photo.segment import load_segmenter
+
+    model = load_segmenter(weights)
+    tiles = [] if sheet else None
+    rows: List[Dict] = []
+    t_all = time.perf_counter()
+    for folder in folders:
+        files = list_photos(folder, limit)
+        for k, p in enumerate(files):
+            rows.append(bench_photo(p, model, masks_only=masks_only, grabcut=grabcut, refine=refine,
+                                    strands=strands, device=device, hairseg_weights=weights, tiles=tiles))
+            if progress:
+                m = rows[-1]["mask"]
+                print(f"[{k + 1}/{len(files)}] {p.name}: face {rows[-1]['face_found']}, "
+                      f"IoU {m['iou']:.3f}" if m else f"[{k + 1}/{len(files)}] {p.name}", file=sys.stderr, flush=True)
+    groups = sorted({r["folder"] for r in rows})
+    res = {
+        "bench": "photos", "masks_only": bool(masks_only), "folders": [str(f) for f in folders],
+        "limit": limit, "weights": str(weights or "weights/hairseg.pt"), "strands": int(strands),
+        "device": str(device), "torch_threads": torch.get_num_threads(), "platform": platform.platform(),
+        "cpu_count": os.cpu_count(), "seconds": time.perf_counter() - t_all,
+        "summary": {"all": summarize(rows), **{g: summarize([r for r in rows if r["folder"] == g]) for g in groups}},
+        "rows": rows,
+    }
+    if sheet:
+        _write_png(pathlib.Path(sheet), contact_sheet(tiles))
+    return strict_json(res)
+
+
+def calibrate(folders, limit=None) -> Dict:
+    """Medians / percentiles of the mask-alignment and mask-area statistics (module docstring)."""
+    from pipeline.photo.face import alignment_transform, detect_faces
+    from pipeline.photo.mask_align import measure_mask
+    from pipeline.photo.preprocess import _warp_mask
+
+    vals = []
+    for folder in folders:
+        for p in list_photos(folder, limit):
+            photo = read_rgb(p)
+            gt = ground_truth(p, photo.shape[:2])
+            faces = detect_faces(photo, upsample=0)
+            if gt is None or not gt.any() or not faces:
+                continue
+            mf = _warp_mask(gt, alignment_transform(faces[0], 256), 256)
+            if mf.any():
+                vals.append(list(measure_mask(mf)) + [gt.sum() / faces[0].interocular ** 2])
+    a = np.asarray(vals, np.float64)
+    pct = (1, 2, 5, 25, 50, 75, 95, 98, 99)
+    return {"n": len(vals), "percentiles": list(pct),
+            **{name: np.percentile(a[:, k], pct).tolist() for k, name in
+               enumerate(("frame_top", "frame_center_x", "frame_width", "area_over_iod2"))}}
+
+
+def _write_png(path: pathlib.Path, rgb: np.ndarray) -> None:
+    from pipeline.io.atomic import atomic_write
+
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path) as f:
+        f.write(buf.tobytes())
+
+
+def _write_json(path: pathlib.Path, obj) -> None:
+    from pipeline.io.atomic import atomic_write
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path, "w") as f:
+        json.dump(obj, f, indent=1, allow_nan=False)
+        f.write("\n")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--photos", action="append", required=True, help="folder of photos (repeatable)")
+    p.add_argument("--weights", default=None, help="hairseg weights (default weights/hairseg.pt)")
+    p.add_argument("--json", required=True, help="write the result here")
+    p.add_argument("--sheet", default=None, help="contact sheet PNG")
+    p.add_argument("--limit", type=int, default=None, help="N photos per folder, evenly spaced")
+    p.add_argument("--masks-only", action="store_true", help="face + mask only (skip the 3-D stages)")
+    p.add_argument("--grabcut", action="store_true", help="also score the old face-box GrabCut mask")
+    p.add_argument("--refine", action="store_true", help="also score the GrabCut refinement of the segmenter")
+    p.add_argument("--strands", type=int, default=10000)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--calibrate", action="store_true", help="measure the mask-alignment constants")
+    a = p.parse_args(argv)
+    if a.threads:
+        import torch
+
+        torch.set_num_threads(a.threads)
+    if a.calibrate:
+        res = calibrate(a.photos, a.limit)
+    else:
+        res = run_bench(a.photos, weights=a.weights, limit=a.limit, masks_only=a.masks_only, grabcut=a.grabcut,
+                        refine=a.refine, strands=a.strands, device=a.device, sheet=a.sheet)
+    _write_json(pathlib.Path(a.json), res)
+    print(json.dumps(res.get("summary", res), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
