@@ -1,4 +1,7 @@
-"""Photo -> network inputs on the astronaut: face, alignment, auto mask, maps, bad inputs."""
+"""Photo -> network inputs on the astronaut: face, alignment, auto mask, maps, bad inputs.
+
+The automatic mask comes from the shipped segmenter (``weights/hairseg.pt``): the tests that
+need it skip without it (and fail under HDHAIR_REQUIRE_EXTRAS=1, as CI runs)."""
 import os
 
 import cv2
@@ -8,8 +11,7 @@ import skimage.data
 
 from pipeline.data.bust import bust_depth_map
 from pipeline.photo.debug_sheet import debug_sheet
-from pipeline.photo.face import NoFaceError, alignment_transform, bust_eye_pixels, detect_faces
-from pipeline.photo.hairmask import auto_hair_mask
+from pipeline.photo.face import NoFaceError, bust_eye_pixels, detect_faces
 from pipeline.photo.orientation import encode_orientation
 from pipeline.photo.preprocess import (FaceNotFoundError, ImageError, ImageSizeError, MaskError, PreprocessError,
                                  _warp, preprocess)
@@ -22,6 +24,12 @@ def photo():
 
 @pytest.fixture(scope="module")
 def inputs(photo):
+    from nets.hairseg import DEFAULT_WEIGHTS
+
+    from extras import missing
+
+    if not DEFAULT_WEIGHTS.is_file():
+        missing(f"the shipped hair segmenter {DEFAULT_WEIGHTS} is not there")
     return preprocess(photo, fine_size=512)
 
 
@@ -30,12 +38,12 @@ def test_face_found_and_eyes_on_bust_eyes(photo, inputs):
     assert faces and inputs.face is not None
     f = inputs.face
     assert 150 < f.x + f.w / 2 < 300 and 80 < f.y + f.h / 2 < 160  # her face in the 512 photo
-    assert len(f.eyes) == 2
-    frame_eyes = inputs.to_frame(np.asarray(f.eyes))
+    eyes = f.eye_points()
+    frame_eyes = inputs.to_frame(eyes)
     np.testing.assert_allclose(frame_eyes, bust_eye_pixels(256), atol=1.0)
     # independent check: mark the detected eye pixels in the photo and find them after warping
     marked = np.zeros(photo.shape[:2], np.float32)
-    for ex, ey in f.eyes:
+    for ex, ey in eyes:
         marked[int(ey) - 1:int(ey) + 2, int(ex) - 1:int(ex) + 2] = 1.0
     warped = _warp(marked, inputs.transform, 256)
     for (bx, by) in bust_eye_pixels(256):
@@ -46,29 +54,22 @@ def test_face_found_and_eyes_on_bust_eyes(photo, inputs):
         assert np.hypot(c[0] - bx, c[1] - by) < 2.0
 
 
-def test_box_fallback_alignment_close_to_eye_alignment(inputs):
-    f = inputs.face
-    from dataclasses import replace
-
-    boxed = replace(f, eyes=[])
-    Mb = alignment_transform(boxed, 256)
-    eyes = np.asarray(f.eyes)
-    err = np.hypot(*(eyes @ Mb[:, :2].T + Mb[:, 2] - bust_eye_pixels(256)).T)
-    assert err.max() < 3.0
-
-
 def test_auto_mask_covers_hair(photo, inputs):
+    """The segmenter's mask on the astronaut: her hair above the face, not her face, not
+    the photo's corners; the aligned mask is the warped photo mask."""
     f = inputs.face
-    m = auto_hair_mask(photo, f)
+    m = inputs.mask_photo
+    assert inputs.mask_source == "segmenter"
     assert m.shape == photo.shape[:2] and m.dtype == bool
-    top = m[int(f.y - 0.4 * f.h):int(f.y - 0.1 * f.h), int(f.x + 0.25 * f.w):int(f.x + 0.75 * f.w)]
+    eyes = f.eye_points()
+    iod = f.interocular
+    top = m[int(eyes[:, 1].mean() - 1.6 * iod):int(eyes[:, 1].mean() - 1.0 * iod), int(eyes[0, 0]):int(eyes[1, 0])]
     assert top.mean() > 0.9
-    cx, cy = int(f.x + f.w / 2), int(f.y + 0.6 * f.h)
-    assert not m[cy - 8:cy + 8, cx - 8:cx + 8].any()  # face centre
+    cx, cy = int(f.nose[0]), int(f.nose[1])
+    assert not m[cy - 8:cy + 8, cx - 8:cx + 8].any()  # nose
     for r, c in [(0, 0), (0, -1), (-1, 0), (-1, -1)]:
         assert not m[r, c]
     assert 0.01 < m.mean() < 0.1  # a head of short hair, not the whole photo
-    # the aligned mask is the warped photo mask
     np.testing.assert_array_equal(inputs.mask_256, _warp(m.astype(np.float32), inputs.transform, 256) > 0.5)
 
 
@@ -120,8 +121,9 @@ def test_orientation_is_filtered_at_512_whatever_the_fine_size(photo, inputs):
         np.testing.assert_allclose(r.confidence_256, inputs.confidence_256, atol=1e-4)
 
 
-def test_auto_mask_is_a_function_of_the_photo(photo, inputs):
-    """GrabCut draws from OpenCV's RNG; the mask must not depend on earlier calls."""
+def test_grabcut_mask_is_a_function_of_the_photo(photo, inputs):
+    """GrabCut (kept for comparison) draws from OpenCV's RNG; the mask must not depend on
+    earlier calls."""
     from pipeline.photo.hairmask import auto_hair_mask
 
     first = auto_hair_mask(photo, inputs.face)
@@ -199,5 +201,6 @@ def test_no_face(photo):
     with pytest.raises(FaceNotFoundError, match="no face") as e:
         preprocess(noise)
     assert isinstance(e.value, NoFaceError) and isinstance(e.value, PreprocessError)
+    assert "--aligned" in str(e.value) and "--mask" in str(e.value)
     with pytest.raises(FaceNotFoundError, match="face_index 3"):
         preprocess(photo, face_index=3)

@@ -34,9 +34,12 @@ from typing import List, Optional, Tuple
 import cv2
 import numpy as np
 
-DETECT_MAX_SIDE = 640
+DETECT_MAX_SIDE = 1024
 #: dlib's 5-point model: points 0-1 and 2-3 are the corners of the two eyes, 4 the nose bottom.
 LANDMARK_MODEL = "shape_predictor_5_face_landmarks.dat"
+#: detections scoring below this are dropped when a surer one exists (a weak false positive
+#: on a patterned background can be larger than the real face)
+WEAK_SCORE = 0.3
 #: depth of the bust's nose tip in front of its eyes (``bust.landmarks()``), metres.
 NOSE_DEPTH_M = 0.031
 #: the bust's interocular distance, metres.
@@ -166,7 +169,8 @@ def _rgb_u8(image) -> np.ndarray:
 
 def detect_faces(image, upsample: Optional[int] = None) -> List[FaceBox]:
     """Frontal faces with 5 landmarks in an RGB/gray photo ((H,W[,3]) uint8 or float in
-    [0,1]), largest first; [] when none is found (:func:`find_face` raises instead).
+    [0,1]), largest first; [] when none is found (:func:`find_face` raises instead). Weak
+    detections (score < ``WEAK_SCORE``) are dropped when a surer one exists.
 
     ``upsample``: dlib's pyramid upsampling (None: 0, then 1 when nothing was found)."""
     dlib, det, sp = _models()
@@ -186,6 +190,8 @@ def detect_faces(image, upsample: Optional[int] = None) -> List[FaceBox]:
                       np.float64) / s
         faces.append(FaceBox(r.left() / s, r.top() / s, (r.right() - r.left() + 1) / s,
                              (r.bottom() - r.top() + 1) / s, lm, float(sc)))
+    if any(f.score >= WEAK_SCORE for f in faces):
+        faces = [f for f in faces if f.score >= WEAK_SCORE]
     faces.sort(key=lambda f: f.w * f.h, reverse=True)
     return faces
 

@@ -274,13 +274,12 @@ def preprocess(image, mask=None, *, transform=None, aligned: bool = False, face_
         M, aligned_by = _check_transform(transform), "transform"
     else:
         M, aligned_by = None, "face"
-    try:
-        face = find_face(photo, face_index)
-    except NoFaceError as e:
-        if M is None and user_mask is None:
-            raise FaceNotFoundError(str(e)) from None
-        if "face_index" in str(e):
-            raise FaceNotFoundError(str(e)) from None
+    if M is None or user_mask is None:  # a transform and a mask need no face
+        try:
+            face = find_face(photo, face_index)
+        except NoFaceError as e:
+            if (M is None and user_mask is None) or "face_index" in str(e):
+                raise FaceNotFoundError(str(e)) from None
     if M is None:
         if face is not None:
             M = alignment_transform(face, FRAME_SIZE, grid)
