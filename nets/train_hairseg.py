@@ -376,10 +376,12 @@ def evaluate_hairseg(model: HairSegNet, folder, *, split: str = "test", device=N
 
 
 # ----------------------------------------------------------------------------- training
-def _lr_at(step: int, steps: int, lr: float, warmup: int) -> float:
+def _lr_at(step: int, steps: int, lr: float, warmup: int, progress: Optional[float] = None) -> float:
+    """Warm-up over ``warmup`` steps, then cosine from ``lr`` to ``0.02 * lr`` over the
+    remaining steps (or over ``progress`` in [0, 1] when given: the time schedule)."""
     if step < warmup:
         return lr * (step + 1) / warmup
-    t = min(1.0, (step - warmup) / max(1, steps - warmup))
+    t = min(1.0, (step - warmup) / max(1, steps - warmup)) if progress is None else min(1.0, max(0.0, progress))
     return lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
 
 
@@ -389,7 +391,8 @@ def train_hairseg(data, out, *, steps: Optional[int] = None, time_limit_s: Optio
                   log_every: int = 50, ckpt_every: int = 1000, eval_every: int = 1000, val_every: int = 20,
                   loss: str = "bce_dice", balance: float = 0.0, augment: str = "full", num_workers: int = 0,
                   seed: int = 0, split: str = "train", warmup: Optional[int] = None, amp: bool = True,
-                  indices: Optional[Sequence[int]] = None, progress: bool = False) -> dict:
+                  indices: Optional[Sequence[int]] = None, progress: bool = False,
+                  schedule: str = "steps") -> dict:
     """Train a :class:`HairSegNet` until ``steps`` optimizer steps in total (resume
     continues to it) or ``time_limit_s`` seconds of this call, whichever comes first.
 
@@ -404,8 +407,15 @@ def train_hairseg(data, out, *, steps: Optional[int] = None, time_limit_s: Optio
             on these items only (then nothing is held out).
         loss: ``"bce"`` or ``"bce_dice"``; balance: source weighting (see module doc);
         augment: ``"full"`` or ``"none"``.
+        schedule: ``"steps"`` (cosine over ``steps``, exact on resume) or ``"time"``
+            (cosine over this call's ``time_limit_s``: for a single time-boxed lease of
+            unknown speed; not reproducible).
     Returns ``{"model", "step", "history", "weights", "best_val_iou", "stopped"}``."""
     steps = int(steps) if steps is not None else 20000
+    if schedule not in ("steps", "time"):
+        raise ValueError(f"schedule must be 'steps' or 'time', got {schedule!r}")
+    if schedule == "time" and not time_limit_s:
+        raise ValueError("schedule='time' needs time_limit_s")
     for name, v in (("steps", steps), ("batch_size", batch_size), ("log_every", log_every),
                     ("ckpt_every", ckpt_every), ("eval_every", eval_every)):
         if int(v) < 1:
@@ -464,6 +474,7 @@ def train_hairseg(data, out, *, steps: Optional[int] = None, time_limit_s: Optio
         prefetch_factor=4 if num_workers else None, persistent_workers=False)
     history: List[dict] = []
     t_start = time.perf_counter()
+    t_warm = t_start if step >= warmup else None  # the time schedule starts after warm-up
     stopped = "steps"
     weights = out / "hairseg.pt"
 
@@ -489,7 +500,9 @@ def train_hairseg(data, out, *, steps: Optional[int] = None, time_limit_s: Optio
         t_ready = time.perf_counter()
         for x, y in loader:
             t0 = time.perf_counter()
-            cur = _lr_at(step, steps, lr, warmup)
+            frac = (time.perf_counter() - t_warm) / max(1e-6, float(time_limit_s) - (t_warm - t_start)) \
+                if schedule == "time" and step >= warmup else None
+            cur = _lr_at(step, steps, lr, warmup, frac)
             for g in opt.param_groups:
                 g["lr"] = cur
             x = x.to(dev, non_blocking=True).float().div_(255.0)
@@ -503,6 +516,8 @@ def train_hairseg(data, out, *, steps: Optional[int] = None, time_limit_s: Optio
             losses["loss"].backward()
             opt.step()
             step += 1
+            if step == warmup:
+                t_warm = time.perf_counter()
             val_iou = float("nan")
             if step % eval_every == 0:
                 val_iou = validate()
@@ -572,6 +587,7 @@ def main(argv=None) -> int:
     t.add_argument("--device", default=None)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/latest.pt")
+    t.add_argument("--schedule", choices=["steps", "time"], default="steps")
     e = sub.add_parser("eval", help="IoU / precision / recall on a split")
     e.add_argument("--data", required=True)
     e.add_argument("--split", default="test")
@@ -599,7 +615,7 @@ def main(argv=None) -> int:
                           lr=a.lr, device=a.device, resume=a.resume, size=a.size, config=cfg,
                           log_every=a.log_every, ckpt_every=a.ckpt_every, eval_every=a.eval_every,
                           val_every=a.val_every, loss=a.loss, balance=a.balance, num_workers=a.workers,
-                          seed=a.seed, progress=True)
+                          seed=a.seed, progress=True, schedule=a.schedule)
         print(json.dumps({"step": r["step"], "best_val_iou": r["best_val_iou"], "stopped": r["stopped"],
                           "weights": str(r["weights"])}))
     elif a.cmd == "eval":
