@@ -15,7 +15,8 @@ over the sorted list (a fixed subset). Per photo:
   against the ground truth, in the photo's pixels; ``mask_raw`` the same for the thresholded
   probability before the head-connected filtering; ``--grabcut``: the old face-box GrabCut
   mask (``pipeline.photo.hairmask.auto_hair_mask``, photos with a face); ``--refine``: the
-  GrabCut refinement of the segmenter's probability (``refine_with_grabcut``);
+  mask with the GrabCut refinement toggled against ``pipeline.photo.segment.REFINE_GRABCUT``
+  (``mask_refined`` when the default is off, ``mask_unrefined`` when it is on);
 - without ``--masks-only``: ``pipeline.run`` (previews off) with the automatic mask and with
   the ground-truth mask: orientation L1 and angle error (``pipeline.metrics.image``),
   silhouette IoU of the projected strands (parts hidden by the bust removed) against the
@@ -198,15 +199,12 @@ def bench_photo(path: pathlib.Path, model, *, masks_only: bool, grabcut: bool, r
 
         row["mask_grabcut"] = mask_scores(grabcut_mask(photo, face), gt) if face is not None else None
     if refine:
-        from pipeline.photo.hairmask import refine_with_grabcut
+        from pipeline.photo.segment import REFINE_GRABCUT
 
         t0 = time.perf_counter()
-        ref = clean_refined = refine_with_grabcut(photo, prob)
-        from pipeline.photo.segment import clean_mask
-
-        clean_refined = clean_mask(ref, face)
+        refined = auto_hair_mask(photo, face, probability=prob, refine=not REFINE_GRABCUT)
         row["seconds_refine"] = time.perf_counter() - t0
-        row["mask_refined"] = mask_scores(clean_refined, gt)
+        row["mask_refined" if not REFINE_GRABCUT else "mask_unrefined"] = mask_scores(refined, gt)
     overlay = None
     if not masks_only:
         for key, m in (("auto", None), ("gt", gt)):
@@ -245,7 +243,7 @@ def _get(row: Dict, dotted: str):
 
 
 SUMMARY_KEYS = ("face_found", "mask.iou", "mask.precision", "mask.recall", "mask_raw.iou",
-                "mask_grabcut.iou", "mask_grabcut.precision", "mask_grabcut.recall", "mask_refined.iou",
+                "mask_grabcut.iou", "mask_grabcut.precision", "mask_grabcut.recall", "mask_refined.iou", "mask_refined.precision", "mask_refined.recall", "mask_unrefined.iou",
                 "seconds_face", "seconds_segmenter", "seconds_refine",
                 "run_auto.orientation_l1", "run_auto.angle_error_deg", "run_auto.silhouette.iou",
                 "run_auto.occupied_voxels", "run_auto.num_strands", "run_auto.seconds_total",

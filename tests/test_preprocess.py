@@ -131,10 +131,10 @@ def test_grabcut_mask_is_a_function_of_the_photo(photo, inputs):
         np.testing.assert_array_equal(auto_hair_mask(photo, inputs.face), first)
 
 
-def test_user_mask_wins_and_transform(photo, inputs):
+def test_user_mask_wins_and_transform(photo):
     user = np.zeros(photo.shape[:2], np.uint8)
     user[20:120, 150:300] = 255
-    r = preprocess(photo, user, transform=inputs.transform, fine_size=256)
+    r = preprocess(photo, user, transform=np.array([[0.5, 0.0, 10.0], [0.0, 0.5, 5.0]]), fine_size=256)
     assert r.face is None  # no detection needed with a transform and a mask
     corners = r.to_frame(np.array([[150.0, 20.0], [300.0, 120.0]]))
     (x0, y0), (x1, y1) = corners

@@ -9,6 +9,10 @@
    and every part at least ``KEEP_FRACTION`` of its area.
 4. Fill holes smaller than ``HOLE_FRACTION`` of the mask's area (specular gaps).
 
+``refine=True`` replaces step 2 by a GrabCut started from the probability
+(``pipeline.photo.hairmask.refine_with_grabcut``); ``REFINE_GRABCUT`` is the default, set
+from ``bench/bench_photos.py --refine`` on the test splits (``docs/bench/``).
+
 The network is loaded once per weights file (``load_segmenter``) and cached.
 """
 from __future__ import annotations
@@ -24,6 +28,7 @@ THRESHOLD = 0.5
 #: head-zone semi-axes in face-box widths / heights
 HEAD_ZONE = (1.0, 1.0)
 KEEP_FRACTION = 0.2
+REFINE_GRABCUT = False
 HOLE_FRACTION = 0.01
 
 _CACHE: dict = {}
@@ -100,7 +105,8 @@ def clean_mask(raw: np.ndarray, face=None) -> np.ndarray:
 
 
 def auto_hair_mask(photo: np.ndarray, face=None, *, model=None, weights=None,
-                   threshold: float = THRESHOLD, probability: Optional[np.ndarray] = None) -> np.ndarray:
+                   threshold: float = THRESHOLD, probability: Optional[np.ndarray] = None,
+                   refine: Optional[bool] = None) -> np.ndarray:
     """Hair mask (H,W) bool of an (H,W,3) uint8 RGB photo: the segmenter's probability
     thresholded and kept where connected to the head of ``face`` (module docstring).
     ``probability`` skips the network when already computed."""
@@ -108,4 +114,8 @@ def auto_hair_mask(photo: np.ndarray, face=None, *, model=None, weights=None,
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
         raise ValueError(f"auto_hair_mask needs an (H,W,3) uint8 RGB image, got {img.shape} {img.dtype}")
     prob = hair_probability(img, model, weights) if probability is None else probability
+    if REFINE_GRABCUT if refine is None else refine:
+        from pipeline.photo.hairmask import refine_with_grabcut
+
+        return clean_mask(refine_with_grabcut(img, prob), face)
     return clean_mask(prob >= threshold, face)
