@@ -1,6 +1,8 @@
 """A one-page PNG of the preprocessing result, for eyeballing alignment, mask and maps.
 
-Panels (each 256x256, 3x2): aligned image with the mask outline and the bust's eyes,
+Panels (each 256x256, 3x2): aligned image with the mask outline, the bust's eyes (red
+circles) and the detected face landmarks (yellow dots; none when the photo was aligned from
+the mask or given aligned),
 hair mask, Gabor orientation colour map (hue = 2 theta, brightness = confidence),
 confidence, luminance, bust depth (near = bright). The orientation, confidence and
 luminance panels are zoomed onto the mask's bounding box.
@@ -62,6 +64,10 @@ def render_debug_sheet(inputs) -> np.ndarray:
     cv2.drawContours(img, cnts, -1, (0, 255, 0), 1)
     for ex, ey in bust_eye_pixels(PANEL):
         cv2.circle(img, (int(ex), int(ey)), 3, (255, 0, 0), 1)
+    face = getattr(inputs, "face", None)
+    if face is not None and getattr(face, "landmarks", None) is not None:
+        for lx, ly in inputs.to_frame(face.landmarks):
+            cv2.circle(img, (int(lx), int(ly)), 1, (255, 255, 0), -1)
     mask = _gray_rgb(inputs.mask_256.astype(np.float32), 0.0, 1.0)
     ori = orientation_to_rgb(inputs.theta_256, inputs.confidence_256, inputs.mask_256)
     conf = _gray_rgb(inputs.confidence_256, 0.0, max(float(inputs.confidence_256.max()), 1e-6))
