@@ -2,7 +2,7 @@
 
     python bench/bench_photos.py --photos DIR [--photos DIR2 ...] [--weights HAIRSEG.pt]
         --json OUT [--sheet PNG] [--limit N] [--masks-only] [--grabcut] [--refine]
-        [--strands 10000] [--device cpu]
+        [--strands 10000] [--runs auto,gt] [--device cpu]
     python bench/bench_photos.py --calibrate --photos DIR [--limit N] --json OUT
 
 Every photo of DIR (``*.jpg`` / ``*.png``, ``NAME_hair.png`` beside it is its ground-truth
@@ -170,7 +170,7 @@ def _run_row(res, gt, shape) -> Dict:
 
 
 def bench_photo(path: pathlib.Path, model, *, masks_only: bool, grabcut: bool, refine: bool,
-                strands: int, device, hairseg_weights, tiles: Optional[list]) -> Dict:
+                strands: int, device, hairseg_weights, tiles: Optional[list], runs=("auto", "gt")) -> Dict:
     """One photo's row (module docstring)."""
     from pipeline.photo.checks import input_warnings
     from pipeline.photo.face import detect_faces
@@ -208,7 +208,7 @@ def bench_photo(path: pathlib.Path, model, *, masks_only: bool, grabcut: bool, r
     overlay = None
     if not masks_only:
         for key, m in (("auto", None), ("gt", gt)):
-            if key == "gt" and gt is None:
+            if key not in runs or (key == "gt" and gt is None):
                 continue
             try:
                 res, sec = _full_run(photo, m, strands=strands, device=device, hairseg_weights=hairseg_weights)
@@ -264,7 +264,7 @@ def summarize(rows: List[Dict]) -> Dict:
 
 
 def run_bench(folders, *, weights=None, limit=None, masks_only=False, grabcut=False, refine=False,
-              strands=10000, device="cpu", sheet=None, progress=True) -> Dict:
+              strands=10000, device="cpu", sheet=None, progress=True, runs=("auto", "gt")) -> Dict:
     """The whole bench (module docstring) -> the JSON-ready result."""
     import torch
 
@@ -279,7 +279,8 @@ def run_bench(folders, *, weights=None, limit=None, masks_only=False, grabcut=Fa
         files = list_photos(folder, limit)
         for k, p in enumerate(files):
             rows.append(bench_photo(p, model, masks_only=masks_only, grabcut=grabcut, refine=refine,
-                                    strands=strands, device=device, hairseg_weights=weights, tiles=tiles))
+                                    strands=strands, device=device, hairseg_weights=weights, tiles=tiles,
+                                    runs=runs))
             if progress:
                 m = rows[-1]["mask"]
                 print(f"[{k + 1}/{len(files)}] {p.name}: face {rows[-1]['face_found']}, "
@@ -287,7 +288,7 @@ def run_bench(folders, *, weights=None, limit=None, masks_only=False, grabcut=Fa
     groups = sorted({r["folder"] for r in rows})
     res = {
         "bench": "photos", "masks_only": bool(masks_only), "folders": [str(f) for f in folders],
-        "limit": limit, "weights": str(weights or "weights/hairseg.pt"), "strands": int(strands),
+        "limit": limit, "runs": list(runs) if not masks_only else [], "weights": str(weights or "weights/hairseg.pt"), "strands": int(strands),
         "device": str(device), "torch_threads": torch.get_num_threads(), "platform": platform.platform(),
         "cpu_count": os.cpu_count(), "seconds": time.perf_counter() - t_all,
         "summary": {"all": summarize(rows), **{g: summarize([r for r in rows if r["folder"] == g]) for g in groups}},
@@ -353,6 +354,8 @@ def main(argv=None) -> int:
     p.add_argument("--grabcut", action="store_true", help="also score the old face-box GrabCut mask")
     p.add_argument("--refine", action="store_true", help="also score the GrabCut refinement of the segmenter")
     p.add_argument("--strands", type=int, default=10000)
+    p.add_argument("--runs", default="auto,gt", help="whole-pipeline runs: auto (segmenter mask), gt "
+                                                     "(ground-truth mask), or both (default)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--calibrate", action="store_true", help="measure the mask-alignment constants")
@@ -365,7 +368,8 @@ def main(argv=None) -> int:
         res = calibrate(a.photos, a.limit)
     else:
         res = run_bench(a.photos, weights=a.weights, limit=a.limit, masks_only=a.masks_only, grabcut=a.grabcut,
-                        refine=a.refine, strands=a.strands, device=a.device, sheet=a.sheet)
+                        refine=a.refine, strands=a.strands, device=a.device, sheet=a.sheet,
+                        runs=tuple(r for r in a.runs.split(",") if r))
     _write_json(pathlib.Path(a.json), res)
     print(json.dumps(res.get("summary", res), indent=1))
     return 0
