@@ -1,9 +1,9 @@
 """HairSegNet training, evaluation and data packing.
 
 Data: a folder tree of pairs ``NAME.jpg`` + ``NAME_hair.png`` (uint8 0/255, same size),
-given as the root (``ROOT/*/SPLIT/``, e.g. ``/work/shared/data/hairseg``), a split folder
+given as the root (``ROOT/*/SPLIT/``, e.g. ``../shared/data/hairseg``), a split folder
 itself, or a packed ``.npz`` (:func:`pack_hairseg`: WebP/JPEG + PNG bytes in uint8 arrays, no
-pickles; small enough to carry to a GPU machine). :class:`HairSegData` reads all three.
+pickles; small enough to copy to a GPU box). :class:`HairSegData` reads all three.
 
 Training (:func:`train_hairseg`):
 
@@ -408,7 +408,7 @@ def train_hairseg(data, out, *, steps: Optional[int] = None, time_limit_s: Optio
         loss: ``"bce"`` or ``"bce_dice"``; balance: source weighting (see module doc);
         augment: ``"full"`` or ``"none"``.
         schedule: ``"steps"`` (cosine over ``steps``, exact on resume) or ``"time"``
-            (cosine over this call's ``time_limit_s``: for a single time-boxed lease of
+            (cosine over this call's ``time_limit_s``: for a single time-boxed run of
             unknown speed; not reproducible).
     Returns ``{"model", "step", "history", "weights", "best_val_iou", "stopped"}``."""
     steps = int(steps) if steps is not None else 20000
