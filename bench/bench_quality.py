@@ -40,6 +40,7 @@ import json
 import os
 import pathlib
 import platform
+import subprocess
 import sys
 import time
 import types
@@ -112,6 +113,11 @@ def environment(device: torch.device) -> dict:
            "python": platform.python_version(), "cpu_model": cpu, "cpu_count": os.cpu_count(),
            "torch_threads": torch.get_num_threads(), "load_avg_start": list(os.getloadavg())}
     env["device_name"] = torch.cuda.get_device_name(device) if device.type == "cuda" else cpu
+    try:
+        env["git_commit"] = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
+                                           text=True, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        env["git_commit"] = None
     return env
 
 

@@ -231,13 +231,13 @@ def test_silhouette_against_numpy_projection():
     for yaw in (90.0, -90.0, 180.0):
         got, ref = silhouette(a, yaw, grid), brute_silhouette(a, yaw, grid, 256)
         assert ref.sum() > 500
-        assert mask_iou(got, ref) > 0.97
+        assert mask_iou(got, ref) > 0.999
     b = random_strands(13, n=80, m=60, step=0.004, spread=0.06, drop=0.1)
     iou = silhouette_iou(a, b, grid=grid)
     refs = [mask_iou(brute_silhouette(a, y, grid, 256), brute_silhouette(b, y, grid, 256))
             for y in (90.0, -90.0, 180.0)]
     assert iou["mean"] == pytest.approx(np.mean([iou["side_left"], iou["side_right"], iou["back"]]))
-    np.testing.assert_allclose([iou["side_left"], iou["side_right"], iou["back"]], refs, atol=0.03)
+    np.testing.assert_allclose([iou["side_left"], iou["side_right"], iou["back"]], refs, atol=1e-3)
 
 
 def test_silhouette_known_answers():
