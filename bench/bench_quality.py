@@ -230,7 +230,7 @@ def markdown(result: dict) -> str:
     s = result["settings"]
     head = "| method | data | " + " | ".join(c[0] for c in COLUMNS) + " |"
     lines = [head, "|" + " --- |" * (len(COLUMNS) + 2)]
-    ours = f"this project's held-out synthetic set ({s['count']} samples, seed {s['seed']})"
+    ours = f"this project's held-out synthetic set ({result['samples_measured']} samples, seed {s['seed']})"
     for g, r in result["growers"].items():
         cells = []
         for _, key, scale, fmt in COLUMNS:
@@ -296,6 +296,23 @@ def parse_args(argv=None):
     return a
 
 
+def write_result(result: dict, a, rows, secs, gt_rows, gt_secs, predict_s, complete: bool) -> None:
+    """Aggregate the samples measured so far into ``result`` and write the JSON (and Markdown)."""
+    result["samples_measured"] = len(predict_s)
+    result["complete"] = bool(complete)
+    result["seconds"] = {"predict": {"mean": float(np.mean(predict_s)), "per_sample": predict_s}}
+    result["growers"] = {g: {"label": GROWER_LABELS[g], "metrics": aggregate(rows[g]),
+                             "seconds": aggregate(secs[g])} for g in a.growers}
+    result["ground_truth"] = {"metrics": aggregate(gt_rows), "seconds": aggregate(gt_secs)}
+    result["environment"]["load_avg_end"] = list(os.getloadavg())
+    result["markdown"] = markdown(result)
+    out = pathlib.Path(a.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    if a.markdown:
+        pathlib.Path(a.markdown).write_text(result["markdown"])
+
+
 def main(argv=None) -> dict:
     a = parse_args(argv)
     warp_init()
@@ -350,17 +367,8 @@ def main(argv=None) -> dict:
             secs[g].append(tm)
             print(f"[{i + 1}/{len(paths)}] {meta.get('style')} {g}: chamfer {rows[g][-1]['chamfer_mm']:.2f} mm, "
                   f"F@4mm {rows[g][-1]['f_4mm_40deg']:.3f}, grow {tm['grow']:.1f} s", flush=True)
-    result["seconds"] = {"predict": {"mean": float(np.mean(predict_s)), "per_sample": predict_s}}
-    result["growers"] = {g: {"label": GROWER_LABELS[g], "metrics": aggregate(rows[g]),
-                             "seconds": {k: v for k, v in aggregate(secs[g]).items()}} for g in a.growers}
-    result["ground_truth"] = {"metrics": aggregate(gt_rows), "seconds": aggregate(gt_secs)}
-    result["environment"]["load_avg_end"] = list(os.getloadavg())
-    result["markdown"] = markdown(result)
-    out = pathlib.Path(a.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    if a.markdown:
-        pathlib.Path(a.markdown).write_text(result["markdown"])
+        # written after every sample: a long run that is stopped keeps what it measured
+        write_result(result, a, rows, secs, gt_rows, gt_secs, predict_s, complete=i + 1 == len(paths))
     print(result["markdown"])
     return result
 
