@@ -16,6 +16,9 @@ previews of ``pipeline.job.preview`` do) and look from the front again.
   points in the region the input view cannot see), matched against the whole other set.
 - :func:`silhouette_iou`: IoU of the strand masks (no bust) of prediction and ground truth
   after the yaws of :data:`SILHOUETTE_VIEWS` (side from both sides, back), and their mean.
+  The camera is orthographic, so opposite views give mirrored masks: the two side IoUs
+  are equal (the mean weights side 2 : back 1), and the back mask is the mirrored front
+  mask (the input's silhouette, seen on the grown 3-D strands).
 """
 from __future__ import annotations
 
