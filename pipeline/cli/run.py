@@ -59,8 +59,10 @@ def register(subparsers) -> None:
                                  "hair segmenter; every run writes the mask it used as OUT/mask.png)")
     p.add_argument("--grower", choices=("net", "trace"), default="net",
                    help="GrowingNet ('net', default) or the traditional Warp tracer ('trace')")
+    from pipeline.io.formats import FORMATS  # every writer (the main job checks the same list)
+
     p.add_argument("--format", default="data,hair,ply,npz",
-                   help="comma-separated strand formats: data,hair,ply,obj,npz,usda,usdc,abc")
+                   help="comma-separated strand formats: " + ",".join(e.lstrip(".") for e in FORMATS))
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     p.add_argument("--strands", type=int, default=10000, help="number of strand seeds (default 10000)")
     p.add_argument("--resolution", type=int, choices=(1, 2, 4), default=1,
