@@ -61,3 +61,13 @@ def need_interpreter(module: str, extra: str, env_var: str, install: str) -> str
                 return py
     missing(f"needs the optional extra [{extra}] (module {module}) in some interpreter: {install}, "
             f"or set {env_var} to one that has it")
+
+
+def shared_data(name: str):
+    """The folder ``shared/data/NAME`` beside the repository (real photos, other tools'
+    files), or ``$HDHAIR_SHARED_DATA/NAME``; tests that need it skip when it is absent."""
+    from pathlib import Path
+
+    base = os.environ.get("HDHAIR_SHARED_DATA")
+    root = Path(base) if base else Path(__file__).resolve().parents[2] / "shared" / "data"
+    return root / name

@@ -8,10 +8,11 @@ import pytest
 import torch
 
 from nets.hairseg import HairSegConfig, HairSegNet, export_hairseg, letterbox, load_hairseg, segment_hair
+from extras import shared_data
 from nets.train_hairseg import (HairSegData, augment_pair, evaluate_hairseg, hairseg_loss, pack_hairseg,
                                 train_hairseg)
 
-DATA = Path("/work/shared/data/hairseg")
+DATA = shared_data("hairseg")
 needs_data = pytest.mark.skipif(not (DATA / "figaro1k" / "train").is_dir(),
                                 reason=f"real hair-segmentation photos not present at {DATA}")
 

@@ -1,8 +1,6 @@
 """Files other tools wrote: hairutil's test files (one 100-strand model in six formats
 and a head mesh), Alembic files with parent transforms and without units, cubic curves."""
-import os
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,10 +10,10 @@ from pipeline.cli import app as cli
 from pipeline.io.errors import StrandFileError
 from pipeline.io.formats import load_strands_file
 
-from extras import need_module
+from extras import shared_data, need_module
 
-#: hairutil's test files: ``../shared/data/peer-hair`` beside the repository, or $HDHAIR_PEER_HAIR
-PEER = Path(os.environ.get("HDHAIR_PEER_HAIR", Path(__file__).resolve().parents[2] / "shared/data/peer-hair"))
+#: hairutil's test files: ``../shared/data/peer-hair`` beside the repository (tests/extras.py)
+PEER = shared_data("peer-hair")
 BANGS = ["Bangs_100.hair", "Bangs_100.abc", "Bangs_100.bin", "Bangs_100_ascii.ply", "Bangs_100_binary.ply"]
 
 

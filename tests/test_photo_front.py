@@ -15,14 +15,13 @@ import pytest
 
 from pipeline.paths import EXAMPLE_IMAGE
 from pipeline.photo.checks import input_warnings, strict_json
+from extras import shared_data
 from pipeline.photo.face import FaceBox, alignment_transform, bust_eye_pixels, detect_faces, find_face
 from pipeline.photo.mask_align import mask_alignment_transform, measure_mask
 from pipeline.photo.preprocess import FaceNotFoundError, load_photo, preprocess
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data" / "hairseg"
-if not DATA.is_dir():
-    DATA = pathlib.Path("/work/shared/data/hairseg")
+DATA = shared_data("hairseg")
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real photos with hair masks not found at {DATA}")
 
 #: eye centres of the example portrait, measured by hand on an 8x zoom with a 5 px grid
