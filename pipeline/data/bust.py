@@ -366,38 +366,12 @@ def _project_to_surface(p: np.ndarray, iters: int = 6) -> np.ndarray:
     return p
 
 
-@wp.kernel
-def _fps_kernel(x: wp.array(dtype=wp.vec3), dist: wp.array(dtype=float), n: int, start: int,
-                idx: wp.array(dtype=wp.int32)):
-    # one thread: greedy farthest-point sampling (first maximum wins ties)
-    m = x.shape[0]
-    j = start
-    for i in range(n):
-        idx[i] = j
-        c = x[j]
-        best = float(-1.0)
-        bj = int(0)
-        for k in range(m):
-            d = wp.length_sq(x[k] - c)
-            if d < dist[k]:
-                dist[k] = d
-            if dist[k] > best:
-                best = dist[k]
-                bj = k
-        j = bj
-
-
 def _farthest_point_sampling(x: np.ndarray, n: int, start: int = 0) -> np.ndarray:
     """Indices (n,) of points of ``x`` (M, 3) chosen greedily farthest from the chosen set
-    (Warp, one CPU thread)."""
-    from kernels.interop import init
+    (:func:`kernels.roots.farthest_point_sampling`, the project's one FPS kernel)."""
+    from kernels.roots import farthest_point_sampling
 
-    init()
-    xa = wp.array(np.ascontiguousarray(x, np.float32), dtype=wp.vec3, device="cpu")
-    dist = wp.array(np.full(len(x), np.inf, np.float32), dtype=float, device="cpu")
-    idx = wp.zeros(n, dtype=wp.int32, device="cpu")
-    wp.launch(_fps_kernel, dim=1, inputs=[xa, dist, int(n), int(start)], outputs=[idx], device="cpu")
-    return idx.numpy().astype(np.int64)
+    return farthest_point_sampling(x, n, start)
 
 
 def _build_scalp_roots(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int,
