@@ -189,12 +189,15 @@ def test_hdhair_view_on_an_abc_file_with_guides_and_colour(tmp_path):
 def test_run_outputs_write_the_viewer_only_with_previews(tmp_path, monkeypatch):
     from pipeline.job import preview, run
 
+    from pipeline.photo import debug_sheet
+
     monkeypatch.setattr(preview, "write_previews", lambda result, out: {})
+    monkeypatch.setattr(debug_sheet, "debug_sheet", lambda inputs, path: (path.write_bytes(b"png"), path)[1])
     s = random_strands(40, 8)
     inputs = SimpleNamespace(image_fine=np.full((512, 512, 3), 100, np.uint8),
                              mask_fine=np.zeros((512, 512), bool))
     res = SimpleNamespace(strands=s, occupancy=torch.zeros(2, 2, 2, dtype=torch.uint8),
-                          orientation=torch.zeros(2, 2, 2, 3), inputs=inputs)
+                          orientation=torch.zeros(2, 2, 2, 3), inputs=inputs, groom=None)
     files = run.write_outputs(res, tmp_path / "a", ["data"], previews=True)
     assert "viewer.html" in files and files["viewer.html"].name == "viewer.html"
     d = page_data(files["viewer.html"].read_text())
