@@ -588,6 +588,7 @@ def main(argv=None) -> int:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/latest.pt")
     t.add_argument("--schedule", choices=["steps", "time"], default="steps")
+    t.add_argument("--warmup", type=int, default=None, help="warm-up steps (default min(500, steps/10))")
     e = sub.add_parser("eval", help="IoU / precision / recall on a split")
     e.add_argument("--data", required=True)
     e.add_argument("--split", default="test")
@@ -615,7 +616,7 @@ def main(argv=None) -> int:
                           lr=a.lr, device=a.device, resume=a.resume, size=a.size, config=cfg,
                           log_every=a.log_every, ckpt_every=a.ckpt_every, eval_every=a.eval_every,
                           val_every=a.val_every, loss=a.loss, balance=a.balance, num_workers=a.workers,
-                          seed=a.seed, progress=True, schedule=a.schedule)
+                          seed=a.seed, progress=True, schedule=a.schedule, warmup=a.warmup)
         print(json.dumps({"step": r["step"], "best_val_iou": r["best_val_iou"], "stopped": r["stopped"],
                           "weights": str(r["weights"])}))
     elif a.cmd == "eval":
