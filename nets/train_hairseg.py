@@ -392,7 +392,7 @@ def train_hairseg(data, out, *, steps: Optional[int] = None, time_limit_s: Optio
                   loss: str = "bce_dice", balance: float = 0.0, augment: str = "full", num_workers: int = 0,
                   seed: int = 0, split: str = "train", warmup: Optional[int] = None, amp: bool = True,
                   indices: Optional[Sequence[int]] = None, progress: bool = False,
-                  schedule: str = "steps") -> dict:
+                  schedule: str = "steps", init=None) -> dict:
     """Train a :class:`HairSegNet` until ``steps`` optimizer steps in total (resume
     continues to it) or ``time_limit_s`` seconds of this call, whichever comes first.
 
@@ -410,6 +410,8 @@ def train_hairseg(data, out, *, steps: Optional[int] = None, time_limit_s: Optio
         schedule: ``"steps"`` (cosine over ``steps``, exact on resume) or ``"time"``
             (cosine over this call's ``time_limit_s``: for a single time-boxed run of
             unknown speed; not reproducible).
+        init: exported weights (``hairseg.pt``) to start a fresh run from (fine-tuning);
+            their config replaces ``config`` (``size`` still overrides); ignored on resume.
     Returns ``{"model", "step", "history", "weights", "best_val_iou", "stopped"}``."""
     steps = int(steps) if steps is not None else 20000
     if schedule not in ("steps", "time"):
@@ -433,7 +435,8 @@ def train_hairseg(data, out, *, steps: Optional[int] = None, time_limit_s: Optio
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     latest = ckpt_dir / "latest.pt"
     ck = load_checkpoint(latest) if (resume and latest.is_file()) else None
-    config = config or HairSegConfig.full()
+    init_model = load_hairseg(init) if (init is not None and ck is None) else None
+    config = init_model.config if init_model is not None else (config or HairSegConfig.full())
     if size is not None:
         config = HairSegConfig.from_dict({**config.to_dict(), "size": int(size)})
     if ck is not None:
@@ -451,6 +454,8 @@ def train_hairseg(data, out, *, steps: Optional[int] = None, time_limit_s: Optio
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": weight_decay},
                              {"params": no_decay, "weight_decay": 0.0}], lr=lr)
     step, best = 0, -1.0
+    if init_model is not None:
+        model.load_state_dict(init_model.state_dict())
     if ck is not None:
         model.load_state_dict(ck["model"])
         if "optimizer" in ck:
@@ -589,6 +594,7 @@ def main(argv=None) -> int:
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/latest.pt")
     t.add_argument("--schedule", choices=["steps", "time"], default="steps")
     t.add_argument("--warmup", type=int, default=None, help="warm-up steps (default min(500, steps/10))")
+    t.add_argument("--init", default=None, help="exported weights to fine-tune from (fresh runs only)")
     e = sub.add_parser("eval", help="IoU / precision / recall on a split")
     e.add_argument("--data", required=True)
     e.add_argument("--split", default="test")
@@ -616,7 +622,7 @@ def main(argv=None) -> int:
                           lr=a.lr, device=a.device, resume=a.resume, size=a.size, config=cfg,
                           log_every=a.log_every, ckpt_every=a.ckpt_every, eval_every=a.eval_every,
                           val_every=a.val_every, loss=a.loss, balance=a.balance, num_workers=a.workers,
-                          seed=a.seed, progress=True, schedule=a.schedule, warmup=a.warmup)
+                          seed=a.seed, progress=True, schedule=a.schedule, warmup=a.warmup, init=a.init)
         print(json.dumps({"step": r["step"], "best_val_iou": r["best_val_iou"], "stopped": r["stopped"],
                           "weights": str(r["weights"])}))
     elif a.cmd == "eval":

@@ -222,6 +222,25 @@ def test_training_resumes_where_it_stopped(tmp_path):
 
 
 @needs_data
+def test_training_fine_tunes_from_exported_weights(tmp_path):
+    """``init`` starts a fresh run from exported weights: with lr 0 the conv weights stay
+    those of the file (a different seed's random init would not), and its config is used."""
+    data = HairSegData(DATA / "lfw" / "test")
+    kw = dict(batch_size=2, device="cpu", indices=[0, 1], log_every=1, ckpt_every=100, eval_every=1000, warmup=1)
+    src = HairSegNet(HairSegConfig(size=64, widths=(8, 8, 16, 16, 16), depth=1))
+    export_hairseg(src, tmp_path / "src.pt")
+    r = train_hairseg(data, tmp_path / "ft", steps=2, lr=0.0, seed=5, init=tmp_path / "src.pt",
+                      config=HairSegConfig.tiny(), **kw)
+    assert r["model"].config == src.config
+    ref = load_hairseg(tmp_path / "src.pt").state_dict()
+    got = r["model"].state_dict()
+    convs = [k for k in ref if k.endswith("weight") and ref[k].ndim == 4]
+    assert convs and all(torch.equal(got[k].float().cpu(), ref[k].float()) for k in convs)
+    fresh = train_hairseg(data, tmp_path / "fresh", steps=2, lr=0.0, seed=5, config=src.config, **kw)["model"]
+    assert not all(torch.equal(fresh.state_dict()[k].float(), ref[k].float()) for k in convs)
+
+
+@needs_data
 def test_evaluate_perfect_and_empty_predictions():
     data = HairSegData(DATA / "lfw" / "test")
 

@@ -57,15 +57,9 @@ def _cmd_eval(args) -> int:
     model = load_irhairnet(args.weights, device)
     res = evaluate_irhairnet(model, _dataset(args.data), max_samples=args.max_samples, device=device,
                              flip_average=args.flip_average, luminance_blur=args.luminance_blur)
-    text = json.dumps(res, indent=2)
     if args.json:
-        out = Path(args.json)
-        from pipeline.io.atomic import atomic_write
-
-        out.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_write(out, "w") as f:
-            f.write(text + "\n")
-    print(text)
+        _write_json_file(args.json, res)
+    print(json.dumps(res, indent=2))
     return 0
 
 
@@ -193,7 +187,8 @@ def _cmd_train_hairseg(args) -> int:
     res = train_hairseg(args.data, args.out, steps=args.steps, time_limit_s=args.time_limit,
                         batch_size=args.batch, lr=args.lr, device=args.device, resume=args.resume,
                         size=args.size, config=config, log_every=args.log_every, ckpt_every=args.ckpt_every,
-                        num_workers=args.workers, seed=args.seed)
+                        num_workers=args.workers, seed=args.seed, schedule=args.schedule,
+                        warmup=args.warmup, init=args.init)
     print(f"trained the hair segmenter to step {res['step']} (stopped by {res['stopped']}; best held-out "
           f"IoU {res['best_val_iou']:.4f}); weights: {res['weights']}")
     return 0
@@ -239,6 +234,11 @@ def _register_hairseg(subparsers) -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--log-every", type=int, default=50)
     t.add_argument("--ckpt-every", type=int, default=1000)
+    t.add_argument("--schedule", choices=("steps", "time"), default="steps",
+                   help="cosine learning rate over --steps, or over --time-limit (one time-boxed run)")
+    t.add_argument("--warmup", type=int, default=None, help="warm-up steps (default min(500, steps/10))")
+    t.add_argument("--init", default=None, metavar="WEIGHTS",
+                   help="fine-tune from exported hairseg weights (e.g. weights/hairseg.pt); fresh runs only")
     t.set_defaults(func=_cmd_train_hairseg)
 
     e = _group(subparsers, "eval", "evaluate a network").add_parser(
