@@ -1,20 +1,39 @@
-"""Viewer page benchmark (project issue 31): page size and load-to-first-frame time in
-headless Chromium (software WebGL) for procedural hair of several strand counts.
+"""Viewer page benchmark (project issue 31): page size and time from navigation start to the
+first drawn frame in headless Chromium (software WebGL), the page of this checkout side by
+side with the page of an earlier commit, for the same strands, in one run.
 
-    python bench/bench_viewer.py [--counts 1000,10000] [--points 30] [--runs 3] [--json FILE]
+    python bench/bench_viewer.py [--strands 10000] [--points 100] [--repeats 5]
+                                 [--baseline REF] [--json OUT]
 
-For each count: the generator's ``long_wavy`` style (seed 0, ``--points`` points per strand)
--> ``pipeline.viewer.page.build_page`` (bust included) -> the page opened from disk
-(``file://``) in ``chromium --headless --disable-gpu`` (SwiftShader WebGL) ``--runs``
-times. The page itself reports ``performance.now()`` (ms since navigation start, real time)
-when its first frame is finished (a 1-pixel ``readPixels`` waits for it), with the phases
-before it (JSON parsed, GL context, strands decoded and uploaded, bust ready, draw issued)
-and the mean time of three further redraws (``#bench=3``). Reported: the median run's
-numbers, all runs' first-frame times, the Python build time and the page size; the 1-minute
-load average before each run is recorded because software rendering shares the CPU. One more
-run with ``--in-process-gpu`` (the software rasteriser inside the browser process, so the
-operating system counts its work) gives ``cpu_s``: the CPU seconds (user + system) the whole
-Chromium process tree used from start to exit, a load-independent measure of the work.
+Strands: the generator's ``long_wavy`` style (seed 0, ``--points`` points per strand; the
+page shows at most ``DEFAULT_MAX_POINTS``, thinned along each strand). Pages: this
+checkout's ``pipeline.viewer.page.build_page`` (bust included) and, with ``--baseline REF``
+(default: the commit before the startup work; ``none`` to skip), the same data block in
+``REF``'s ``pipeline/viewer/viewer.html`` (read with ``git show``; the data layout is the
+same). Each repeat opens every page once, alternating, in a fresh ``chromium --headless
+--disable-gpu`` (SwiftShader WebGL) driven over the DevTools pipe
+(:class:`pipeline.viewer.headless.Browser`), and waits for the page to finish.
+
+Reported per page, medians over the repeats (all values kept), from the page's own
+``performance.now()`` marks (ms since navigation start, real time):
+
+- ``load_ms``: navigation -> the data block is parsed (file read, HTML parse; the page of
+  this checkout makes its GL context, shaders and pipeline warm-up meanwhile, the page of
+  the baseline after it);
+- ``js_decode_ms``: the data block's JSON parse, and the strands' decoding and buffer build
+  (base64 -> typed arrays, tangents, index, upload calls);
+- ``js_other_ms``: the rest of the script before the frame is waited on: bust, camera and
+  controls, the draw calls (and, in the baseline, the GL context and shaders);
+- ``draw_ms``: draw issued -> frame finished (``readPixels`` waits for the GPU process);
+- ``first_frame_ms``: their sum, the first frame with strands; ``full_frame_ms`` where the
+  page draws a coarse level first (software renderers), the frame with every point;
+- ``cpu_s``: CPU seconds (user + system) of the whole browser from navigation until the page
+  is done (full frame included), a measure of the work that load on the machine does not
+  stretch the way it stretches wall time.
+
+One more run per page with ``#bench=3`` gives the mean redraw time. The JSON names the
+device (CPU model, cores, the WebGL renderer), the 1-minute load average before every run,
+the process's niceness and CPU affinity (run under ``nice``/``taskset`` to change them).
 """
 from __future__ import annotations
 
@@ -23,7 +42,9 @@ import json
 import os
 import pathlib
 import platform
-import resource
+import re
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -34,61 +55,131 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from pipeline.viewer import headless  # noqa: E402
-from pipeline.viewer.page import build_page  # noqa: E402
+from pipeline.viewer.page import DATA_MARK, build_page  # noqa: E402
+
+#: main before the viewer's startup work (the page measured at 5.6 s to the first frame)
+BASELINE_REF = "ec239b94eb9acf800c1d6c5fa95ace2f0566c848"
+DATA_RE = re.compile(r'(<script type="application/json" id="hdhair-data">)(.*?)(</script>)', re.S)
 
 
-def bench_count(n: int, points: int, runs: int, tmp: pathlib.Path, size=(800, 600)) -> dict:
+def baseline_page(html: str, ref: str) -> str:
+    """The data block of ``html`` in the viewer template of git commit ``ref``."""
+    r = subprocess.run(["git", "-C", str(ROOT), "show", f"{ref}:pipeline/viewer/viewer.html"],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"cannot read the viewer template of {ref!r}: {r.stderr.strip()}")
+    template = r.stdout
+    if template.count(DATA_MARK) != 1:
+        raise RuntimeError(f"the viewer template of {ref!r} lacks the data mark {DATA_MARK}")
+    data = DATA_RE.search(html)
+    if data is None:
+        raise RuntimeError("the page has no data block")
+    return template.replace(DATA_MARK, data.group(2))
+
+
+def split(phases: dict) -> dict:
+    """The page's phase marks (ms since navigation) -> the durations of the module docstring."""
+    p = phases
+    loaded = p.get("data", p["start"])  # the data block is parsed; the script may start earlier
+    strands0 = p.get("bust", p["context"])  # the strands' decoding starts after the bust's
+    decode = (p["parsed"] - loaded) + (p["strands"] - strands0)
+    out = {"load_ms": loaded, "js_decode_ms": decode, "js_other_ms": p["drawn"] - loaded - decode,
+           "draw_ms": p["first_frame"] - p["drawn"], "first_frame_ms": p["first_frame"]}
+    if "full_frame" in p:
+        out["full_frame_ms"] = p["full_frame"]
+    return {k: round(v, 1) for k, v in out.items()}
+
+
+def run_page(path: pathlib.Path, hash_: str, size) -> dict:
+    load = os.getloadavg()[0]
+    out = headless.page_report(path, hash_, size)
+    rep, data = out["report"], out["data"]
+    if rep:
+        phases, err = rep.get("phases", {}), rep.get("error")
+    else:  # a page without window.hdhairReport reports in its body's data attributes
+        phases, err = json.loads(data.get("phases", "{}")), data.get("error")
+    if err or "first_frame" not in phases:
+        raise RuntimeError(f"{path.name}: the page reported no first frame: {out}")
+    row = split(phases)
+    row.update(cpu_s=round(out["cpu_s"], 2), load_avg_1min=round(load, 2))
+    if rep:
+        row["first_frame_coarse"] = bool(rep.get("first_frame_coarse"))
+        row["renderer"] = rep.get("renderer")
+        for k in ("redraw_ms", "redraw_coarse_ms"):
+            if rep.get(k) is not None:
+                row[k] = round(rep[k], 1)
+    elif "redrawMs" in data:
+        row["redraw_ms"] = float(data["redrawMs"])
+    return row
+
+
+def summarise(rows) -> dict:
+    keys = [k for k, v in rows[0].items() if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    out = {f"{k}_median": round(statistics.median(r[k] for r in rows if k in r), 2) for k in keys}
+    out["runs"] = rows
+    return out
+
+
+def device() -> dict:
+    model = ""
+    try:
+        model = next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    ver = subprocess.run([headless.chromium_path(), "--version"], capture_output=True, text=True).stdout.strip()
+    return {"cpu_model": model or platform.processor(), "cpu_count": os.cpu_count(),
+            "cpu_affinity": len(os.sched_getaffinity(0)), "niceness": os.nice(0), "chromium": ver,
+            "platform": platform.platform()}
+
+
+def bench(n: int, points: int, repeats: int, ref: str, size, tmp: pathlib.Path) -> dict:
     from pipeline.data.synth import generate
 
     strands = generate("long_wavy", seed=0, n_strands=n, points_per_strand=points)
     t0 = time.perf_counter()
     html = build_page(strands, title=f"bench {n}")
     build_s = time.perf_counter() - t0
-    page = tmp / f"bench_{n}.html"
-    page.write_text(html, encoding="utf-8")
-    rows = []
-    for _ in range(runs):
-        load = os.getloadavg()[0]
-        t0 = time.perf_counter()
-        r = headless.first_frame(page, "view=front&bench=3", size)
-        r["process_s"] = time.perf_counter() - t0
-        r["load_avg_1min"] = load
-        if r["error"] or r["first_frame_ms"] is None:
-            raise RuntimeError(f"page reported no first frame: {r}")
-        rows.append(r)
-    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    r = headless.first_frame(page, "view=front", size, extra_flags=("--in-process-gpu",))
-    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu_s = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
-    med = sorted(rows, key=lambda r: r["first_frame_ms"])[len(rows) // 2]
-    return {
-        "strands": n, "points": strands.num_points, "page_bytes": len(html.encode()),
-        "build_s": round(build_s, 3),
-        "first_frame_ms_median": med["first_frame_ms"],
-        "first_frame_ms_all": [r["first_frame_ms"] for r in rows],
-        "phases_ms_median_run": med["phases"],
-        "redraw_ms_median_run": med["redraw_ms"],
-        "chromium_process_s_median_run": round(med["process_s"], 2),
-        "load_avg_1min": [round(r["load_avg_1min"], 2) for r in rows],
-        "in_process_gpu": {"cpu_s": round(cpu_s, 2), "first_frame_ms": r["first_frame_ms"]},
-    }
+    pages = {"optimised": html}
+    if ref != "none":
+        pages["baseline"] = baseline_page(html, ref)
+    paths = {}
+    for name, text in pages.items():
+        paths[name] = tmp / f"{name}_{n}.html"
+        paths[name].write_text(text, encoding="utf-8")
+    rows = {name: [] for name in pages}
+    for i in range(repeats):
+        for name in (sorted(pages) if i % 2 else sorted(pages, reverse=True)):
+            rows[name].append(run_page(paths[name], "view=front", size))
+    res = {"strands": n, "points": strands.num_points, "build_s": round(build_s, 3), "pages": {}}
+    for name in pages:
+        redraw = run_page(paths[name], "view=front&bench=3", size)
+        res["pages"][name] = {"page_bytes": len(pages[name].encode()), **summarise(rows[name]),
+                              "redraw": {k: v for k, v in redraw.items() if k.startswith("redraw")}}
+    return res
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--counts", default="10,1000,10000")
-    ap.add_argument("--points", type=int, default=30)
-    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--strands", default="10000", help="strand counts, comma-separated")
+    ap.add_argument("--points", type=int, default=100, help="points per generated strand")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--baseline", default=BASELINE_REF, help="git commit of the page to compare, or none")
     ap.add_argument("--json", help="write the results here (default: print)")
     args = ap.parse_args(argv)
     if headless.chromium_path() is None:
         print("bench_viewer: chromium is not installed (apt-get install chromium)", file=sys.stderr)
         return 2
+    size = (800, 600)
+    uptime_before = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
     with tempfile.TemporaryDirectory() as d:
-        results = [bench_count(int(c), args.points, args.runs, pathlib.Path(d))
-                   for c in args.counts.split(",") if c]
-    out = {"bench": "viewer", "chromium_flags": list(headless.FLAGS), "window": [800, 600],
-           "cpu_count": os.cpu_count(), "platform": platform.platform(), "results": results}
+        results = [bench(int(c), args.points, args.repeats, args.baseline, size, pathlib.Path(d))
+                   for c in args.strands.split(",") if c]
+    dev = device()
+    dev["webgl_renderer"] = next((r.get("renderer") for res in results for r in res["pages"]["optimised"]["runs"]), None)
+    out = {"bench": "viewer", "device": dev, "chromium_flags": list(headless.FLAGS), "window": list(size),
+           "baseline_ref": args.baseline, "uptime_before": uptime_before,
+           "uptime_after": subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip(),
+           "results": results}
     text = json.dumps(out, indent=2)
     if args.json:
         pathlib.Path(args.json).write_text(text + "\n")

@@ -187,7 +187,8 @@ _REPORT_JS = ("JSON.stringify({report: window.hdhairReport || null, title: docum
 def page_report(path, hash_: str = "", size: Tuple[int, int] = (800, 600), timeout: float = 240,
                 extra_flags=(), poll_s: float = 0.05, browser: Optional[Browser] = None) -> Dict:
     """Open page ``path`` at ``#hash_`` and wait until its ``window.hdhairReport`` says
-    ``done`` (or an error); returns ``{"report": {...}, "title": str, "data": {body data-*},
+    ``done`` (or an error; a page without that report: until its body has
+    ``data-first-frame-ms``); returns ``{"report": {...}, "title": str, "data": {body data-*},
     "cpu_s": CPU seconds of the browser from navigation to done, "wall_s": seconds}``.
     ``browser`` reuses an open :class:`Browser` (its next navigation)."""
     own = browser is None
@@ -197,10 +198,9 @@ def page_report(path, hash_: str = "", size: Tuple[int, int] = (800, 600), timeo
         session = b.open(page_url(path, hash_))
         while True:
             out = json.loads(b.evaluate(_REPORT_JS, session))
-            rep = out["report"]
-            if rep and (rep.get("done") or rep.get("error")):
-                break
-            if out["data"].get("error"):
+            rep, data = out["report"], out["data"]
+            # a page without window.hdhairReport (older layout) is done once it has its first frame
+            if (rep.get("done") or rep.get("error")) if rep else ("firstFrameMs" in data or "error" in data):
                 break
             if time.monotonic() - t0 > timeout:
                 raise TimeoutError(f"the page did not finish within {timeout} s: {out}")
