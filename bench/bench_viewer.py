@@ -9,8 +9,8 @@ Strands: the generator's ``long_wavy`` style (seed 0, ``--points`` points per st
 page shows at most ``DEFAULT_MAX_POINTS``, thinned along each strand). Pages: this
 checkout's ``pipeline.viewer.page.build_page`` (bust included) and, with ``--baseline REF``
 (default: the commit before the startup work; ``none`` to skip), the same data block in
-``REF``'s ``pipeline/viewer/viewer.html`` (read with ``git show``; the data layout is the
-same). Each repeat opens every page once, alternating, in a fresh ``chromium --headless
+``REF``'s ``pipeline/viewer/viewer.html`` (read with ``git show``; the points rewritten as
+the plain int16 codes that template reads, everything else as is). Each repeat opens every page once, alternating, in a fresh ``chromium --headless
 --disable-gpu`` (SwiftShader WebGL) driven over the DevTools pipe
 (:class:`pipeline.viewer.headless.Browser`), and waits for the page to finish.
 
@@ -38,6 +38,7 @@ the process's niceness and CPU affinity (run under ``nice``/``taskset`` to chang
 from __future__ import annotations
 
 import argparse
+import base64
 import json
 import os
 import pathlib
@@ -54,8 +55,10 @@ os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp-cache"))
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+import numpy as np  # noqa: E402
+
 from pipeline.viewer import headless  # noqa: E402
-from pipeline.viewer.page import DATA_MARK, build_page  # noqa: E402
+from pipeline.viewer.page import DATA_MARK, build_page, decode_points  # noqa: E402
 
 #: main before the viewer's startup work (the page measured at 5.6 s to the first frame)
 BASELINE_REF = "ec239b94eb9acf800c1d6c5fa95ace2f0566c848"
@@ -63,7 +66,8 @@ DATA_RE = re.compile(r'(<script type="application/json" id="hdhair-data">)(.*?)(
 
 
 def baseline_page(html: str, ref: str) -> str:
-    """The data block of ``html`` in the viewer template of git commit ``ref``."""
+    """The data of page ``html`` in the viewer template of git commit ``ref`` (the points as
+    plain int16 codes, as that template reads them)."""
     r = subprocess.run(["git", "-C", str(ROOT), "show", f"{ref}:pipeline/viewer/viewer.html"],
                        capture_output=True, text=True)
     if r.returncode != 0:
@@ -71,10 +75,16 @@ def baseline_page(html: str, ref: str) -> str:
     template = r.stdout
     if template.count(DATA_MARK) != 1:
         raise RuntimeError(f"the viewer template of {ref!r} lacks the data mark {DATA_MARK}")
-    data = DATA_RE.search(html)
-    if data is None:
+    m = DATA_RE.search(html)
+    if m is None:
         raise RuntimeError("the page has no data block")
-    return template.replace(DATA_MARK, data.group(2))
+    # the baseline reads plain int16 codes (its layout); the same escaping as build_page
+    d = json.loads(m.group(2))
+    counts = np.frombuffer(base64.b64decode(d["counts"]), "<u4")
+    q = decode_points(base64.b64decode(d["points"]), counts)
+    d["points"] = base64.b64encode(q.astype("<i2").tobytes()).decode("ascii")
+    text = json.dumps(d, separators=(",", ":")).replace("<", "\\u003c").replace("://", ":\\/\\/")
+    return template.replace(DATA_MARK, text)
 
 
 def split(phases: dict) -> dict:

@@ -4,6 +4,7 @@ hair's projection computed in Python from the camera formulas of ``pipeline.view
 import base64
 import json
 import re
+import zlib
 from types import SimpleNamespace
 
 import cv2
@@ -36,9 +37,23 @@ def decode(s: str, dtype, cols=None) -> np.ndarray:
     return a.reshape(-1, cols) if cols else a
 
 
+def page_codes(d: dict) -> np.ndarray:
+    """(P, 3) int16 codes of the page's points, decoded from the documented coding: zlib of
+    the byte planes (low bytes, then high bytes) of per-strand deltas mod 2**16."""
+    raw = np.frombuffer(zlib.decompress(base64.b64decode(d["points"])), np.uint8)
+    delta = (raw[: len(raw) // 2].astype(np.uint16) | raw[len(raw) // 2:].astype(np.uint16) << 8).reshape(-1, 3)
+    counts = decode(d["counts"], "<u4")
+    assert counts.sum() == len(delta)
+    out, k = np.empty_like(delta), 0
+    for n in counts:  # running sums (uint16: modulo 2**16), one strand at a time
+        out[k:k + n] = np.cumsum(delta[k:k + n], axis=0, dtype=np.uint16)
+        k += n
+    return out.view(np.int16)
+
+
 def page_points(d: dict) -> np.ndarray:
     """World points of the page: lo + (q + 32768) * step (the page's documented code)."""
-    q = decode(d["points"], "<i2", 3).astype(np.float64)
+    q = page_codes(d).astype(np.float64)
     return np.asarray(d["lo"]) + (q + 32768.0) * np.asarray(d["step"])
 
 

@@ -6,7 +6,7 @@ base64-encoded inside a ``<script type="application/json" id="hdhair-data">`` bl
 
 | key | content |
 | --- | --- |
-| ``points`` | (P', 3) int16 quantised positions (below) |
+| ``points`` | (P', 3) int16 quantised positions (below), delta-coded and deflated (below) |
 | ``counts`` | (S,) uint32 points per strand shown |
 | ``colors`` | mode -> (S, 3) uint8 per-strand sRGB (:mod:`.colors`: ``id``, ``hair`` when known) |
 | ``guide`` | (S,) uint8, 1 for guide strands (only when the groom has guides) |
@@ -18,12 +18,19 @@ Quantisation: with ``lo`` the box minimum and ``step = (hi - lo) / 65535`` per a
 ``q = round((p - lo) / step) - 32768`` (int16) and ``p' = lo + (q + 32768) * step``, so
 ``|p' - p| <= step / 2`` per axis (5.5 um over the 0.73 m hair grid). Strands with more
 than ``max_points`` points in all keep every k-th point (root and tip always kept).
+
+Point coding (:func:`encode_points`): along each strand the first point's codes as they are,
+then each point's difference from the previous one (int16, modulo 2**16); the (P', 3)
+differences stored byte-planar (the 3P' low bytes, then the 3P' high bytes) and compressed
+with zlib (RFC 1950, the browser's ``DecompressionStream("deflate")``): about a quarter
+smaller than the plain codes for hair, whose neighbouring points are close.
 """
 from __future__ import annotations
 
 import base64
 import functools
 import json
+import zlib
 from pathlib import Path
 from typing import Dict, Optional
 
@@ -58,6 +65,38 @@ def quantize(points: np.ndarray, lo: np.ndarray, step: np.ndarray) -> np.ndarray
 def dequantize(q: np.ndarray, lo: np.ndarray, step: np.ndarray) -> np.ndarray:
     """(N, 3) int16 codes -> (N, 3) float64 world points ``lo + (q + 32768) * step``."""
     return np.asarray(lo, np.float64) + (np.asarray(q, np.float64) + 32768.0) * step
+
+
+def encode_points(q: np.ndarray, counts: np.ndarray) -> bytes:
+    """(P, 3) int16 codes of strands with ``counts`` (S,) points -> the page's point coding
+    (module docstring): per-strand deltas mod 2**16, byte-planar, zlib."""
+    q = np.ascontiguousarray(q, np.int16)
+    d = q.astype(np.int32)
+    d[1:] -= d[:-1]
+    starts = np.cumsum(counts)[:-1][np.asarray(counts)[1:] > 0] if len(counts) else []
+    first = np.zeros(len(q), bool)
+    first[0:1] = True
+    first[np.asarray(starts, np.int64)] = True
+    d[first] = q[first]
+    planes = (d.astype(np.int64) & 0xFFFF).astype("<u2").reshape(-1).view(np.uint8).reshape(-1, 2).T
+    return zlib.compress(np.ascontiguousarray(planes).tobytes(), 6)
+
+
+def decode_points(blob: bytes, counts: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`encode_points`: (P, 3) int16 codes; ValueError when the data do not
+    match ``counts``."""
+    counts = np.asarray(counts, np.int64)
+    P = int(counts.sum())
+    raw = zlib.decompress(blob)
+    if len(raw) != 6 * P:
+        raise ValueError(f"point data hold {len(raw)} bytes, {6 * P} expected for {P} points")
+    b = np.frombuffer(raw, np.uint8).reshape(2, -1).astype(np.uint16)
+    d = (b[0] | (b[1] << 8)).view(np.int16).reshape(P, 3).astype(np.int64)
+    sid = np.repeat(np.arange(len(counts)), counts)
+    csum = np.cumsum(d, axis=0)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])[sid]
+    base = np.where(start[:, None] > 0, csum[np.maximum(start - 1, 0)], 0)
+    return ((csum - base + 32768) % 65536 - 32768).astype(np.int16)
 
 
 def quantization_box(points: np.ndarray):
@@ -138,7 +177,7 @@ def page_data(strands: Strands, *, color=None, guide=None, photo=None, mask=None
     if color is not None:
         colors["hair"] = check_strand_colors(color, S)
     data = {
-        "points": _b64(quantize(shown.points, lo, step), "<i2"),
+        "points": base64.b64encode(encode_points(quantize(shown.points, lo, step), shown.counts)).decode("ascii"),
         "counts": _b64(shown.counts, "<u4"),
         "colors": {k: _b64(np.round(c * 255), "u1") for k, c in colors.items()},
         "lo": [float(v) for v in lo],
