@@ -19,7 +19,7 @@ from pipeline.cli.app import main as cli_main
 from pipeline.io.formats import save_strands
 from pipeline.viewer import camera, headless
 from pipeline.viewer.colors import default_strand_colors, strand_id_colors
-from pipeline.viewer.page import build_page, thin_strands, write_page
+from pipeline.viewer.page import build_page, decode_points, encode_points, thin_strands, write_page
 
 GRID = HairGrid.default()
 W, H = 800, 600
@@ -100,11 +100,26 @@ def test_page_is_self_contained_and_small_for_10000_strands():
     assert "http://" not in low and "https://" not in low and "://" not in low
     assert not re.search(r"<script[^>]*\bsrc=", low) and "<link" not in low and "@import" not in low
     size = len(html.encode())
-    assert 2.0e6 < size < 4.0e6, size  # 300,000 int16 points are 2.4 MB of base64
     d = page_data(html)
+    plain = 4 / 3 * 6 * 300000  # 300,000 int16 points are 2.4 MB of plain base64
+    assert len(d["points"]) < 0.85 * plain, len(d["points"])  # delta-coded and deflated
+    assert 1.5e6 < size < 3.0e6, size
     assert d["meta"]["num_strands"] == 10000 and d["meta"]["points_shown"] == 300000
     assert d["photo"].startswith("data:image/jpeg;base64,") and d["mask"].startswith("data:image/png;base64,")
     assert d["meta"]["title"] == "file:///x http://y"  # the escaped URL decodes back
+
+
+def test_point_coding_round_trips_with_wrapping_deltas():
+    rng = np.random.default_rng(7)
+    counts = np.array([5, 0, 1, 40, 0, 3, 2])
+    q = rng.integers(-32768, 32768, (counts.sum(), 3)).astype(np.int16)
+    q[5:9] = [[-32768, 32767, 0], [32767, -32768, 1], [-32768, 32767, -1], [0, 0, 0]]  # deltas wrap
+    blob = encode_points(q, counts)
+    d = {"points": base64.b64encode(blob).decode(), "counts": base64.b64encode(counts.astype("<u4")).decode()}
+    np.testing.assert_array_equal(page_codes(d), q)  # the documented coding, decoded here
+    np.testing.assert_array_equal(decode_points(blob, counts), q)
+    with pytest.raises(ValueError, match="expected for 52 points"):
+        decode_points(blob, counts + np.eye(len(counts), dtype=int)[0])
 
 
 def test_default_colours_are_shared_with_the_previews():
@@ -324,3 +339,34 @@ def test_chromium_reports_the_first_frame(rendered):
     assert report["view"] == "back" and report["color"] == "depth"  # the URL hash was applied
     assert "first frame" in report["title"]
     assert report["antialias"] is False  # SwiftShader is recognised as a software renderer
+
+
+def test_chromium_draws_the_coarse_level_first_then_every_point(tmp_path):
+    """Software WebGL: with more points than the coarse budget (#coarse=N, 250,000 by
+    default) the first frame draws every 2nd point, the next one every point; #lod=2 keeps
+    the coarse level. Zigzag strands (every odd point 3 mm to the side) tell them apart: the
+    coarse level is a straight line through the even points."""
+    need_program("chromium", "chromium")
+    n, m = 60, 40
+    k = np.arange(m)
+    pts = np.stack([np.broadcast_to(np.linspace(-0.15, 0.15, n)[:, None] + 0.003 * (k % 2), (n, m)),
+                    np.broadcast_to(1.70 - 0.008 * k, (n, m)), np.full((n, m), 0.05)], axis=2)
+    s = Strands.from_padded(pts.astype(np.float32), np.full(n, m))
+    page = write_page(tmp_path / "zigzag.html", s, bust=False)
+    budget = n * (m // 2 + 1) + 10  # room for every 2nd point (and the tips), not for all
+    rep = headless.page_report(page, f"view=front&ui=0&coarse={budget}")["report"]
+    assert rep["error"] is None and rep["first_frame_coarse"] is True and rep["coarse_stride"] == 2
+    assert rep["phases"]["full_frame"] > rep["first_frame_ms"]
+    cam = page_data(page.read_text())["meta"]["cameras"]["front"]
+    keep = (k % 2 == 0) | (k == m - 1)
+    coarse = Strands.from_padded(pts[:, keep].astype(np.float32), np.full(n, keep.sum()))
+    near = {name: cv2.dilate(_region(camera.project(st.points, cam, W, H)[:, :2], st), np.ones((3, 3), np.uint8)) > 0
+            for name, st in (("full", s), ("coarse", coarse))}
+    shots = {name: _drawn(headless.screenshot(page, tmp_path / f"{name}.png", f"view=front&ui=0&coarse={budget}{h}",
+                                              (W, H)))[1] for name, h in (("full", ""), ("coarse", "&lod=2"))}
+    for name, other in (("full", "coarse"), ("coarse", "full")):
+        drawn = shots[name]
+        assert drawn.sum() > 3000, name
+        assert near[name][drawn].mean() > 0.99, name  # drawn along its own polylines
+    assert near["coarse"][shots["full"]].mean() < 0.8  # the zigzag is not the straight line
+    assert (shots["full"] & ~shots["coarse"]).sum() > 0.3 * shots["full"].sum()  # steep lines: a pixel a row

@@ -13,6 +13,7 @@ browser's processes used between two moments (``/proc``, Linux).
 """
 from __future__ import annotations
 
+import base64
 import html
 import json
 import os
@@ -48,17 +49,6 @@ def page_url(path, hash_: str = "") -> str:
     return url + ("#" + hash_.lstrip("#") if hash_ else "")
 
 
-def screenshot(path, out_png, hash_: str = "", size: Tuple[int, int] = (800, 600),
-               budget_ms: int = 5000, timeout: float = 240) -> Path:
-    """Screenshot (``size`` = width, height pixels) of page ``path`` opened at ``#hash_``."""
-    out_png = Path(out_png)
-    r = _run([f"--window-size={size[0]},{size[1]}", f"--screenshot={out_png}",
-              f"--virtual-time-budget={budget_ms}", page_url(path, hash_)], timeout)
-    if not out_png.is_file():
-        raise RuntimeError(f"chromium wrote no screenshot (status {r.returncode}): {r.stderr[-2000:]}")
-    return out_png
-
-
 class Browser:
     """One headless Chromium (``FLAGS`` + ``extra_flags``, window ``size`` = width, height)
     driven over the DevTools protocol on a pipe; use as a context manager.
@@ -72,7 +62,7 @@ class Browser:
         exe = chromium_path()
         if exe is None:
             raise FileNotFoundError("chromium is not installed (apt-get install chromium)")
-        self.timeout = timeout
+        self.timeout, self.size = timeout, tuple(size)
         cmd_r, self._cmd_w = os.pipe()
         self._resp_r, resp_w = os.pipe()
         # away from 3 and 4, so the child's dup2 onto them cannot clobber the other end;
@@ -149,8 +139,15 @@ class Browser:
         if not pages:
             raise RuntimeError("chromium has no page to navigate")
         session = self.call("Target.attachToTarget", {"targetId": pages[0]["targetId"], "flatten": True})["sessionId"]
+        # the page's viewport is the window size (as with --screenshot)
+        self.call("Emulation.setDeviceMetricsOverride", {"width": self.size[0], "height": self.size[1],
+                                                         "deviceScaleFactor": 1, "mobile": False}, session)
         self.call("Page.navigate", {"url": url}, session)
         return session
+
+    def screenshot(self, session: str) -> bytes:
+        """PNG bytes of the page's viewport now."""
+        return base64.b64decode(self.call("Page.captureScreenshot", {"format": "png"}, session)["data"])
 
     def evaluate(self, expr: str, session: str):
         r = self.call("Runtime.evaluate", {"expression": expr, "returnByValue": True}, session)
@@ -185,12 +182,14 @@ _REPORT_JS = ("JSON.stringify({report: window.hdhairReport || null, title: docum
 
 
 def page_report(path, hash_: str = "", size: Tuple[int, int] = (800, 600), timeout: float = 240,
-                extra_flags=(), poll_s: float = 0.05, browser: Optional[Browser] = None) -> Dict:
+                extra_flags=(), poll_s: float = 0.05, browser: Optional[Browser] = None,
+                screenshot_png=None) -> Dict:
     """Open page ``path`` at ``#hash_`` and wait until its ``window.hdhairReport`` says
     ``done`` (or an error; a page without that report: until its body has
     ``data-first-frame-ms``); returns ``{"report": {...}, "title": str, "data": {body data-*},
     "cpu_s": CPU seconds of the browser from navigation to done, "wall_s": seconds}``.
-    ``browser`` reuses an open :class:`Browser` (its next navigation)."""
+    ``browser`` reuses an open :class:`Browser` (its next navigation); ``screenshot_png``:
+    a path where the viewport is saved once the page is done."""
     own = browser is None
     b = Browser(size, extra_flags, timeout) if own else browser
     try:
@@ -207,10 +206,25 @@ def page_report(path, hash_: str = "", size: Tuple[int, int] = (800, 600), timeo
             time.sleep(poll_s)
         out["cpu_s"] = b.cpu_seconds() - cpu0
         out["wall_s"] = time.monotonic() - t0
+        if screenshot_png is not None:
+            Path(screenshot_png).write_bytes(b.screenshot(session))
         return out
     finally:
         if own:
             b.close()
+
+
+def screenshot(path, out_png, hash_: str = "", size: Tuple[int, int] = (800, 600),
+               timeout: float = 240) -> Path:
+    """Screenshot (``size`` = width, height pixels) of page ``path`` opened at ``#hash_``,
+    taken once the page reports that it is done (every frame it draws by itself drawn: with
+    a coarse first frame, the full one after it), in real time; RuntimeError when the page
+    reports an error."""
+    out = page_report(path, hash_, size, timeout, screenshot_png=out_png)
+    err = (out["report"] or {}).get("error") or out["data"].get("error")
+    if err:
+        raise RuntimeError(f"the page reported an error: {err}")
+    return Path(out_png)
 
 
 def first_frame(path, hash_: str = "", size: Tuple[int, int] = (800, 600), timeout: float = 240,
