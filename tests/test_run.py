@@ -187,7 +187,10 @@ def test_run_writes_the_viewer_page(trace_run):
     d = json.loads(re.search(r'id="hdhair-data">(.*?)</script>', html, re.S).group(1))
     s = res.strands
     assert d["meta"]["num_strands"] == s.num_strands and d["meta"]["num_points"] == s.num_points
-    q = np.frombuffer(base64.b64decode(d["points"]), "<i2").reshape(-1, 3).astype(np.float64)
+    from pipeline.viewer.page import decode_points
+
+    counts = np.frombuffer(base64.b64decode(d["counts"]), "<u4")
+    q = decode_points(base64.b64decode(d["points"]), counts).astype(np.float64)
     back = np.asarray(d["lo"]) + (q + 32768) * np.asarray(d["step"])
     assert np.abs(back - s.points).max() <= max(d["step"]) / 2 + 1e-6
     assert d["photo"].startswith("data:image/jpeg;base64,") and d["mask"].startswith("data:image/png;base64,")
