@@ -70,31 +70,32 @@ def dequantize(q: np.ndarray, lo: np.ndarray, step: np.ndarray) -> np.ndarray:
 def encode_points(q: np.ndarray, counts: np.ndarray) -> bytes:
     """(P, 3) int16 codes of strands with ``counts`` (S,) points -> the page's point coding
     (module docstring): per-strand deltas mod 2**16, byte-planar, zlib."""
+    counts = np.asarray(counts, np.int64)
     q = np.ascontiguousarray(q, np.int16)
+    if q.shape != (int(counts.sum()), 3):
+        raise ValueError(f"codes must have shape ({int(counts.sum())}, 3) for these counts, got {q.shape}")
     d = q.astype(np.int32)
     d[1:] -= d[:-1]
-    starts = np.cumsum(counts)[:-1][np.asarray(counts)[1:] > 0] if len(counts) else []
-    first = np.zeros(len(q), bool)
-    first[0:1] = True
-    first[np.asarray(starts, np.int64)] = True
-    d[first] = q[first]
-    planes = (d.astype(np.int64) & 0xFFFF).astype("<u2").reshape(-1).view(np.uint8).reshape(-1, 2).T
+    starts = (np.cumsum(counts) - counts)[counts > 0]
+    d[starts] = q[starts]
+    planes = (d & 0xFFFF).astype("<u2").view(np.uint8).reshape(-1, 2).T  # (2, 3P): low, high
     return zlib.compress(np.ascontiguousarray(planes).tobytes(), 6)
 
 
 def decode_points(blob: bytes, counts: np.ndarray) -> np.ndarray:
     """Inverse of :func:`encode_points`: (P, 3) int16 codes; ValueError when the data do not
-    match ``counts``."""
+    hold exactly the points of ``counts`` (never inflates more than that)."""
     counts = np.asarray(counts, np.int64)
     P = int(counts.sum())
-    raw = zlib.decompress(blob)
-    if len(raw) != 6 * P:
-        raise ValueError(f"point data hold {len(raw)} bytes, {6 * P} expected for {P} points")
+    dec = zlib.decompressobj()
+    raw = dec.decompress(blob, 6 * P + 1)
+    if len(raw) != 6 * P or dec.unconsumed_tail:
+        raise ValueError(f"point data hold {'more than ' if dec.unconsumed_tail else ''}{len(raw)} bytes, "
+                         f"{6 * P} expected for {P} points")
     b = np.frombuffer(raw, np.uint8).reshape(2, -1).astype(np.uint16)
     d = (b[0] | (b[1] << 8)).view(np.int16).reshape(P, 3).astype(np.int64)
-    sid = np.repeat(np.arange(len(counts)), counts)
     csum = np.cumsum(d, axis=0)
-    start = np.concatenate([[0], np.cumsum(counts)[:-1]])[sid]
+    start = np.repeat(np.cumsum(counts) - counts, counts)  # first point of each point's strand
     base = np.where(start[:, None] > 0, csum[np.maximum(start - 1, 0)], 0)
     return ((csum - base + 32768) % 65536 - 32768).astype(np.int16)
 
