@@ -15,7 +15,8 @@ N_STRANDS, PPS, SEED = 800, 50, 11
 # expected mean strand length (m) per family (stretched length; long hair is cut by the box)
 MEAN_LENGTH = {"buzz": (0.004, 0.022), "short": (0.025, 0.105), "bob": (0.10, 0.23),
                "shoulder": (0.18, 0.36), "long_straight": (0.30, 0.71), "long_wavy": (0.30, 0.71),
-               "curly": (0.10, 0.55)}
+               "curly": (0.10, 0.55), "ponytail": (0.20, 0.75), "bun": (0.20, 0.60),
+               "braids": (0.30, 0.80), "coily": (0.08, 0.40), "long_curly": (0.35, 0.95)}
 
 
 def _padded(s, pps=PPS):

@@ -42,7 +42,14 @@ from pipeline.data import synth_ops as ops
 #: bump when the generator's output for a given (style, seed) changes
 GENERATOR_VERSION = 2
 
-STYLES = ("buzz", "short", "bob", "shoulder", "long_straight", "long_wavy", "curly")
+#: every family the generator draws
+STYLES = ("buzz", "short", "bob", "shoulder", "long_straight", "long_wavy", "curly",
+          "ponytail", "bun", "braids", "coily", "long_curly")
+#: the families of dataset version 3 (the shipped weights' training data): the default
+#: mix of :func:`pipeline.data.dataset.build_dataset` and of ``generate(None, seed)``
+BASE_STYLES = STYLES[:7]
+#: tied-up families, gathered at a tie point (:mod:`pipeline.data.synth_tied`)
+TIED_STYLES = ("ponytail", "bun", "braids")
 PARTINGS = ("none", "side", "centre")
 
 _MAX_STRANDS = 200_000
@@ -93,6 +100,16 @@ class StyleParams:
     volume: float = 0.006  # extra distance of outer guide layers from the skin (m)
     asymmetry: float = 0.0  # global sideways combing (-1..1)
     n_guides: int = 300
+    # tied-up styles (TIED_STYLES; length_*_cm is then the length past the tie)
+    tie_elevation: float = 0.3  # tie direction from the head centre: elevation above horizontal (rad)
+    tie_azimuth: float = 0.0  # ... azimuth from straight back (-z), + toward +x (rad); twin braids: +-
+    tie_radius: float = 0.01  # radius of the gathered bundle at the tie (m)
+    tail_spread: float = 0.6  # relative growth of the ponytail's radius toward the tips
+    bun_radius: float = 0.03  # outer radius of the bun's coil (m)
+    n_braids: int = 1  # 1 (down the back) or 2 (behind the ears)
+    braid_period: float = 0.05  # braid length of one full three-strand cycle (m)
+    braid_width: float = 0.01  # half-width of the braid's figure-eight (m)
+    braid_end_cm: float = 5.0  # loose end below the braid (cm)
 
     def __post_init__(self):
         if self.style not in STYLES:
@@ -128,6 +145,15 @@ class StyleParams:
             raise ValueError("StyleParams: n_guides must be in [1, 5000], clump_count in [1, 20000]")
         if abs(self.parting_x) > 0.07:
             raise ValueError(f"StyleParams: |parting_x| must be <= 0.07 m, got {self.parting_x}")
+        for name, lo, hi in (("tie_elevation", -0.6, 1.5), ("tie_azimuth", -1.6, 1.6),
+                             ("tie_radius", 0.003, 0.03), ("tail_spread", 0.0, 3.0),
+                             ("bun_radius", 0.015, 0.07), ("braid_period", 0.015, 0.12),
+                             ("braid_width", 0.004, 0.03), ("braid_end_cm", 0.0, 30.0)):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"StyleParams: {name} must be in [{lo}, {hi}], got {v!r}")
+        if int(self.n_braids) not in (1, 2):
+            raise ValueError(f"StyleParams: n_braids must be 1 or 2, got {self.n_braids!r}")
 
 
 # ---------------------------------------------------------------------- parameter families
@@ -202,6 +228,28 @@ def sample_params(style: str, rng: np.random.Generator) -> StyleParams:
                            clump_strength=u(0.3, 0.7) if wavy else u(0.2, 0.5), clump_count=int(rng.integers(150, 350)),
                            frizz=u(0.001, 0.003) if wavy else u(0.0005, 0.0015), gravity=u(60, 120),
                            stiffness=u(0.08, 0.12), volume=u(0.006, 0.016) if wavy else u(0.003, 0.01), **common)
+    if style in TIED_STYLES:
+        return _sample_tied(style, rng, common)
+    if style == "coily":
+        kind, px = parting(("none", "side", "centre"), p=(0.7, 0.15, 0.15))
+        return StyleParams(length_min_cm=u(14.0, 20.0), length_max_cm=u(25.0, 40.0), length_noise=u(0.2, 0.4),
+                           parting=kind, parting_x=px, comb_side=u(0.0, 0.3), comb_back=u(0.0, 0.3),
+                           comb_length=u(0.02, 0.04), lift=u(0.6, 0.9), curl_radius=u(0.0025, 0.005),
+                           curl_period=u(0.006, 0.011), curl_onset=u(0.003, 0.01), curl_growth=u(0.2, 0.6),
+                           clump_strength=u(0.2, 0.5), clump_count=int(rng.integers(600, 1500)),
+                           clump_power=u(0.5, 1.0), frizz=u(0.001, 0.003), gravity=u(3.0, 10.0),
+                           stiffness=u(0.15, 0.25), volume=u(0.03, 0.06), **common)
+    if style == "long_curly":
+        kind, px = parting(("side", "centre", "none"), p=(0.4, 0.4, 0.2))
+        return StyleParams(length_min_cm=u(55.0, 65.0), length_max_cm=u(75.0, 95.0), length_noise=u(0.2, 0.4),
+                           parting=kind, parting_x=px, comb_side=u(0.4, 0.9), comb_back=u(0.2, 0.6),
+                           comb_length=u(0.04, 0.08), lift=u(0.1, 0.3), bangs=bool(rng.random() < 0.15),
+                           bangs_length_cm=u(10.0, 16.0), bangs_width=u(0.5, 0.8), bangs_sweep=u(-0.5, 0.5),
+                           curl_radius=u(0.005, 0.011), curl_period=u(0.035, 0.06), curl_onset=u(0.04, 0.1),
+                           curl_growth=u(0.3, 0.8), clump_strength=u(0.4, 0.7),
+                           clump_count=int(rng.integers(200, 450)), clump_power=u(0.7, 1.2),
+                           frizz=u(0.001, 0.003), gravity=u(60, 120), stiffness=u(0.08, 0.12),
+                           volume=u(0.01, 0.025), **common)
     # curly
     kind, px = parting(("none", "side", "centre"), p=(0.5, 0.25, 0.25))
     return StyleParams(length_min_cm=u(15.0, 25.0), length_max_cm=u(30.0, 50.0), length_noise=u(0.2, 0.4),
@@ -212,6 +260,31 @@ def sample_params(style: str, rng: np.random.Generator) -> StyleParams:
                        curl_growth=u(0.3, 1.0), clump_strength=u(0.4, 0.8), clump_count=int(rng.integers(250, 600)),
                        clump_power=u(0.5, 1.0), frizz=u(0.001, 0.004), gravity=u(15, 40), stiffness=u(0.1, 0.16),
                        volume=u(0.01, 0.03), **common)
+
+
+def _sample_tied(style: str, rng: np.random.Generator, common: dict) -> StyleParams:
+    """Parameters of the tied-up families (TIED_STYLES); ``common`` as in sample_params."""
+    u = rng.uniform
+    hair = dict(length_noise=u(0.2, 0.4), length_jitter=u(0.03, 0.1), parting="none", parting_x=0.0,
+                frizz=u(0.0005, 0.0015), clump_strength=0.0, stiffness=u(0.08, 0.14), **common)
+    if style == "ponytail":
+        lo = u(20.0, 35.0)
+        return StyleParams(length_min_cm=lo, length_max_cm=lo + u(8.0, 20.0), tie_elevation=u(-0.35, 0.9),
+                           tie_azimuth=u(-0.15, 0.15), tie_radius=u(0.008, 0.014), tail_spread=u(0.3, 1.5),
+                           wave_amplitude=u(0.0, 0.008) if rng.random() < 0.4 else 0.0,
+                           wave_period=u(0.05, 0.1), gravity=u(20, 60), **hair)
+    if style == "bun":
+        lo = u(20.0, 30.0)
+        return StyleParams(length_min_cm=lo, length_max_cm=lo + u(8.0, 15.0), tie_elevation=u(0.1, 1.2),
+                           tie_azimuth=u(-0.15, 0.15), tie_radius=u(0.007, 0.011), bun_radius=u(0.025, 0.04),
+                           **hair)
+    n = 1 if rng.random() < 0.5 else 2
+    lo = u(30.0, 40.0)
+    return StyleParams(length_min_cm=lo, length_max_cm=lo + u(10.0, 20.0), n_braids=n,
+                       tie_elevation=u(-0.4, 0.15) if n == 1 else u(-0.45, -0.1),
+                       tie_azimuth=u(-0.1, 0.1) if n == 1 else u(0.9, 1.15),
+                       tie_radius=u(0.008, 0.012), braid_period=u(0.045, 0.065), braid_width=u(0.008, 0.012),
+                       braid_end_cm=u(3.0, 8.0), gravity=u(60, 120), **hair)
 
 
 # ---------------------------------------------------------------------- bust geometry
@@ -367,6 +440,10 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
     if not 2 <= pps <= _MAX_POINTS:
         raise ValueError(f"points_per_strand must be in [2, {_MAX_POINTS}], got {pps}")
     prm = params
+    if prm.style in TIED_STYLES:
+        from pipeline.data import synth_tied
+
+        return synth_tied.generate_tied(prm, seed, n_strands, pps)
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 7])
     geo = _geometry()
     roots, normals = _roots(n_strands)
@@ -478,27 +555,8 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
         curves = curves + (amp[:, None] * tt ** 1.5)[..., None].astype(np.float32) * noise
 
     # final collision (roots stay on the scalp), smoothing out the kinks it makes
-    pt_side = np.repeat(face_side, M - 1)
-    for _ in range(1):
-        curves[:, 1:] = _collide(curves[:, 1:].reshape(-1, 3), _FINAL_OFFSET, pt_side, geo).reshape(S, M - 1, 3)
-        sm = curves.copy()
-        sm[:, 1:-1] = 0.5 * curves[:, 1:-1] + 0.25 * (curves[:, :-2] + curves[:, 2:])
-        curves = sm
-    curves[:, 1:] = _collide(curves[:, 1:].reshape(-1, 3), _FINAL_OFFSET, pt_side, geo).reshape(S, M - 1, 3)
-
-    # exact check of the dense curves against the analytic bust where the grid says
-    # "near the skin": a strand is cut before any point still inside
-    # (points and segment midpoints, so no segment jumps through the bust)
-    grid = ops.bust_sdf_grid()
-    inside = np.zeros((S, M), bool)
-    for probe, sl in ((curves, slice(0, M)), (0.5 * (curves[:, 1:] + curves[:, :-1]), slice(1, M))):
-        flat = probe.reshape(-1, 3)
-        d_grid, _ = grid.query(flat, cutoff=0.004)
-        near = np.nonzero(d_grid < 0.004)[0]
-        hit = np.zeros(len(flat), bool)
-        if near.size:
-            hit[near] = bust.bust_sdf(flat[near].astype(np.float64)) < 0.0
-        inside[:, sl] |= hit.reshape(S, -1)
+    curves = _final_collision(curves, face_side, geo)
+    inside = _inside_bust(curves)
 
     # cut: own length (jittered), bob line, bust, grid box; then equal-spacing resample
     arc = ops.arc_lengths(curves)
@@ -509,6 +567,48 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
         keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, below))
     keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, inside))
     keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, ops.outside_box(curves, geo.lo, geo.hi)))
+    return _resample_outside(curves, keep, pps)
+
+
+def _final_collision(curves: np.ndarray, face_side: np.ndarray, geo: _Geometry) -> np.ndarray:
+    """Curves (S, M, 3) with every point but the root pushed ``_FINAL_OFFSET`` out of the
+    bust and the face zone (strand sides ``face_side`` (S,)), one smoothing pass between
+    two collisions (new float32 array)."""
+    S, M = curves.shape[:2]
+    curves = np.array(curves, np.float32)
+    pt_side = np.repeat(face_side, M - 1)
+    curves[:, 1:] = _collide(curves[:, 1:].reshape(-1, 3), _FINAL_OFFSET, pt_side, geo).reshape(S, M - 1, 3)
+    sm = curves.copy()
+    sm[:, 1:-1] = 0.5 * curves[:, 1:-1] + 0.25 * (curves[:, :-2] + curves[:, 2:])
+    curves = sm
+    curves[:, 1:] = _collide(curves[:, 1:].reshape(-1, 3), _FINAL_OFFSET, pt_side, geo).reshape(S, M - 1, 3)
+    return curves
+
+
+def _inside_bust(curves: np.ndarray) -> np.ndarray:
+    """(S, M) bool: points of the curves (S, M, 3), or the midpoints of the segments ending
+    there, inside the analytic bust (exact check where the SDF grid says "near the
+    skin"), so a strand cut before its first True point never jumps through the bust."""
+    S, M = curves.shape[:2]
+    grid = ops.bust_sdf_grid()
+    inside = np.zeros((S, M), bool)
+    for probe, sl in ((curves, slice(0, M)), (0.5 * (curves[:, 1:] + curves[:, :-1]), slice(1, M))):
+        flat = probe.reshape(-1, 3)
+        d_grid, _ = grid.query(flat, cutoff=0.004)
+        near = np.nonzero(d_grid < 0.004)[0]
+        hit = np.zeros(len(flat), bool)
+        if near.size:
+            hit[near] = bust.bust_sdf(flat[near].astype(np.float64)) < 0.0
+        inside[:, sl] |= hit.reshape(S, -1)
+    return inside
+
+
+def _resample_outside(curves: np.ndarray, keep: np.ndarray, pps: int) -> Strands:
+    """Cut the curves (S, M, 3) at arc length ``keep`` (S,) (floored at 0.1 mm), resample
+    each to ``pps`` equally spaced points and push the rare resampled point that dips
+    into a concave spot of the bust out to 0.2 mm -> Strands."""
+    S = len(curves)
+    grid = ops.bust_sdf_grid()
     keep = np.maximum(keep, 1e-4)
     out = ops.resample_curves(curves, keep, pps)
 
@@ -529,12 +629,13 @@ def generate(style: Optional[str] = None, seed: int = 0, n_strands: int = 10000,
              points_per_strand: int = 100, **overrides) -> Strands:
     """One procedural hairstyle as ``Strands`` (``n_strands`` x ``points_per_strand``).
 
-    ``style`` is one of :data:`STYLES` (``None`` picks one from ``seed``); parameters are
+    ``style`` is one of :data:`STYLES` (``None`` picks one of :data:`BASE_STYLES` from
+    ``seed``); parameters are
     drawn by :func:`sample_params` from ``seed`` and any ``StyleParams`` field can be
     fixed by keyword (``generate("bob", 3, bangs=True)``)."""
     rng = np.random.default_rng(int(seed) & 0xFFFFFFFF)
     if style is None:
-        style = STYLES[int(rng.integers(len(STYLES)))]
+        style = BASE_STYLES[int(rng.integers(len(BASE_STYLES)))]
     params = sample_params(style, rng)
     if overrides:
         names = {f.name for f in dataclasses.fields(StyleParams)}
