@@ -47,6 +47,9 @@ ROTATION_DEG = 5.0
 LIGHT_AZIMUTH_DEG = (-60.0, 60.0)
 LIGHT_ELEVATION_DEG = (0.0, 60.0)
 LIGHT_MODES = ("fixed", "random")
+#: ``render``: "plain" (hair alone on black, as dataset version 3) or "photo" (hair colour,
+#: specular highlight, the bust's skin and a background: :mod:`pipeline.data.synth_render`)
+RENDER_MODES = ("plain", "photo")
 #: strand file extensions ``--from-data`` picks up
 STRAND_EXTS = (".data", ".hair", ".npz", ".ply", ".obj", ".abc", ".usd", ".usda", ".usdc")
 
@@ -85,6 +88,13 @@ def check_light_mode(light: str) -> str:
     if light not in LIGHT_MODES:
         raise ValueError(f"light must be one of {', '.join(LIGHT_MODES)}, got {light!r}")
     return light
+
+
+def check_render_mode(render: str) -> str:
+    """``render`` if it is one of :data:`RENDER_MODES`, else ValueError naming them."""
+    if render not in RENDER_MODES:
+        raise ValueError(f"render must be one of {', '.join(RENDER_MODES)}, got {render!r}")
+    return render
 
 
 def sample_light(seed: int, light: str) -> Tuple[float, float, float]:
@@ -149,7 +159,7 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
                  n_uniform: int = N_UNIFORM, sigma: float = SIGMA, n_column: int = N_COLUMN,
                  style: Optional[str] = None,
                  source: Optional[str] = None, extra_meta: Optional[Dict] = None,
-                 n_orient: int = 180, light: str = "fixed", device=None,
+                 n_orient: int = 180, light: str = "fixed", render: str = "plain", device=None,
                  timings: Optional[Dict] = None) -> Dict[str, np.ndarray]:
     """Build one training sample (numpy arrays; keys :data:`SAMPLE_KEYS`).
 
@@ -158,6 +168,10 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
     ``n_orient``: Gabor bank size for the undirected map. ``light``: "fixed" (every render
     lit by ``kernels.raster.DEFAULT_LIGHT``, as dataset version 3 was built) or "random"
     (:func:`draw_light`; the luminance and the Gabor map change, the fields do not).
+    ``render``: "plain" (the luminance of the strand shading, Gabor map filtered on it) or
+    "photo" (:func:`pipeline.data.synth_render.photo_render`: the Gabor map and the
+    luminance input come from a photo-like picture through the photo pipeline's own
+    functions; meta gains ``render`` and ``appearance``; fields and masks do not change).
     ``timings`` (optional dict) receives seconds per stage."""
     from kernels.fill import fill_holes
     from kernels.raster import rasterize_strands
@@ -165,7 +179,7 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
     from kernels.voxelize import voxelize
     from pipeline.data.bust import BUST_VERSION, bust_depth_map, head_center
     from pipeline.photo.orientation import pooled_orientation_map
-    from pipeline.photo.preprocess import normalize_luminance
+    from pipeline.photo.preprocess import luminance_map, normalize_luminance
 
     grid = HairGrid.default() if grid is None else grid
     dev = torch.device("cpu") if device is None else torch.device(device)
@@ -179,6 +193,7 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
         t0 = t
 
     light_dir = sample_light(seed, light)
+    check_render_mode(render)
     strands = _clean(strands)
     if augment is True:
         aug = draw_augmentation(seed)
@@ -197,12 +212,19 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
     # hair hidden behind the bust is not seen, as in a photo
     r256 = rasterize_strands(pts, off, grid, 256, seed=seed, occluder_depth=bust_depth,
                              light_dir=light_dir)
-    r512 = rasterize_strands(pts, off, grid, 512, seed=seed, occluder_depth=bust_depth_512,
-                             light_dir=light_dir)
+    photo = appearance = None
+    if render == "photo":
+        from pipeline.data.synth_render import draw_appearance, photo_render
+
+        appearance = draw_appearance(seed)
+        photo, r512 = photo_render(pts, off, grid, 512, seed=seed, light_dir=light_dir, appearance=appearance)
+    else:
+        r512 = rasterize_strands(pts, off, grid, 512, seed=seed, occluder_depth=bust_depth_512,
+                                 light_dir=light_dir)
     lap("raster")
     mask256 = r256.mask.cpu().numpy()
-    theta, conf = pooled_orientation_map(r512.luminance.cpu().numpy(), mask256, r512.mask.cpu().numpy(),
-                                         n_orient=n_orient)
+    theta, conf = pooled_orientation_map(r512.luminance.cpu().numpy() if photo is None else photo, mask256,
+                                         r512.mask.cpu().numpy(), n_orient=n_orient)
     lap("gabor")
     sp = sample_points((pts, off), grid, n_near, n_uniform, sigma, seed, orientation=ori, occupancy=occ)
     q_pts, q_occ, q_ori = sp.points, sp.occupancy, sp.orientation
@@ -226,6 +248,9 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
             "grid_scale": grid.scale, "num_strands": strands.num_strands,
             "orientation_encoding": "dir2d: directed unit (world x, world y); gabor_theta: "
                                     "undirected angle in [0, pi) CCW from +x as displayed"}
+    if render != "plain":  # plain samples keep the meta of dataset version 3
+        meta["render"] = render
+        meta["appearance"] = appearance
     if extra_meta:
         meta.update(extra_meta)
     f16 = np.float16
@@ -238,8 +263,8 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
         "gabor_conf_256": conf.astype(f16),
         "depth_256": r256.depth.cpu().numpy().astype(f16),
         "bust_depth_256": bust_depth.astype(f16),
-        "luminance_512": normalize_luminance(r512.luminance.cpu().numpy(),
-                                             r512.mask.cpu().numpy()).astype(f16),
+        "luminance_512": (normalize_luminance(r512.luminance.cpu().numpy(), r512.mask.cpu().numpy())
+                          if photo is None else luminance_map(photo, r512.mask.cpu().numpy())).astype(f16),
         "mask_512": r512.mask.cpu().numpy().astype(np.uint8),
         "points": q_pts.cpu().numpy().astype(np.float32),
         "points_occ": q_occ.cpu().numpy().astype(np.uint8),
@@ -347,7 +372,8 @@ def _parse_shard(shard) -> Tuple[int, int]:
     return i, n
 
 
-def _check_resumed(path: Path, meta: Dict, seed: int, k: int, synth: bool, light: str = "fixed") -> None:
+def _check_resumed(path: Path, meta: Dict, seed: int, k: int, synth: bool, light: str = "fixed",
+                   render: str = "plain") -> None:
     """A file kept on resume must be the sample this build would write: same dataset seed
     and index, and from the same kind of source (generator or strand files). Otherwise the
     folder holds another dataset, and mixing them (a held-out set among training samples,
@@ -363,6 +389,10 @@ def _check_resumed(path: Path, meta: Dict, seed: int, k: int, synth: bool, light
     if got_light != light:
         raise ValueError(f"{path} was rendered with light {got_light!r}; this build asks for {light!r}: "
                          f"use an empty output folder or the same --light")
+    got_render = meta.get("render", "plain")
+    if got_render != render:
+        raise ValueError(f"{path} was rendered with render {got_render!r}; this build asks for {render!r}: "
+                         f"use an empty output folder or the same --render")
 
 
 def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=None,
@@ -374,24 +404,30 @@ def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=No
     (ValueError if it is another dataset's: another seed, index or kind of source).
 
     Strands: sample ``k`` is ``pipeline.data.synth.generate(styles[k % len(styles)],
-    sample_seed(seed, k), n_strands)`` (styles default ``synth.STYLES``), or with
+    sample_seed(seed, k), n_strands)`` (styles default ``synth.BASE_STYLES``, the mix of
+    dataset version 3), or with
     ``from_data`` the ``k % F``-th strand file of that directory (sorted).
     ``deadline`` (a ``time.time()`` value) stops the shard before it starts a sample after
     that moment, so a time-boxed run ends cleanly and a later run resumes it. A kept file
-    must also have been lit the same way (``light`` in ``sample_kw``, default "fixed").
+    must also have been lit and rendered the same way (``light`` and ``render`` in
+    ``sample_kw``, defaults "fixed" and "plain").
     Returns the paths of this shard's samples that exist on return."""
     count = int(count)
     if count < 0 or count > 10_000_000:
         raise ValueError(f"count must be in [0, 1e7], got {count}")
     i, n = _parse_shard(shard)
     light = check_light_mode(sample_kw.get("light", "fixed"))  # before anything is written
+    render = check_render_mode(sample_kw.get("render", "plain"))
+    if from_data is None:
+        from pipeline.data import synth
+
+        styles = tuple(styles) if styles else tuple(synth.BASE_STYLES)
+        unknown = [st for st in styles if st not in synth.STYLES]
+        if unknown:
+            raise ValueError(f"unknown style(s) {unknown}; choose from {', '.join(synth.STYLES)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = _strand_files(from_data) if from_data is not None else None
-    if files is None:
-        from pipeline.data import synth
-
-        styles = tuple(styles) if styles else tuple(synth.STYLES)
     ks = list(range(i, count, n))
     it: Iterable[int] = ks
     bar = None
@@ -409,7 +445,7 @@ def build_dataset(out_dir, count: int, seed: int = 0, shard=(0, 1), from_data=No
             except ValueError:
                 kept = None  # damaged: rebuild
             if kept is not None:
-                _check_resumed(p, sample_meta(kept), seed, k, files is None, light)
+                _check_resumed(p, sample_meta(kept), seed, k, files is None, light, render)
                 paths.append(p)
                 continue
         if deadline is not None and time.time() >= deadline:
