@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     from pipeline.data.dataset import build_sample, sample_seed, write_sample
 
     # warm-up: compile kernels, build cached bust maps
-    build_sample(synth.generate(synth.STYLES[0], seed=1, n_strands=200), seed=1, n_near=1000,
+    build_sample(synth.generate(synth.BASE_STYLES[0], seed=1, n_strands=200), seed=1, n_near=1000,
                  n_uniform=100, device=a.device)
     stages = {"generate": 0.0}
     per = []
@@ -45,7 +45,7 @@ def main(argv=None) -> int:
         for k in range(a.count):
             t0 = time.perf_counter()
             sk = sample_seed(a.seed, k)
-            s = synth.generate(synth.STYLES[k % len(synth.STYLES)], seed=sk, n_strands=a.n_strands)
+            s = synth.generate(synth.BASE_STYLES[k % len(synth.BASE_STYLES)], seed=sk, n_strands=a.n_strands)
             stages["generate"] += time.perf_counter() - t0
             smp = build_sample(s, seed=sk, device=a.device, timings=stages)
             t1 = time.perf_counter()

@@ -41,7 +41,8 @@ from pipeline.data import bust
 from pipeline.data import synth_ops as ops
 
 _SCALP_POINTS = 40  # points of the scalp part (root to tie)
-_STEP = 0.002  # arc step of the free part's centreline (m)
+_STEP = 0.002  # arc step of the free part's centreline (m) ...
+_MAX_STEPS = 200  # ... longer free parts get fewer, longer steps (memory at 10k strands)
 _HOLD = 0.03  # the elastic holds the tail straight over this length (m)
 _GATHER = 0.015  # braids: length over which the disk offsets turn into the three bundles (m)
 _BUNDLE_RADIUS = 0.4  # braids: bundle radius / braid half-width (centres stay >= 0.87 w apart)
@@ -87,11 +88,12 @@ def tie_points(prm) -> Tuple[np.ndarray, np.ndarray]:
 
 
 def _fall(start: np.ndarray, d0: np.ndarray, length: float, prm, offset: float) -> np.ndarray:
-    """Centrelines (K, n+1, 3) from ``start`` (K, 3) along ``d0`` (K, 3), ``_STEP`` apart,
+    """Centrelines (K, n+1, 3) from ``start`` (K, 3) along ``d0`` (K, 3), ``_STEP`` apart
+    (at most ``_MAX_STEPS`` steps),
     bending toward gravity with the synth law ``gravity * (remaining / stiffness)^2``
     (none while the elastic holds it), kept ``offset`` (m) out of the bust."""
     grid = ops.bust_sdf_grid()
-    n = max(int(np.ceil(length / _STEP)), 2)
+    n = int(np.clip(np.ceil(length / _STEP), 2, _MAX_STEPS))
     seg = length / n
     down = np.array([0.0, -1.0, 0.0])
     x, d = start.astype(np.float64).copy(), _unit(d0.astype(np.float64))
@@ -125,7 +127,7 @@ def _coil(centre: np.ndarray, normal: np.ndarray, prm, length: float) -> np.ndar
     h = rope * (0.3 + 0.9 * turns)
     pts = centre[None] + h[:, None] * normal[None] + rho[:, None] * (np.cos(phi)[:, None] * a1 + np.sin(phi)[:, None] * a2)
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-    n = max(int(np.ceil(length / _STEP)), 2)
+    n = int(np.clip(np.ceil(length / _STEP), 2, _MAX_STEPS))
     s = np.linspace(0.0, min(length, arc[-1]), n + 1)
     return np.stack([np.interp(s, arc, pts[:, k]) for k in range(3)], axis=1)
 
@@ -234,8 +236,7 @@ def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
     M2 = cl.shape[1]
     # seed N with the sideways direction: the braid's figure eight lies across the back
     side = _unit(np.cross(cl[:, 1] - cl[:, 0], tie_n))
-    Tc, Nc, Bc = ops.transport_frames(cl.astype(np.float32), side.astype(np.float32))
-    Nc, Bc = Nc.astype(np.float64), Bc.astype(np.float64)
+    _, Nc, Bc = ops.transport_frames(cl.astype(np.float32), side.astype(np.float32))  # float32
     cl_arc = ops.arc_lengths(cl)  # (K, M2)
 
     # 3. every strand's place in the tie's disk (its root's angle about the tie)
@@ -249,8 +250,9 @@ def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
     scalp = _scalp_paths(roots, ends, layer)
 
     # 4. the free part: offsets (S, M2, 2) in the centreline's (N, B) frame
-    ta = cl_arc[tie_of]  # (S, M2) arc along the strand's centreline
-    off = np.repeat(disk[:, None, :], M2, axis=1)
+    # (S, M2, ...) arrays in float32: ~40% less memory at 10k strands of long hair
+    ta = cl_arc[tie_of].astype(np.float32)  # (S, M2) arc along the strand's centreline
+    off = np.repeat(disk[:, None, :].astype(np.float32), M2, axis=1)
     if prm.style == "ponytail":
         off = off * (1.0 + prm.tail_spread * (ta / max(L, 1e-6)) ** 1.5)[..., None]
     elif prm.style == "braids":
@@ -258,7 +260,7 @@ def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
         k3 = _thirds(ang, tie_of)
         inner = _BUNDLE_RADIUS * w * np.sqrt(rng.uniform(0.0, 1.0, S))
         a_in = rng.uniform(0.0, 2 * np.pi, S)
-        in_off = np.stack([inner * np.cos(a_in), inner * np.sin(a_in)], axis=1)  # (S, 2)
+        in_off = np.stack([inner * np.cos(a_in), inner * np.sin(a_in)], axis=1).astype(np.float32)  # (S, 2)
         # the braid ends where the median strand has braid_end_cm left (strands weave,
         # so they are longer than the braid: factor from the figure eight's speed)
         om = 2 * np.pi / float(prm.braid_period)
@@ -266,7 +268,7 @@ def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
         weave = float(np.mean(np.sqrt(1.0 + (om * w) ** 2 * (np.cos(ph) ** 2 + np.cos(2 * ph) ** 2))))
         t_end = max((np.median(tail) - 0.01 * prm.braid_end_cm) / weave, 2 * _GATHER)
         amp = w * ops.smoothstep(ta / _GATHER) * (1.0 - ops.smoothstep((ta - t_end) / 0.01))
-        phi = om * ta + 2 * np.pi * k3[:, None] / 3.0
+        phi = om * ta + (2 * np.pi * k3 / 3.0).astype(np.float32)[:, None]
         bundle = np.stack([np.sin(phi), 0.5 * np.sin(2 * phi)], axis=-1) * amp[..., None]
         g = ops.smoothstep(ta / _GATHER)[..., None]
         fan = 1.0 + 1.5 * np.clip((ta - t_end) / max(0.01 * prm.braid_end_cm, 0.01), 0.0, 1.0)
@@ -274,7 +276,7 @@ def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
         # tied at the end of the braid: strands of a bundle meet the braid's centre
         knot = np.exp(-((ta - t_end) / 0.006) ** 2)[..., None]
         off = off * (1.0 - 0.6 * knot)
-    free = cl[tie_of] + off[..., :1] * Nc[tie_of] + off[..., 1:] * Bc[tie_of]
+    free = cl.astype(np.float32)[tie_of] + off[..., :1] * Nc[tie_of] + off[..., 1:] * Bc[tie_of]
 
     # 5. waves and frizz on the loose hair
     loose = np.ones_like(ta)
@@ -283,12 +285,12 @@ def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
     elif prm.style == "braids":
         loose = ops.smoothstep((ta - t_end) / 0.02)
     if prm.wave_amplitude > 0:
-        per = prm.wave_period * np.exp(rng.normal(0, 0.1, S))[:, None]
-        wph = rng.uniform(0, 2 * np.pi, S)[:, None]
-        wa = rng.uniform(0, 2 * np.pi, S)[:, None]
+        per = (prm.wave_period * np.exp(rng.normal(0, 0.1, S))).astype(np.float32)[:, None]
+        wph = rng.uniform(0, 2 * np.pi, S).astype(np.float32)[:, None]
+        wa = rng.uniform(0, 2 * np.pi, S).astype(np.float32)[:, None]
         lat = np.cos(wa)[..., None] * Nc[tie_of] + np.sin(wa)[..., None] * Bc[tie_of]
         free = free + (prm.wave_amplitude * loose * np.sin(2 * np.pi * ta / per + wph))[..., None] * lat
-    amp = np.full(S, prm.frizz)
+    amp = np.full(S, prm.frizz, np.float32)
     fly = rng.random(S) < prm.flyaway_fraction
     amp[fly] = amp[fly] * 4.0 + 0.003
     free = free + (amp[:, None] * loose * np.clip(ta / max(L, 1e-6), 0, 1))[..., None] * _smooth_noise_1d(ta, rng)
