@@ -148,3 +148,19 @@ def test_build_dataset_render_resume_and_bad_mode(tmp_path):
     assert not (tmp_path / "never").exists()
     with pytest.raises(ValueError, match="unknown style"):
         DS.build_dataset(tmp_path / "never2", 1, styles=("mohawk",), **kw)
+
+
+def test_render_vs_photos_statistics():
+    from script_loader import load_script
+
+    bench = load_script("bench/bench_render_vs_photos.py")
+    gray = np.full((64, 64), 0.8, np.float32)  # background
+    mask = np.zeros((64, 64), bool)
+    mask[16:48, 16:48] = True
+    gray[mask] = 0.2  # dark hair
+    st = bench.image_stats(gray, mask)
+    assert st == pytest.approx({"hair_level": 0.2, "outside_level": 0.8, "edge_contrast": -0.6})
+    rng = np.random.default_rng(0)
+    a = rng.normal(0.0, 1.0, 5000)
+    assert bench.wasserstein_1d(a, a + 0.3) == pytest.approx(0.3, abs=1e-9)
+    assert bench.wasserstein_1d(a, a) == 0.0

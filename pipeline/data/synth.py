@@ -23,6 +23,13 @@ Method (DESIGN.md section 7), vectorised over all strands with numpy:
    toward a clump-centre strand, frizz noise and a few fly-aways.
 6. Final collision pass, cut (strand length, an optional horizontal bob line, the grid
    box: strands end inside the box) and resampling to equal spacing.
+
+Families (:data:`STYLES`): buzz, short, bob, shoulder, long_straight, long_wavy, curly
+(:data:`BASE_STYLES`, dataset version 3), coily (tight helices: 0.6-1.1 cm pitch, 2.5-5 mm
+radius, lifted off the scalp, little gravity: a large volume) and long_curly (55-95 cm,
+looser spirals falling past the shoulders) by the method above; ponytail, bun and braids
+(:data:`TIED_STYLES`: gathered at a tie point) by :mod:`pipeline.data.synth_tied`, with
+step 6 shared.
 """
 from __future__ import annotations
 

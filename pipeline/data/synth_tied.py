@@ -173,12 +173,15 @@ def _scalp_paths(roots: np.ndarray, ends: np.ndarray, layer: np.ndarray) -> np.n
 def _smooth_noise_1d(arc: np.ndarray, rng: np.random.Generator, terms: int = 3) -> np.ndarray:
     """Smooth random 3-D offsets (S, M, 3) of unit-ish amplitude along the arc (S, M)."""
     S = len(arc)
+    arc = np.asarray(arc, np.float32)
     noise = np.zeros(arc.shape + (3,), np.float32)
     for _ in range(terms):
-        freq = rng.uniform(1 / 0.08, 1 / 0.02, S)[:, None]
-        ph = rng.uniform(0, 2 * np.pi, S)[:, None]
-        vec = rng.normal(size=(S, 3)).astype(np.float32) / np.sqrt(3.0)
-        noise += np.sin(2 * np.pi * freq * arc + ph)[..., None].astype(np.float32) * vec[:, None, :]
+        freq = (2 * np.pi * rng.uniform(1 / 0.08, 1 / 0.02, S)).astype(np.float32)[:, None]
+        ph = rng.uniform(0, 2 * np.pi, S).astype(np.float32)[:, None]
+        vec = (rng.normal(size=(S, 3)) / np.sqrt(3.0)).astype(np.float32)
+        wave = np.sin(freq * arc + ph)
+        for c in range(3):
+            noise[..., c] += wave * vec[:, c:c + 1]
     return noise
 
 
