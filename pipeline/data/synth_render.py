@@ -31,9 +31,11 @@ import numpy as np
 from kernels.grid import HairGrid
 
 #: hair base colours (linear RGB, albedo) and how often each is drawn
-HAIR_PALETTE = {"black": ((0.030, 0.024, 0.020), 0.30), "dark_brown": ((0.090, 0.055, 0.035), 0.25),
-                "brown": ((0.220, 0.130, 0.070), 0.18), "auburn": ((0.380, 0.150, 0.070), 0.07),
-                "blonde": ((0.620, 0.460, 0.260), 0.12), "grey": ((0.450, 0.440, 0.430), 0.08)}
+#: (levels set so the hair's median gray over the drawn appearances is near that of the
+#: Figaro1k train photos' hair, 0.33: ``bench/bench_render_vs_photos.py --photos .../train``)
+HAIR_PALETTE = {"black": ((0.060, 0.048, 0.040), 0.30), "dark_brown": ((0.170, 0.105, 0.066), 0.25),
+                "brown": ((0.380, 0.230, 0.125), 0.18), "auburn": ((0.560, 0.240, 0.110), 0.07),
+                "blonde": ((0.850, 0.650, 0.400), 0.12), "grey": ((0.650, 0.640, 0.630), 0.08)}
 #: skin tones (linear RGB albedo), drawn uniformly between neighbours
 SKIN_TONES = ((0.80, 0.58, 0.46), (0.66, 0.45, 0.33), (0.45, 0.28, 0.18), (0.22, 0.13, 0.08))
 
@@ -47,13 +49,13 @@ def draw_appearance(seed: int) -> Dict:
     names = list(HAIR_PALETTE)
     p = np.array([HAIR_PALETTE[n][1] for n in names])
     name = names[int(rng.choice(len(names), p=p / p.sum()))]
-    base = np.asarray(HAIR_PALETTE[name][0]) * np.exp(rng.normal(0.0, 0.2)) * np.exp(rng.normal(0.0, 0.05, 3))
+    base = np.asarray(HAIR_PALETTE[name][0]) * np.exp(rng.normal(0.0, 0.3)) * np.exp(rng.normal(0.0, 0.05, 3))
     t = rng.uniform(0.0, len(SKIN_TONES) - 1)
     i = min(int(t), len(SKIN_TONES) - 2)
     skin = (1 - (t - i)) * np.asarray(SKIN_TONES[i]) + (t - i) * np.asarray(SKIN_TONES[i + 1])
-    bg = [rng.uniform(0.02, 0.9) * np.exp(rng.normal(0.0, 0.15, 3)) for _ in range(2)]
+    bg = [rng.uniform(0.01, 0.6) * np.exp(rng.normal(0.0, 0.15, 3)) for _ in range(2)]
     return {"hair": name, "hair_rgb": [float(x) for x in np.clip(base, 0.005, 0.9)],
-            "k_diffuse": float(rng.uniform(0.5, 0.75)), "ambient": float(rng.uniform(0.15, 0.35)),
+            "k_diffuse": float(rng.uniform(0.7, 1.0)), "ambient": float(rng.uniform(0.25, 0.45)),
             "k_specular": float(rng.uniform(0.08, 0.35)), "shininess": float(rng.uniform(20.0, 120.0)),
             "albedo_var": float(rng.uniform(0.1, 0.4)),
             "skin_rgb": [float(x) for x in skin * np.exp(rng.normal(0.0, 0.05, 3))],
