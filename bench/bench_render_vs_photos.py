@@ -106,7 +106,7 @@ def main(argv=None) -> int:
             row[f"{name}_quartiles"] = np.quantile(sv, [0.25, 0.5, 0.75]).round(4).tolist()
             row[f"{name}_w1_to_real"] = round(wasserstein_1d(rv, sv), 4)
         table[key] = row
-    out = {"bench": "render_vs_photos", "photos": str(root), "n_photos": len(real), "n_samples": a.samples,
+    out = {"bench": "render_vs_photos", "photos": f"{root.parent.name}/{root.name}", "n_photos": len(real), "n_samples": a.samples,
            "n_strands": a.n_strands, "stats": table, "cpu_count": os.cpu_count(),
            "load_average": list(os.getloadavg()), "platform": platform.platform()}
     tmp = a.json + ".tmp"
