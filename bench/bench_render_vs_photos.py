@@ -9,7 +9,8 @@ the plain render's luminance), with its hair mask, three numbers per image:
 ``hair_level`` (median gray of the hair), ``outside_level`` (median gray of a 3 px band just
 outside the mask) and ``edge_contrast`` (median gray of a 3 px band just inside minus
 ``outside_level``). Real: the first ``--count`` photos (sorted) of ``--photos`` (default
-``hairseg/figaro1k/test`` of ``$HDHAIR_SHARED_DATA`` or ``../shared/data``, ground-truth masks), longest side 512. Synthetic:
+``hairseg/figaro1k/test`` of ``$HDHAIR_SHARED_DATA`` or ``../shared/data``, ground-truth
+masks), longest side 512. Synthetic:
 ``--samples`` generated hairstyles (every family in turn, seed k) rendered at 512 both
 ``plain`` (:func:`kernels.raster.rasterize_strands` over black) and ``photo``
 (:func:`pipeline.data.synth_render.photo_render`). Reported: each statistic's quartiles,
@@ -106,8 +107,8 @@ def main(argv=None) -> int:
             row[f"{name}_quartiles"] = np.quantile(sv, [0.25, 0.5, 0.75]).round(4).tolist()
             row[f"{name}_w1_to_real"] = round(wasserstein_1d(rv, sv), 4)
         table[key] = row
-    out = {"bench": "render_vs_photos", "photos": f"{root.parent.name}/{root.name}", "n_photos": len(real), "n_samples": a.samples,
-           "n_strands": a.n_strands, "stats": table, "cpu_count": os.cpu_count(),
+    out = {"bench": "render_vs_photos", "photos": f"{root.parent.name}/{root.name}", "n_photos": len(real),
+           "n_samples": a.samples, "n_strands": a.n_strands, "stats": table, "cpu_count": os.cpu_count(),
            "load_average": list(os.getloadavg()), "platform": platform.platform()}
     tmp = a.json + ".tmp"
     with open(tmp, "w") as f:

@@ -8,7 +8,8 @@ import pytest
 
 from kernels.grid import HairGrid
 from kernels.strands import Strands
-from pipeline.data import bust, dataset as DS, synth
+from pipeline.data import bust, synth
+from pipeline.data import dataset as DS
 from pipeline.data.synth_render import HAIR_PALETTE, draw_appearance, photo_render
 
 G = HairGrid.default()

@@ -131,7 +131,7 @@ def test_bun_is_compact(hair):
     frac, spread = _off_scalp_spread(hair["bun"])
     assert frac > 0.25 and spread < 0.05, (frac, spread)
     for other in ("long_straight", "ponytail", "coily"):
-        f, sp = _off_scalp_spread(hair[other])
+        _, sp = _off_scalp_spread(hair[other])
         assert sp > 0.08, f"{other}: off-scalp points within {100 * sp:.1f} cm"
 
 

@@ -125,7 +125,8 @@ def _coil(centre: np.ndarray, normal: np.ndarray, prm, length: float) -> np.ndar
     turns = phi / (2 * np.pi)
     rho = r_out * ops.smoothstep(phi / (0.5 * np.pi)) * np.maximum(1.0 - 0.22 * turns, 0.25)
     h = rope * (0.3 + 0.9 * turns)
-    pts = centre[None] + h[:, None] * normal[None] + rho[:, None] * (np.cos(phi)[:, None] * a1 + np.sin(phi)[:, None] * a2)
+    ring = np.cos(phi)[:, None] * a1 + np.sin(phi)[:, None] * a2
+    pts = centre[None] + h[:, None] * normal[None] + rho[:, None] * ring
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
     n = int(np.clip(np.ceil(length / _STEP), 2, _MAX_STEPS))
     s = np.linspace(0.0, min(length, arc[-1]), n + 1)
@@ -210,7 +211,7 @@ def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
         raise ValueError(f"generate_tied: {prm.style!r} is not one of {SY.TIED_STYLES}")
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x71E])
     geo = SY._geometry()
-    roots, normals = SY._roots(n_strands)
+    roots, _ = SY._roots(n_strands)
     S = len(roots)
     dirs = _unit(roots - geo.center)
 
