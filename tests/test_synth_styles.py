@@ -58,6 +58,18 @@ def test_valid(hair, key):
     assert np.all(_lengths(c) > 0.02)  # every strand reaches past its root
 
 
+@pytest.mark.parametrize("style", ("ponytail", "bun", "braids"))
+def test_tied_hair_goes_over_the_head_not_past_the_face(style):
+    # front-hairline roots and a nape tie are nearly opposite about the head centre:
+    # their combed path must go over the crown, not down the cheek
+    eye_y = bust.landmarks()["eye_image_left"][1]
+    for seed in (1, 3, 5):
+        s = synth.generate(style, seed=seed, n_strands=300, points_per_strand=60)
+        p = s.points
+        front_low = (p[:, 2] > 0.0) & (p[:, 1] < eye_y - 0.02)
+        assert not front_low.any(), f"{style} seed {seed}: {int(front_low.sum())} points in front, below the eyes"
+
+
 def test_deterministic_and_seeded():
     for st in NEW:
         a = synth.generate(st, seed=4, n_strands=120, points_per_strand=30)

@@ -16,8 +16,8 @@ equal spacing, inside the grid, outside the bust). Method, vectorised over stran
 3. Scalp part: from the root to the strand's point of the tie's cross-section disk
    (radius ``tie_radius * sqrt(u)``, angle = the root's own angle about the tie, so
    strands keep their order), along the head: directions from the head centre
-   interpolated on the sphere, each point put on the skin (SDF ray march) plus a
-   2-5 mm layer rising to the tie; combed flat.
+   interpolated on the sphere (over the crown when root and tie are far apart), each
+   point put on the skin (SDF ray march) plus a 2-5 mm layer rising to the tie; combed flat.
 4. The free part: every strand keeps its disk offset in the centreline's frame;
    ponytail: the offset grows by ``tail_spread`` toward the tips; bun: as it is;
    braids: the centre of one of three bundles (a third of the strands, contiguous in
@@ -151,12 +151,13 @@ def _scalp_paths(roots: np.ndarray, ends: np.ndarray, layer: np.ndarray) -> np.n
     S, M = len(roots), _SCALP_POINTS
     s = np.linspace(0.0, 1.0, M)[None, :, None]
     u0, u1 = _unit(roots - c), _unit(ends - c)
-    omega = np.arccos(np.clip(np.sum(u0 * u1, axis=1), -1.0, 1.0))[:, None, None]
-    so = np.maximum(np.sin(omega), 1e-6)
-    small = omega < 1e-4
-    w0 = np.where(small, 1.0 - s, np.sin((1.0 - s) * omega) / so)
-    w1 = np.where(small, s, np.sin(s * omega) / so)
-    dirs = _unit(w0 * u0[:, None] + w1 * u1[:, None])  # (S, M, 3)
+    # directions: a quadratic Bezier on the sphere, control u0 + u1 + lam * up; far-apart
+    # root and tie (front hairline -> nape: nearly opposite, the great circle is not
+    # defined) go over the crown, never down past the face
+    omega = np.arccos(np.clip(np.sum(u0 * u1, axis=1), -1.0, 1.0))
+    lam = 1.5 * ops.smoothstep((omega - 1.2) / 0.8)[:, None, None]
+    ctrl = u0[:, None] + u1[:, None] + lam * np.array([0.0, 1.0, 0.0])
+    dirs = _unit((1.0 - s) ** 2 * u0[:, None] + 2.0 * s * (1.0 - s) * ctrl + s ** 2 * u1[:, None])  # (S, M, 3)
     r_lin = (1.0 - s[..., 0]) * np.linalg.norm(roots - c, axis=1)[:, None] \
         + s[..., 0] * np.linalg.norm(ends - c, axis=1)[:, None]
     r_skin = _surface_radius(c, dirs.reshape(-1, 3), r_lin.reshape(-1)).reshape(S, M)
