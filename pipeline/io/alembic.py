@@ -4,7 +4,10 @@ Needs the optional ``alembic`` extra (PyPI ``alembic3d``, module ``alembic3d``).
 
 Units: Unreal works in centimetres, so the writer's default is ``units="cm"``
 (positions and widths are multiplied by 100); ``"m"`` and ``"mm"`` are the other choices.
-The unit is recorded in the curves' user property ``hdhair_units``. Alembic itself
+The unit is recorded in the curves' user property ``hdhair_units``; the user property
+``hdhair_checksum`` is the checksum marker of :mod:`.native` (files that carry it intact
+are read in this process, every other file in a child process, so a crash or hang of the
+Alembic library is a StrandFileError). Alembic itself
 records no unit: Blender's importer reads 1 file unit as 1 m, so a centimetre file
 needs the importer's Scale set to 0.01 (Unreal's groom importer reads centimetres
 as they are).
@@ -42,9 +45,11 @@ import numpy as np
 from kernels.strands import Strands
 
 from .atomic import atomic_path
-from .attrs import DEFAULT_WIDTH, groom_arrays, per_strand_from_points
-from .checks import check_writable, file_size, make_strands
-from .errors import StrandFileError, require_module
+from .attrs import DEFAULT_WIDTH, groom_arrays
+from . import native
+from .checks import (check_budget, check_finite_values, check_writable, file_size, make_strands,
+                     max_read_bytes, reader_errors)
+from .errors import StrandFileError, require_module, require_spec
 
 SCALE = {"m": 1.0, "cm": 100.0, "mm": 1000.0}  # file units per metre
 DEFAULT_READ_UNITS = "m"
@@ -131,9 +136,13 @@ def save_alembic(strands: Strands, path, *, widths=None, guide=None, group_id=No
             p = cls(arb, name, False, scope, 1)
             p.set(samp(vals, scope))
             keep.append(p)
-        unit_prop = Abc.OStringProperty(schema.getUserProperties(), "hdhair_units")
+        uprops = schema.getUserProperties()
+        unit_prop = Abc.OStringProperty(uprops, "hdhair_units")
         unit_prop.setValue(units)
-        del keep, unit_prop, arb, schema, curves, xform, archive  # closes and flushes the archive
+        mark_prop = Abc.OStringProperty(uprops, "hdhair_checksum")
+        mark_prop.setValue(native.marker_placeholder())
+        del keep, unit_prop, mark_prop, uprops, arb, schema, curves, xform, archive  # closes the archive
+        native.seal(tmp)
 
 
 def unit_hint(height: float) -> str:
@@ -148,56 +157,15 @@ def unit_hint(height: float) -> str:
     return f"; the hair is {height:.3g} m tall"
 
 
-def _matrix(m) -> np.ndarray:
-    """Imath M44d -> (4, 4) float64 (row-vector convention: p' = p @ M)."""
-    return np.array([[m[i][j] for j in range(4)] for i in range(4)], np.float64)
-
-
-def _prop_names(props):
-    return [props.getPropertyHeader(i).getName() for i in range(props.getNumProperties())] \
-        if props.valid() else []
-
-
-def _expanded(G, cls, arb, name, n_strands, n_points, width=1):
-    """An arbGeomParam's expanded values (a constant one repeated per strand)."""
-    p = cls(arb, name)
-    vals = np.array(p.getExpandedValue().getVals(), np.float64)
-    vals = vals.reshape(-1, width) if width > 1 else vals.reshape(-1)
-    if len(vals) == 1 and n_strands != 1:
-        vals = np.repeat(vals, n_strands, axis=0)
-    return vals
-
-
-def _curve_kind_check(G, smp, name, path):
-    """None for polylines; a note for curves read at their control points (Catmull-Rom
-    curves pass through them); StrandFileError for curves that are not polylines."""
-    ctype, basis, wrap = smp.getType(), smp.getBasis(), smp.getWrap()
-    bname = str(basis)[1:].replace("Basis", "")
-    if wrap == G.CurvePeriodicity.kPeriodic:
-        raise StrandFileError(path, f"{name}: periodic (closed) curves are not strands")
-    if basis == G.BasisType.kCatmullromBasis:
-        return (f"{name}: Catmull-Rom curves (Blender's default) read as polylines through their "
-                "control points, which the curves pass through")
-    if ctype == G.CurveType.kLinear:
-        if basis not in (G.BasisType.kNoBasis,):
-            return (f"{name}: linear curves that carry a {bname} basis, read as polylines (the Alembic "
-                    f"meaning); Blender builds {bname} curves from such a file")
-        return None
-    if ctype == G.CurveType.kVariableOrder:
-        orders = np.array(smp.getOrders() or [], np.int64)
-        if orders.size and np.all(orders == 2):
-            return None
-    raise StrandFileError(path, f"{name}: {str(ctype)[1:].lower()} curves with basis {bname}; only "
-                                "linear and Catmull-Rom curves can be read as strands (resample them "
-                                "to linear curves in the tool that wrote them)")
-
-
+@reader_errors("Alembic")
 def load_alembic_file(path, units=None) -> Tuple[Strands, Dict]:
     """Read every ``ICurves`` (depth-first, parent transforms applied) -> ``(Strands in
     metres, attrs)``; attrs: ``widths`` (P,) metres (``groom_width``, else the standard
     widths), ``guide`` (S,) bool, ``group_id`` (S,) int32, ``color`` (S, 3) where the file
-    holds them, ``units`` and ``units_source`` ("file", "option" or "default")."""
-    Abc, G, imath = _abc("reading .abc")
+    holds them, ``units`` and ``units_source`` ("file", "option" or "default"). NaN or
+    infinite points, widths or colours raise StrandFileError. Files this project did not
+    write are parsed in a child process (:mod:`.native`)."""
+    require_spec("alembic3d", "reading .abc", "alembic")
     size = file_size(path)
     if units is not None:
         _units(units, path)
@@ -207,77 +175,20 @@ def load_alembic_file(path, units=None) -> Tuple[Strands, Dict]:
         raise StrandFileError(path, "empty file")
     if not head.startswith(_MAGICS):
         raise StrandFileError(path, f"wrong magic {head[:5]!r} (not an Ogawa or HDF5 Alembic archive)")
+    check_budget(path, size, f"the whole file ({size:,} bytes)")
     try:
-        archive = Abc.IArchive(os.fspath(path))
-        top = archive.getTop()
-    except Exception as exc:
-        raise StrandFileError(path, f"not a readable Alembic archive: {exc}") from exc
-    parts = []  # per ICurves: dict(pts, counts, widths, guide, group_id, color, units)
-    notes = []
-    try:
-        stack = [(top, np.eye(4))]
-        while stack:
-            obj, world = stack.pop()
-            hdr = obj.getHeader()
-            if G.IXform.matches(hdr):
-                xs = G.IXform(obj.getParent(), obj.getName()).getSchema()
-                local = _matrix(xs.getValue().getMatrix())
-                world = local @ world if xs.getInheritsXforms() else local
-            stack.extend((c, world) for c in reversed(list(obj.children)))
-            if not G.ICurves.matches(hdr):
-                continue
-            schema = G.ICurves(obj.getParent(), obj.getName()).getSchema()
-            smp = schema.getValue()
-            note = _curve_kind_check(G, smp, obj.getFullName(), path)
-            if note:
-                notes.append(note)
-            pts = np.array(smp.getPositions(), np.float64).reshape(-1, 3)
-            counts = np.array(smp.getCurvesNumVertices(), np.int64).reshape(-1)
-            if (counts.size and counts.min() < 0) or int(counts.sum()) != len(pts):
-                raise StrandFileError(path, f"{obj.getFullName()}: curve vertex counts do not match "
-                                            f"the {len(pts)} positions")
-            pts = pts @ world[:3, :3] + world[3, :3]
-            wscale = abs(np.linalg.det(world[:3, :3])) ** (1 / 3)  # a width is a length
-            S, P = counts.size, len(pts)
-            u = None
-            uprops = schema.getUserProperties()
-            if "hdhair_units" in _prop_names(uprops):
-                u = str(Abc.IStringProperty(uprops, "hdhair_units").getValue())
-            arb = schema.getArbGeomParams()
-            names = _prop_names(arb)
-            w = None
-            if "groom_width" in names:
-                w = _expanded(G, G.IFloatGeomParam, arb, "groom_width", S, P)
-            else:
-                wp = schema.getWidthsParam()
-                if wp.valid():
-                    w = np.array(wp.getExpandedValue().getVals(), np.float64)
-            if w is not None:
-                if len(w) == 1:
-                    w = np.repeat(w, P)
-                elif len(w) == S and S != P:
-                    w = np.repeat(w, counts)
-                w = w * wscale if len(w) == P else None
-            tmp = Strands(np.zeros((P, 3), np.float32), np.concatenate([[0], np.cumsum(counts)]))
-
-            def strand_vals(cls, name, width=1):
-                if name not in names:
-                    return None
-                v = _expanded(G, cls, arb, name, S, P, width)
-                if len(v) == S:
-                    return v
-                return per_strand_from_points(v, tmp) if len(v) == P else None
-
-            parts.append(dict(pts=pts, counts=counts, widths=w, units=u, name=obj.getFullName(),
-                              guide=strand_vals(G.IInt16GeomParam, "groom_guide"),
-                              group_id=strand_vals(G.IInt32GeomParam, "groom_group_id"),
-                              color=strand_vals(G.IC3fGeomParam, "groom_color", 3)))
-    except StrandFileError:
-        raise
-    except Exception as exc:
-        raise StrandFileError(path, f"corrupt Alembic curves: {exc}") from exc
+        raw = native.read_raw("abc", path, max_read_bytes(path))
+    except native.NativeReadError as exc:
+        raise StrandFileError(path, exc.problem) from None
+    parts, notes = raw["parts"], raw["meta"]["notes"]
     if not parts:
         raise StrandFileError(path, "no curves (ICurves) found")
+    for p in parts:
+        if p["units"] is not None and p["units"] not in SCALE:
+            raise StrandFileError(path, f"{p['name']}: hdhair_units {p['units']!r} is not one of {sorted(SCALE)}")
+        for key in ("widths", "color", "guide", "group_id"):
+            if p[key] is not None:
+                check_finite_values(p[key], f"{p['name']}: {key}", path)
     recorded = {p["units"] for p in parts}
     if None in recorded:
         source = "option" if units is not None else "default"
@@ -291,7 +202,8 @@ def load_alembic_file(path, units=None) -> Tuple[Strands, Dict]:
         if p["widths"] is not None:
             p["widths"] = p["widths"] / sc
     pts = np.concatenate([p["pts"] for p in parts])
-    strands = make_strands(pts.astype(np.float32), np.concatenate([p["counts"] for p in parts]), path)
+    with np.errstate(over="ignore", invalid="ignore"):
+        strands = make_strands(pts.astype(np.float32), np.concatenate([p["counts"] for p in parts]), path)
     for note in notes:
         warnings.warn(f"{os.fspath(path)}: {note}", UserWarning, stacklevel=2)
     if source == "default" and strands.num_points:
@@ -303,8 +215,14 @@ def load_alembic_file(path, units=None) -> Tuple[Strands, Dict]:
             return None
         return np.concatenate([p[key] for p in parts]).astype(dtype)
 
-    attrs = {"widths": cat("widths", np.float32), "guide": cat("guide", np.float64),
-             "group_id": cat("group_id", np.int32), "units_source": source}
+    with np.errstate(over="ignore", invalid="ignore"):
+        attrs = {"widths": cat("widths", np.float32), "guide": cat("guide", np.float64),
+                 "group_id": None, "units_source": source}
+    if attrs["widths"] is not None:
+        check_finite_values(attrs["widths"], "widths", path)
+    gid = cat("group_id", np.float64)
+    if gid is not None and (gid.size == 0 or (gid.min() >= -2**31 and gid.max() < 2**31)):
+        attrs["group_id"] = gid.astype(np.int32)
     if attrs["guide"] is not None:
         attrs["guide"] = attrs["guide"] != 0
     color = cat("color", np.float32)

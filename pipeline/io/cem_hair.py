@@ -26,7 +26,7 @@ from kernels.strands import Strands
 
 from .atomic import atomic_write
 from .attrs import DEFAULT_COLOR, DEFAULT_WIDTH, groom_arrays, per_strand_from_points, point_colors
-from .checks import check_writable, make_strands, per_point, read_bytes
+from .checks import check_strand_budget, check_writable, file_size, make_strands, per_point, read_bytes, reader_errors
 from .errors import StrandFileError
 
 HEADER = struct.Struct("<4sIIIIff3f88s")
@@ -35,20 +35,15 @@ SEGMENTS, POINTS, THICKNESS, TRANSPARENCY, COLORS = 1, 2, 4, 8, 16
 MAX_SEGMENTS = 65535
 
 
-def parse_hair(data: bytes, path="<bytes>") -> Tuple[Strands, Dict]:
-    """Parse ``.hair`` bytes -> ``(Strands, attrs)``.
-
-    ``attrs``: ``thickness`` (P,) / ``transparency`` (P,) / ``colors`` (P, 3) float32
-    arrays or None when absent, the header defaults ``default_thickness``,
-    ``default_transparency``, ``default_color`` (3,), ``default_segments``, and ``info``
-    (str).
-    """
-    size = len(data)
+def _check_header(head: bytes, size: int, path):
+    """The unpacked header of a ``.hair`` file of ``size`` bytes whose first bytes are
+    ``head``, after every check that needs no array (sizes, counts, flags, finite
+    defaults, the read budget); StrandFileError otherwise."""
     if size == 0:
         raise StrandFileError(path, "empty file (expected a 128-byte .hair header)")
-    if size < HEADER.size:
+    if size < HEADER.size or len(head) < HEADER.size:
         raise StrandFileError(path, f"truncated: {size} bytes, shorter than the 128-byte header")
-    magic, H, P, flags, d_seg, d_thick, d_transp, c0, c1, c2, info = HEADER.unpack_from(data, 0)
+    magic, H, P, flags, d_seg, d_thick, d_transp, c0, c1, c2, info = HEADER.unpack_from(head, 0)
     if magic != b"HAIR":
         raise StrandFileError(path, f"wrong magic {magic!r} (expected b'HAIR')")
     if flags & ~0x1F:
@@ -61,13 +56,36 @@ def parse_hair(data: bytes, path="<bytes>") -> Tuple[Strands, Dict]:
         what = "truncated" if size < expected else "unexpected trailing bytes"
         raise StrandFileError(path, f"{what}: header (hair_count={H}, point_count={P}, flags=0x{flags:x}) "
                                     f"implies {expected} bytes, file has {size}")
+    for name, v in (("thickness", d_thick), ("transparency", d_transp), ("color", (c0, c1, c2))):
+        if not np.isfinite(v).all():
+            raise StrandFileError(path, f"header default {name} {v!r} is not finite")
+    if not flags & SEGMENTS:  # every strand has d_segments segments: check before allocating
+        if H and d_seg > MAX_SEGMENTS:
+            raise StrandFileError(path, f"default segment count {d_seg} exceeds {MAX_SEGMENTS}")
+        if H * (d_seg + 1) != P:
+            raise StrandFileError(path, f"{H} strands of {d_seg + 1} points (the default segment count) "
+                                        f"make {H * (d_seg + 1)} points but point_count is {P}")
+    elif H > P:
+        raise StrandFileError(path, f"{H} strands need at least {H} points but point_count is {P}")
+    check_strand_budget(path, H, P, size)
+    return magic, H, P, flags, d_seg, d_thick, d_transp, c0, c1, c2, info
+
+
+def parse_hair(data: bytes, path="<bytes>") -> Tuple[Strands, Dict]:
+    """Parse ``.hair`` bytes -> ``(Strands, attrs)``.
+
+    ``attrs``: ``thickness`` (P,) / ``transparency`` (P,) / ``colors`` (P, 3) float32
+    arrays or None when absent, the header defaults ``default_thickness``,
+    ``default_transparency``, ``default_color`` (3,), ``default_segments``, and ``info``
+    (str).
+    """
+    size = len(data)
+    magic, H, P, flags, d_seg, d_thick, d_transp, c0, c1, c2, info = _check_header(data[:HEADER.size], size, path)
     pos = HEADER.size
     if flags & SEGMENTS:
         seg = np.frombuffer(data, "<u2", H, pos).astype(np.int64)
         pos += 2 * H
     else:
-        if H and d_seg > MAX_SEGMENTS:
-            raise StrandFileError(path, f"default segment count {d_seg} exceeds {MAX_SEGMENTS}")
         seg = np.full(H, d_seg, np.int64)
     counts = seg + 1
     if int(counts.sum()) != P:
@@ -94,10 +112,14 @@ def parse_hair(data: bytes, path="<bytes>") -> Tuple[Strands, Dict]:
     return make_strands(pts, counts, path), attrs
 
 
+@reader_errors("Cem Yuksel .hair")
 def load_hair_file(path) -> Tuple[Strands, Dict]:
     """Read a ``.hair`` file -> ``(Strands, attrs)``: :func:`parse_hair`'s attrs plus the
     groom keys it holds: ``widths`` (P,) = the thickness array, ``color`` (S, 3) = the
     colour array where each strand has one colour."""
+    size = file_size(path)
+    with open(path, "rb") as f:  # the header's counts are checked before the file is read
+        _check_header(f.read(HEADER.size), size, path)
     strands, attrs = parse_hair(read_bytes(path), os.fspath(path))
     if attrs["thickness"] is not None:
         attrs["widths"] = attrs["thickness"]

@@ -16,7 +16,7 @@ from kernels.strands import Strands
 
 from .atomic import atomic_write
 from .attrs import groom_arrays
-from .checks import check_writable, read_bytes
+from .checks import check_writable, read_bytes, reader_errors
 from .errors import StrandFileError
 from .usc_data import parse_counted
 
@@ -28,6 +28,7 @@ def parse_bin(data: bytes, path="<bytes>") -> Strands:
     return parse_counted(data, path, POINT_FLOATS)
 
 
+@reader_errors("CT2Hair .bin")
 def load_bin(path) -> Strands:
     """Read a CT2Hair ``.bin`` file -> Strands."""
     return parse_bin(read_bytes(path), os.fspath(path))

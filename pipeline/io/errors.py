@@ -35,3 +35,15 @@ def require_module(name: str, what: str, extra: str):
         return importlib.import_module(name)
     except ImportError as exc:
         raise MissingExtraError(what, extra, name) from exc
+
+
+def require_spec(name: str, what: str, extra: str) -> None:
+    """MissingExtraError when module ``name`` is not installed (without importing it)."""
+    import importlib.util
+
+    try:
+        found = importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        raise MissingExtraError(what, extra, name)

@@ -31,7 +31,8 @@ from kernels.strands import Strands
 
 from .atomic import atomic_write
 from .attrs import DEFAULT_COLOR, groom_arrays, per_strand_from_points
-from .checks import check_writable, make_strands, read_bytes
+from .checks import check_writable, make_strands, read_bytes, reader_errors
+from .polyline import chain_pairs
 from .errors import StrandFileError
 
 MAGIC = 0x46546C67  # "glTF"
@@ -173,10 +174,13 @@ def _accessor(doc, binary, i, path) -> np.ndarray:
     except (KeyError, IndexError, TypeError, ValueError) as exc:
         raise StrandFileError(path, f"accessor {i} is malformed ({exc!r})") from None
     end = int(view.get("byteOffset", 0)) + int(view["byteLength"])
-    if count < 0 or end > len(binary) or (count and start + stride * (count - 1) + dt.itemsize * width > end):
+    if count < 0 or start < 0 or end > len(binary) or (count and start + stride * (count - 1) + dt.itemsize * width > end):
         raise StrandFileError(path, f"accessor {i} ({count} x {acc['type']}) runs past its buffer view")
     if count == 0:
         return np.zeros((0, width) if width > 1 else 0, dt)
+    if stride < dt.itemsize * width or stride % dt.itemsize:
+        raise StrandFileError(path, f"accessor {i}: byteStride {stride} is smaller than an element or "
+                                    "not a multiple of the component size")
     if stride % dt.itemsize:
         raise StrandFileError(path, f"accessor {i}: byteStride {stride} is not a multiple of the component size")
     flat = np.frombuffer(binary, dt, offset=start, count=(stride * (count - 1)) // dt.itemsize + width)
@@ -186,6 +190,7 @@ def _accessor(doc, binary, i, path) -> np.ndarray:
     return out if width > 1 else out.reshape(-1)
 
 
+@reader_errors("glTF .glb")
 def load_glb_file(path) -> Tuple[Strands, Dict]:
     """Read a ``.glb`` -> ``(Strands, attrs)`` (see the module docstring). Primitives
     that share a POSITION accessor share its vertices: their chains are merged and ordered
@@ -226,7 +231,7 @@ def load_glb_file(path) -> Tuple[Strands, Dict]:
             ex = ex if isinstance(ex, dict) else {}
             owner = (bool(ex["guide"]) if "guide" in ex else None,
                      int(ex["group_id"]) if "group_id" in ex else None)
-            groups.setdefault(attrs["POSITION"], []).append((_chains(pairs), owner, attrs.get("COLOR_0")))
+            groups.setdefault(attrs["POSITION"], []).append((chain_pairs(pairs), owner, attrs.get("COLOR_0")))
     if not groups:
         raise StrandFileError(path, "no line primitives found")
     pts_all, counts_all, col_all, owners = [], [], [], []
@@ -265,15 +270,3 @@ def load_glb_file(path) -> Tuple[Strands, Dict]:
 def load_glb(path) -> Strands:
     return load_glb_file(path)[0]
 
-
-def _chains(pairs: np.ndarray) -> List[np.ndarray]:
-    """Index chains from (E, 2) segments, continuing while a segment starts where the
-    previous one ended."""
-    if len(pairs) == 0:
-        return []
-    a, b = pairs[:, 0], pairs[:, 1]
-    brk = np.ones(len(pairs), bool)
-    brk[1:] = a[1:] != b[:-1]
-    starts = np.nonzero(brk)[0]
-    ends = np.append(starts[1:], len(pairs))
-    return [np.concatenate([[a[s]], b[s:e]]).astype(np.int64) for s, e in zip(starts, ends)]

@@ -20,7 +20,7 @@ from kernels.strands import Strands
 
 from .atomic import atomic_write
 from .attrs import groom_arrays
-from .checks import check_writable, file_size, make_strands, per_point
+from .checks import check_strand_budget, check_writable, make_strands, per_point, read_bytes, reader_errors
 from .errors import StrandFileError
 
 ATTRS = {"thickness": 1, "transparency": 1, "colors": 3, "widths": 1}  # per point: width
@@ -28,10 +28,20 @@ STRAND_ATTRS = {"guide": (1, np.bool_), "group_id": (1, np.int32), "color": (3, 
 _KEYS = (("points", "offsets"), ("strands_points", "strands_offsets"))
 
 
-def _read_member(zf: zipfile.ZipFile, name: str, path) -> np.ndarray:
+_CHUNK = 1 << 20
+
+
+def _member_header(zf: zipfile.ZipFile, name: str, path):
+    """``(info, shape, fortran, dtype, nbytes)`` of a member, from its zip entry and its
+    .npy header alone (nothing of the array is decompressed)."""
     info = zf.getinfo(name)
-    with zf.open(info) as f:
-        try:
+    if info.flag_bits & 0x1:
+        raise StrandFileError(path, f"member {name!r} is encrypted")
+    if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+        raise StrandFileError(path, f"member {name!r} uses zip compression method {info.compress_type} "
+                                    "(only stored and deflated, as numpy writes them, are read)")
+    try:
+        with zf.open(info) as f:
             version = np.lib.format.read_magic(f)
             if version == (1, 0):
                 shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
@@ -39,19 +49,41 @@ def _read_member(zf: zipfile.ZipFile, name: str, path) -> np.ndarray:
                 shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
             else:
                 raise ValueError(f"unsupported .npy version {version}")
-        except ValueError as exc:
-            raise StrandFileError(path, f"member {name!r} is not a valid .npy array: {exc}") from exc
-        if dtype.hasobject:
-            raise StrandFileError(path, f"member {name!r} holds Python objects (refused, no pickle)")
-        count = int(np.prod(shape, dtype=object)) if shape else 1
-        if count * dtype.itemsize > info.file_size:
-            raise StrandFileError(path, f"member {name!r} declares shape {shape} ({count * dtype.itemsize} "
-                                        f"bytes) but stores only {info.file_size} bytes")
-        data = f.read(count * dtype.itemsize)
-    if len(data) != count * dtype.itemsize:
-        raise StrandFileError(path, f"member {name!r} is truncated")
-    arr = np.frombuffer(data, dtype=dtype).reshape(shape, order="F" if fortran else "C")
-    return arr
+            header_len = f.tell()
+    except (StrandFileError, zipfile.BadZipFile):
+        raise
+    except Exception as exc:  # ValueError, SyntaxError, tokenize errors, zlib.error, ...
+        raise StrandFileError(path, f"member {name!r} is not a valid .npy array: "
+                                    f"{type(exc).__name__}: {exc}") from exc
+    if dtype.hasobject:
+        raise StrandFileError(path, f"member {name!r} holds Python objects (refused, no pickle)")
+    count = int(np.prod(shape, dtype=object)) if shape else 1
+    nbytes = count * dtype.itemsize
+    if header_len + nbytes != info.file_size:
+        raise StrandFileError(path, f"member {name!r} declares shape {shape} ({nbytes} bytes) but "
+                                    f"stores {info.file_size - header_len} bytes")
+    return info, shape, fortran, dtype, nbytes
+
+
+def _read_member(zf: zipfile.ZipFile, name: str, path, header=None) -> np.ndarray:
+    """The member's array, decompressed in chunks into a buffer of its declared size
+    (never more: a deflate bomb stops at the declared size, which the caller checked
+    against the read budget)."""
+    info, shape, fortran, dtype, nbytes = header or _member_header(zf, name, path)
+    buf = bytearray(nbytes)
+    view = memoryview(buf)
+    with zf.open(info) as f:
+        f.read(info.file_size - nbytes)  # the .npy header, read again
+        got = 0
+        while got < nbytes:
+            chunk = f.read(min(_CHUNK, nbytes - got))
+            if not chunk:
+                raise StrandFileError(path, f"member {name!r} is truncated")
+            view[got:got + len(chunk)] = chunk
+            got += len(chunk)
+        if f.read(1):
+            raise StrandFileError(path, f"member {name!r} holds more data than its header declares")
+    return np.frombuffer(buf, dtype=dtype).reshape(shape, order="F" if fortran else "C")
 
 
 def parse_npz(data: bytes, path="<bytes>") -> Tuple[Strands, Dict]:
@@ -62,8 +94,8 @@ def parse_npz(data: bytes, path="<bytes>") -> Tuple[Strands, Dict]:
     try:
         zf = zipfile.ZipFile(io.BytesIO(data))
         names = set(zf.namelist())
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError) as exc:
-        raise StrandFileError(path, f"not a valid .npz (zip) archive: {exc}") from exc
+    except Exception as exc:  # BadZipFile, LargeZipFile, ValueError, OSError, EOFError, ...
+        raise StrandFileError(path, f"not a valid .npz (zip) archive: {type(exc).__name__}: {exc}") from exc
     with zf:
         for pk, ok in _KEYS:
             if f"{pk}.npy" in names and f"{ok}.npy" in names:
@@ -71,14 +103,20 @@ def parse_npz(data: bytes, path="<bytes>") -> Tuple[Strands, Dict]:
         else:
             raise StrandFileError(path, "archive has no 'points' and 'offsets' arrays")
         try:
-            pts = _read_member(zf, f"{pk}.npy", path)
-            off = _read_member(zf, f"{ok}.npy", path)
-            extra = {k: _read_member(zf, f"{k}.npy", path) for k in (*ATTRS, *STRAND_ATTRS)
-                     if f"{k}.npy" in names}
-        except (zipfile.BadZipFile, OSError, EOFError, ValueError, NotImplementedError) as exc:
-            if isinstance(exc, StrandFileError):
-                raise
-            raise StrandFileError(path, f"corrupt archive member: {exc}") from exc
+            wanted = [(None, f"{pk}.npy"), (None, f"{ok}.npy")]
+            wanted += [(k, f"{k}.npy") for k in (*ATTRS, *STRAND_ATTRS) if f"{k}.npy" in names]
+            heads = [_member_header(zf, m, path) for _, m in wanted]
+            total = sum(h[4] for h in heads)
+            P = int(np.prod(heads[0][1], dtype=object)) // 3 if heads[0][1] else 0
+            S = max(int(np.prod(heads[1][1], dtype=object)) - 1, 0) if heads[1][1] else 0
+            check_strand_budget(path, S, P, 2 * total)  # before anything is decompressed
+            arrays = [_read_member(zf, m, path, h) for (_, m), h in zip(wanted, heads)]
+        except StrandFileError:
+            raise
+        except Exception as exc:  # zlib.error, BadZipFile (CRC), OSError, EOFError, ...
+            raise StrandFileError(path, f"corrupt archive member: {type(exc).__name__}: {exc}") from exc
+        pts, off = arrays[0], arrays[1]
+        extra = {k: a for (k, _), a in zip(wanted[2:], arrays[2:])}
     if pts.ndim != 2 or pts.shape[1] != 3 or pts.dtype.kind != "f":
         raise StrandFileError(path, f"points must be a (P, 3) float array, got {pts.dtype} {pts.shape}")
     if off.ndim != 1 or off.size < 1 or off.dtype.kind not in "iu":
@@ -111,12 +149,10 @@ def parse_npz(data: bytes, path="<bytes>") -> Tuple[Strands, Dict]:
     return strands, attrs
 
 
+@reader_errors(".npz")
 def load_npz_file(path) -> Tuple[Strands, Dict]:
     """Read a strands ``.npz`` -> ``(Strands, attrs)``."""
-    file_size(path)
-    with open(path, "rb") as f:
-        data = f.read()
-    return parse_npz(data, os.fspath(path))
+    return parse_npz(read_bytes(path), os.fspath(path))
 
 
 def load_npz(path) -> Strands:

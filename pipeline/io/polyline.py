@@ -33,7 +33,13 @@ from kernels.strands import Strands
 
 from .atomic import atomic_write
 from .attrs import groom_arrays, per_strand_from_points, to_uchar
-from .checks import check_writable, make_strands, read_bytes
+from .checks import (check_budget, check_finite_values, check_strand_budget, check_writable, make_strands,
+                     read_bytes, reader_errors)
+
+#: memory a text reader may need per byte of text (Python lists of numbers)
+TEXT_BYTES_FACTOR = 12
+#: memory per row of a PLY list element read as Python objects
+PLY_ROW_BYTES = 400
 from .errors import StrandFileError
 
 # ------------------------------------------------------------------ shared
@@ -57,7 +63,7 @@ def _strands_from_chains(verts: np.ndarray, chains: List[np.ndarray], path, sing
     return make_strands(verts[idx], np.array([c.size for c in chains], np.int64), path), idx
 
 
-def _chain_pairs(pairs: np.ndarray) -> List[np.ndarray]:
+def chain_pairs(pairs: np.ndarray) -> List[np.ndarray]:
     """Chains from (E, 2) edges, continuing a chain while an edge starts where the
     previous one ended."""
     if len(pairs) == 0:
@@ -115,10 +121,12 @@ def _obj_index(tok: str, nv: int, path, lineno: int) -> int:
     return k
 
 
+@reader_errors("OBJ")
 def load_obj(path) -> Strands:
     """Read polylines from an OBJ file -> Strands (see the module docstring)."""
     data = read_bytes(path)
     path = os.fspath(path)
+    check_budget(path, TEXT_BYTES_FACTOR * len(data), f"parsing {len(data):,} bytes of OBJ text")
     if not data.strip():
         raise StrandFileError(path, "empty file")
     try:
@@ -366,6 +374,7 @@ def _read_ply_ascii(data, pos, elements, path):
     return out
 
 
+@reader_errors("PLY")
 def load_ply_file(path) -> Tuple[Strands, Dict]:
     """Read polylines from a PLY file -> ``(Strands, attrs)`` (see the module docstring);
     attrs: ``widths`` (P,) from a vertex ``thickness``, ``color`` (S, 3) from vertex
@@ -384,6 +393,20 @@ def load_ply_file(path) -> Tuple[Strands, Dict]:
     vprops = [p[0] for p in elements[names.index("vertex")][2]]
     if not all(c in vprops for c in "xyz"):
         raise StrandFileError(path, "vertex element lacks x, y, z properties")
+    for name, n, props in elements:
+        pnames = [p[0] for p in props]
+        if len(set(pnames)) != len(pnames):
+            raise StrandFileError(path, f"element {name!r} repeats a property name")
+        if not props and n:
+            raise StrandFileError(path, f"element {name!r} has {n} entries but no properties")
+    if len(set(names)) != len(names):
+        raise StrandFileError(path, "an element name appears twice in the header")
+    # what parsing allocates; every entry takes at least one byte of the file, so counts
+    # larger than the file are bounded by its size here and refused as truncated later
+    nbytes = sum(PLY_ROW_BYTES * min(n, len(data)) for _, n, props in elements if any(p[2] for p in props))
+    nbytes += (TEXT_BYTES_FACTOR * len(data) if fmt == "ascii" else 0)
+    V = min(counts.get("vertex", 0), len(data))
+    check_strand_budget(path, V, V, nbytes)
     if fmt == "ascii":
         el = _read_ply_ascii(data, pos, elements, path)
     else:
@@ -414,13 +437,15 @@ def load_ply_file(path) -> Tuple[Strands, Dict]:
     if all(c in vprops for c in ("red", "green", "blue")):
         rgb = np.stack([np.asarray(v[c], np.float64) for c in ("red", "green", "blue")], axis=1)[vp]
         scale = 255.0 if dict((p[0], p[1]) for p in elements[names.index("vertex")][2])["red"] == "u1" else 1.0
+        check_finite_values(rgb, "vertex colour (red, green, blue)", path)
         col = per_strand_from_points(rgb, strands)
         if col is not None:
             attrs["color"] = np.clip(col / scale, 0, 1).astype(np.float32)
     if "thickness" in vprops:
-        w = np.asarray(v["thickness"], np.float32)[vp]
-        if np.isfinite(w).all():
-            attrs["widths"] = np.ascontiguousarray(w)
+        with np.errstate(over="ignore", invalid="ignore"):
+            w = np.asarray(v["thickness"], np.float64)[vp].astype(np.float32)
+        check_finite_values(w, "vertex thickness", path)
+        attrs["widths"] = np.ascontiguousarray(w)
     if strand_el is not None and not isinstance(strand_el, list) and order is None:
         if "guide" in _fields(strand_el):
             attrs["guide"] = np.asarray(strand_el["guide"]) != 0
@@ -453,7 +478,7 @@ def _ply_chains(el, verts, path):
         pairs = np.stack([np.asarray(e["vertex1"]), np.asarray(e["vertex2"])], axis=1).astype(np.int64)
         if pairs.size and (pairs.min() < 0 or pairs.max() >= V):
             raise StrandFileError(path, f"edge vertex index out of range (file has {V} vertices)")
-        chains = _chain_pairs(pairs)
+        chains = chain_pairs(pairs)
     # vertices that no edge uses: 1-point strands (a bare point cloud gives only these)
     return _strands_from_chains(verts, chains, path)
 

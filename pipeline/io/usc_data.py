@@ -18,7 +18,7 @@ from kernels.strands import Strands
 
 from .atomic import atomic_write
 from .attrs import groom_arrays
-from .checks import check_writable, make_strands, read_bytes
+from .checks import check_strand_budget, check_writable, make_strands, read_bytes, reader_errors
 from .errors import StrandFileError
 
 _I32_MAX = 2**31 - 1
@@ -44,6 +44,7 @@ def parse_counted(data: bytes, path, point_floats: int) -> Strands:
         raise StrandFileError(path, f"negative strand count {S}")
     if S > (size - 4) // 4:  # every strand needs at least its 4-byte point count
         raise StrandFileError(path, f"strand count {S} is larger than a file of {size} bytes can hold")
+    check_strand_budget(path, S, 0, size)
     counts = np.empty(S, np.int64)
     starts = np.empty(S, np.int64)  # byte offset of each strand's first float
     pos = 4
@@ -67,6 +68,7 @@ def parse_counted(data: bytes, path, point_floats: int) -> Strands:
     # gather the float32 payload without the per-strand count words
     words = np.frombuffer(data, dtype="<f4")
     P = int(counts.sum())
+    check_strand_budget(path, S, P, size)
     first = starts // 4
     before = np.concatenate([[0], np.cumsum(counts)[:-1]]) if S else np.zeros(0, np.int64)
     point_word = np.repeat(first - point_floats * before, counts) + point_floats * np.arange(P)
@@ -75,6 +77,7 @@ def parse_counted(data: bytes, path, point_floats: int) -> Strands:
     return make_strands(pts, counts, path)
 
 
+@reader_errors("USC-HairSalon .data")
 def load_data(path) -> Strands:
     """Read a USC-HairSalon ``.data`` file -> Strands (1-point strands kept)."""
     return parse_data(read_bytes(path), os.fspath(path))

@@ -9,6 +9,10 @@ default prim): ``type = linear``, ``wrap = nonperiodic``, ``curveVertexCounts``,
 counts are stored as they are: 1-point (and 0-point) strands round-trip exactly but
 are not valid linear curves, so renderers skip them.
 
+The layer's ``customLayerData`` holds ``hdhair`` = a checksum marker
+(:mod:`.native`): files that carry it intact are read in this process, every other file
+in a child process, so a crash or hang of the USD library is a StrandFileError.
+
 Reader: every BasisCurves prim on the stage, in traversal order, with its
 local-to-world transform and ``metersPerUnit`` applied (a Z-up stage is rotated to Y-up);
 a stage that records no ``metersPerUnit`` is read in USD's fallback unit (centimetres)
@@ -20,7 +24,6 @@ curves raise a StrandFileError that names their basis.
 from __future__ import annotations
 
 import os
-import re
 import warnings
 from typing import Dict, Tuple
 
@@ -29,9 +32,11 @@ import numpy as np
 from kernels.strands import Strands
 
 from .atomic import atomic_path
-from .attrs import DEFAULT_WIDTH, groom_arrays, per_strand_from_points
-from .checks import check_writable, file_size, make_strands
-from .errors import StrandFileError, require_module
+from .attrs import DEFAULT_WIDTH, groom_arrays
+from . import native
+from .checks import (check_budget, check_finite_values, check_meters_per_unit, check_writable, file_size,
+                     make_strands, max_read_bytes, reader_errors)
+from .errors import StrandFileError, require_module, require_spec
 
 EXTENSIONS = (".usda", ".usdc", ".usd")
 
@@ -60,6 +65,7 @@ def save_usd(strands: Strands, path, *, widths=None, guide=None, group_id=None, 
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage.GetRootLayer().customLayerData = {"hdhair": native.marker_placeholder()}
     parent = Sdf.Path(prim_path).GetParentPath()
     root = UsdGeom.Xform.Define(stage, parent)
     stage.SetDefaultPrim(root.GetPrim())
@@ -85,29 +91,13 @@ def save_usd(strands: Strands, path, *, widths=None, guide=None, group_id=None, 
     with atomic_path(path) as tmp:
         if not stage.GetRootLayer().Export(tmp):
             raise StrandFileError(path, "USD failed to write the layer")
+        native.seal(tmp)
 
 
 _UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 
 
-def _per_strand(primvar, strands_counts, S, P, UsdGeom, width):
-    """A primvar's values as (S, ...) per strand, or None (missing, per-point values that
-    differ within a strand, or a size that fits no interpolation)."""
-    if not primvar or not primvar.HasAuthoredValue():
-        return None
-    vals = np.asarray(primvar.ComputeFlattened(), np.float64)
-    vals = vals.reshape(-1, width) if width > 1 else vals.reshape(-1)
-    interp = primvar.GetInterpolation()
-    if interp == UsdGeom.Tokens.constant and len(vals) == 1:
-        return np.repeat(vals, S, axis=0)
-    if interp == UsdGeom.Tokens.uniform and len(vals) == S:
-        return vals
-    if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(vals) == P:
-        tmp = Strands(np.zeros((P, 3), np.float32), np.concatenate([[0], np.cumsum(strands_counts)]))
-        return per_strand_from_points(vals, tmp)
-    return None
-
-
+@reader_errors("USD")
 def load_usd_file(path, units=None) -> Tuple[Strands, Dict]:
     """Read every linear BasisCurves prim -> ``(Strands in metres, attrs)``.
 
@@ -117,84 +107,55 @@ def load_usd_file(path, units=None) -> Tuple[Strands, Dict]:
     ``units_source`` ("file": the stage's ``metersPerUnit``; "option": ``units`` ("m",
     "cm", "mm") for a stage that records none; "default": USD's fallback, centimetres).
     Cubic curves other than pinned Catmull-Rom, and periodic curves, raise
-    StrandFileError (they are not polylines)."""
-    Usd, UsdGeom, Vt, Sdf, Gf = _pxr(f"reading {os.path.splitext(os.fspath(path))[1]}")
-    file_size(path)
+    StrandFileError (they are not polylines); so do a ``metersPerUnit`` that is not finite
+    and > 0, and NaN or infinite points, widths or colours. Files this project did not
+    write are parsed in a child process (:mod:`.native`)."""
+    ext = os.path.splitext(os.fspath(path))[1]
+    require_spec("pxr", f"reading {ext}", "usd")
+    size = file_size(path)
     if units is not None and units not in _UNITS_M:
         raise StrandFileError(path, f"units must be one of {sorted(_UNITS_M)}, got {units!r}")
-    spath = os.fspath(path)
+    check_budget(path, size, f"the whole file ({size:,} bytes)")
     try:
-        stage = Usd.Stage.Open(spath, Usd.Stage.LoadAll)
-    except Exception as exc:  # pxr raises Tf.ErrorException
-        m = re.findall(r"'([^']+)'", str(exc))
-        raise StrandFileError(path, f"not a readable USD file ({m[-1] if m else 'USD error'})") from exc
-    if stage is None:
-        raise StrandFileError(path, "not a readable USD file")
-    if stage.HasAuthoredMetadata("metersPerUnit"):
-        mpu, source = float(UsdGeom.GetStageMetersPerUnit(stage)), "file"
+        raw = native.read_raw("usd", path, max_read_bytes(path))
+    except native.NativeReadError as exc:
+        raise StrandFileError(path, exc.problem) from None
+    meta, parts = raw["meta"], raw["parts"]
+    if meta["mpu_authored"]:
+        mpu, source = check_meters_per_unit(meta["mpu"], path), "file"
     elif units is not None:
         mpu, source = _UNITS_M[units], "option"
     else:
-        mpu, source = float(UsdGeom.GetStageMetersPerUnit(stage)), "default"
-    zup = UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z
-    pts_all, counts_all, widths_all = [], [], []
-    per = {"color": [], "guide": [], "group_id": []}
-    have_widths = True
-    cache = UsdGeom.XformCache()
-    for prim in stage.Traverse():
-        if not prim.IsA(UsdGeom.BasisCurves):
-            continue
-        c = UsdGeom.BasisCurves(prim)
-        ctype, wrap, basis = c.GetTypeAttr().Get(), c.GetWrapAttr().Get(), c.GetBasisAttr().Get()
-        if wrap == UsdGeom.Tokens.periodic:
-            raise StrandFileError(path, f"{prim.GetPath()}: periodic (closed) curves are not strands")
-        if ctype != UsdGeom.Tokens.linear:
-            if basis == UsdGeom.Tokens.catmullRom and wrap == UsdGeom.Tokens.pinned:
-                warnings.warn(f"{spath}: {prim.GetPath()}: pinned Catmull-Rom curves read as polylines "
-                              "through their control points, which the curves pass through",
-                              UserWarning, stacklevel=2)
-            else:
-                raise StrandFileError(path, f"{prim.GetPath()}: {ctype} {wrap} curves with basis {basis}; "
-                                            "only linear and pinned Catmull-Rom curves can be read as strands")
-        counts = np.asarray(c.GetCurveVertexCountsAttr().Get() or [], np.int64)
-        pts = np.asarray(c.GetPointsAttr().Get() or [], np.float64).reshape(-1, 3)
-        if counts.size and counts.min() < 0:
-            raise StrandFileError(path, f"{prim.GetPath()}: negative curveVertexCounts")
-        if int(counts.sum()) != len(pts):
-            raise StrandFileError(path, f"{prim.GetPath()}: curveVertexCounts add up to {int(counts.sum())} "
-                                        f"but there are {len(pts)} points")
-        m = np.array(cache.GetLocalToWorldTransform(prim), np.float64)  # row-vector convention
-        pts = pts @ m[:3, :3] + m[3, :3]
-        w = c.GetWidthsAttr().Get()
-        if w is not None and len(w) == len(pts) and c.GetWidthsInterpolation() == UsdGeom.Tokens.vertex:
-            # a width is a length: scaled by the transform's mean axis scale
-            widths_all.append(np.asarray(w, np.float64) * abs(np.linalg.det(m[:3, :3])) ** (1 / 3))
-        else:
-            have_widths = False
-        pv = UsdGeom.PrimvarsAPI(prim)
-        S, P = counts.size, len(pts)
-        per["color"].append(_per_strand(c.GetDisplayColorPrimvar(), counts, S, P, UsdGeom, 3))
-        per["guide"].append(_per_strand(pv.GetPrimvar("groom_guide"), counts, S, P, UsdGeom, 1))
-        per["group_id"].append(_per_strand(pv.GetPrimvar("groom_group_id"), counts, S, P, UsdGeom, 1))
-        pts_all.append(pts)
-        counts_all.append(counts)
-    if not counts_all:
+        mpu, source = check_meters_per_unit(meta["mpu"], path), "default"
+    for note in meta["notes"]:
+        warnings.warn(f"{os.fspath(path)}: {note}", UserWarning, stacklevel=3)
+    if not parts:
         raise StrandFileError(path, "no BasisCurves prim found")
-    pts = np.concatenate(pts_all) * mpu
-    if zup:
+    for part in parts:
+        for key in ("widths", "color", "guide", "group_id"):
+            if part[key] is not None:
+                check_finite_values(part[key], f"{part['name']}: {key}", path)
+    pts = np.concatenate([p["pts"] for p in parts]) * mpu
+    if meta["zup"]:
         pts = np.stack([pts[:, 0], pts[:, 2], -pts[:, 1]], axis=1)
-    strands = make_strands(pts.astype(np.float32), np.concatenate(counts_all), path)
-    widths = (np.concatenate(widths_all) * mpu).astype(np.float32) if have_widths else None
+    with np.errstate(over="ignore", invalid="ignore"):
+        strands = make_strands(pts.astype(np.float32), np.concatenate([p["counts"] for p in parts]), path)
+    have_widths = all(p["widths"] is not None for p in parts)
+    widths = None
+    if have_widths:
+        with np.errstate(over="ignore", invalid="ignore"):
+            widths = (np.concatenate([p["widths"] for p in parts]) * mpu).astype(np.float32)
+        check_finite_values(widths, "widths", path)
     attrs = {"widths": widths, "units": {v: k for k, v in _UNITS_M.items()}.get(mpu, f"{mpu:g} m"),
              "units_source": source}
-    for key, parts in per.items():
-        if parts and all(p is not None for p in parts):
-            a = np.concatenate(parts)
+    for key in ("color", "guide", "group_id"):
+        if all(p[key] is not None for p in parts):
+            a = np.concatenate([p[key] for p in parts])
             if key == "color" and (a.size == 0 or (a.min() >= 0 and a.max() <= 1)):
                 attrs[key] = a.astype(np.float32)
             elif key == "guide":
                 attrs[key] = a != 0
-            elif key == "group_id":
+            elif key == "group_id" and (a.size == 0 or (a.min() >= -2**31 and a.max() < 2**31)):
                 attrs[key] = a.astype(np.int32)
     return strands, attrs
 
