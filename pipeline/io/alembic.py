@@ -101,48 +101,52 @@ def save_alembic(strands: Strands, path, *, widths=None, guide=None, group_id=No
                          0 if group_id is None else group_id, color)
     w = np.ascontiguousarray(groom.widths * scale, np.float32)
     g = np.zeros(S, np.int16) if groom.guide is None else groom.guide.astype(np.int16)
-    gid = groom.group_id
     pts = np.ascontiguousarray(strands.points.astype(np.float64) * scale, dtype=np.float32)
     if not np.isfinite(pts).all():
         raise StrandFileError(path, "coordinates overflow float32 after unit conversion")
     with atomic_path(path) as tmp:
-        archive = Abc.OArchive(tmp)
-        xform = G.OXform(archive.getTop(), "hair")
-        xform.getSchema().set(G.XformSample())  # identity; Blender applies its import Scale here
-        curves = G.OCurves(xform, "strands")
-        schema = curves.getSchema()
-        V, U, C = G.GeometryScope.kVertexScope, G.GeometryScope.kUniformScope, G.GeometryScope.kConstantScope
-        wsamp = G.OFloatGeomParamSample(imath.FloatArrayFromBuffer(w), V)
-        schema.set(G.OCurvesSchemaSample(
-            imath.V3fArrayFromBuffer(pts),
-            imath.IntArrayFromBuffer(np.ascontiguousarray(strands.counts, np.int32)),
-            G.CurveType.kLinear, G.CurvePeriodicity.kNonPeriodic, wsamp,
-            G.OV2fGeomParamSample(), G.ON3fGeomParamSample(), G.BasisType.kNoBasis))
-        arb = schema.getArbGeomParams()
-        params = [
-            (G.OFloatGeomParam, "groom_width", V, imath.FloatArrayFromBuffer(w), G.OFloatGeomParamSample),
-            (G.OInt16GeomParam, "groom_guide", U, _short_array(imath, g), G.OInt16GeomParamSample),
-            (G.OInt32GeomParam, "groom_group_id", U, imath.IntArrayFromBuffer(gid), G.OInt32GeomParamSample),
-            (G.OInt16GeomParam, "groom_version_major", C, _short_array(imath, np.array([1])),
-             G.OInt16GeomParamSample),
-            (G.OInt16GeomParam, "groom_version_minor", C, _short_array(imath, np.array([5])),
-             G.OInt16GeomParamSample),
-        ]
-        if groom.color is not None:
-            params.append((G.OC3fGeomParam, "groom_color", U, _color_array(imath, groom.color),
-                           G.OC3fGeomParamSample))
-        keep = []
-        for cls, name, scope, vals, samp in params:
-            p = cls(arb, name, False, scope, 1)
-            p.set(samp(vals, scope))
-            keep.append(p)
-        uprops = schema.getUserProperties()
-        unit_prop = Abc.OStringProperty(uprops, "hdhair_units")
-        unit_prop.setValue(units)
-        mark_prop = Abc.OStringProperty(uprops, "hdhair_checksum")
-        mark_prop.setValue(native.marker_placeholder())
-        del keep, unit_prop, mark_prop, uprops, arb, schema, curves, xform, archive  # closes the archive
-        native.seal(tmp)
+        _write_archive(tmp, Abc, G, imath, strands, pts, w, g, groom, units)
+        native.seal(tmp)  # after the archive is closed
+
+
+def _write_archive(tmp, Abc, G, imath, strands, pts, w, g, groom, units) -> None:
+    """The archive's objects and properties; returning closes and flushes it."""
+    gid = groom.group_id
+    archive = Abc.OArchive(tmp)
+    xform = G.OXform(archive.getTop(), "hair")
+    xform.getSchema().set(G.XformSample())  # identity; Blender applies its import Scale here
+    curves = G.OCurves(xform, "strands")
+    schema = curves.getSchema()
+    V, U, C = G.GeometryScope.kVertexScope, G.GeometryScope.kUniformScope, G.GeometryScope.kConstantScope
+    wsamp = G.OFloatGeomParamSample(imath.FloatArrayFromBuffer(w), V)
+    schema.set(G.OCurvesSchemaSample(
+        imath.V3fArrayFromBuffer(pts),
+        imath.IntArrayFromBuffer(np.ascontiguousarray(strands.counts, np.int32)),
+        G.CurveType.kLinear, G.CurvePeriodicity.kNonPeriodic, wsamp,
+        G.OV2fGeomParamSample(), G.ON3fGeomParamSample(), G.BasisType.kNoBasis))
+    arb = schema.getArbGeomParams()
+    params = [
+        (G.OFloatGeomParam, "groom_width", V, imath.FloatArrayFromBuffer(w), G.OFloatGeomParamSample),
+        (G.OInt16GeomParam, "groom_guide", U, _short_array(imath, g), G.OInt16GeomParamSample),
+        (G.OInt32GeomParam, "groom_group_id", U, imath.IntArrayFromBuffer(gid), G.OInt32GeomParamSample),
+        (G.OInt16GeomParam, "groom_version_major", C, _short_array(imath, np.array([1])),
+         G.OInt16GeomParamSample),
+        (G.OInt16GeomParam, "groom_version_minor", C, _short_array(imath, np.array([5])),
+         G.OInt16GeomParamSample),
+    ]
+    if groom.color is not None:
+        params.append((G.OC3fGeomParam, "groom_color", U, _color_array(imath, groom.color),
+                       G.OC3fGeomParamSample))
+    keep = []
+    for cls, name, scope, vals, samp in params:
+        p = cls(arb, name, False, scope, 1)
+        p.set(samp(vals, scope))
+        keep.append(p)
+    uprops = schema.getUserProperties()
+    unit_prop = Abc.OStringProperty(uprops, "hdhair_units")
+    unit_prop.setValue(units)
+    mark_prop = Abc.OStringProperty(uprops, "hdhair_checksum")
+    mark_prop.setValue(native.marker_placeholder())
 
 
 def unit_hint(height: float) -> str:
@@ -205,10 +209,10 @@ def load_alembic_file(path, units=None) -> Tuple[Strands, Dict]:
     with np.errstate(over="ignore", invalid="ignore"):
         strands = make_strands(pts.astype(np.float32), np.concatenate([p["counts"] for p in parts]), path)
     for note in notes:
-        warnings.warn(f"{os.fspath(path)}: {note}", UserWarning, stacklevel=2)
+        warnings.warn(f"{os.fspath(path)}: {note}", UserWarning, stacklevel=3)
     if source == "default" and strands.num_points:
         warnings.warn(f"{os.fspath(path)}: the file records no units; read as metres (the default)"
-                      + unit_hint(float(np.ptp(pts[:, 1]))), UserWarning, stacklevel=2)
+                      + unit_hint(float(np.ptp(pts[:, 1]))), UserWarning, stacklevel=3)
 
     def cat(key, dtype):
         if any(p[key] is None for p in parts):

@@ -10,11 +10,12 @@ crash or a hang of the library kept out of this process.
    digits set back to the placeholder matches them. Such a file is read in this process.
    The checksum catches damage, not forgery: ``HDHAIR_ISOLATE_ALL=1`` isolates every file
    (for a service that reads uploads).
-2. Any other file is read by this module run as a script in a child process (the standard
-   library and numpy only at import time, so it starts fast), with a time limit of
-   ``HDHAIR_NATIVE_TIMEOUT`` seconds (default :data:`DEFAULT_TIMEOUT_S`) and an
-   address-space limit of the read budget plus :data:`CHILD_BASE_BYTES`. The child writes
-   the raw arrays into an ``.npz`` (read back without pickle).
+2. Any other file is read in a child process: this module runs as a script (the standard
+   library and numpy only at import time, never torch or warp) serving requests, and
+   forks once per file (so a read costs milliseconds once the library is loaded), with a
+   time limit of ``HDHAIR_NATIVE_TIMEOUT`` seconds (default :data:`DEFAULT_TIMEOUT_S`)
+   and an address-space limit of the read budget plus :data:`CHILD_BASE_BYTES`. The fork
+   writes the raw arrays into an ``.npz`` (read back without pickle).
 3. A crash (signal), a time-out or an error in the child becomes :class:`NativeReadError`
    with a one-line problem; the readers (:mod:`.usd`, :mod:`.alembic`) turn it into a
    :class:`~pipeline.io.errors.StrandFileError` naming the file.
@@ -363,16 +364,104 @@ def _child_main(kind: str, path: str, out: str) -> int:
     return 0
 
 
-def _limits(max_bytes: int):
-    def apply():  # in the child, before exec
-        import resource
+def _limit_memory(max_bytes: int) -> None:
+    """No core dumps, and an address-space limit of ``max_bytes`` + the base (in a child)."""
+    import resource
 
-        resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-        lim = int(max_bytes) + CHILD_BASE_BYTES
-        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
-        if hard == resource.RLIM_INFINITY or lim < hard:
-            resource.setrlimit(resource.RLIMIT_AS, (lim, lim if hard == resource.RLIM_INFINITY else hard))
-    return apply
+    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+    lim = int(max_bytes) + CHILD_BASE_BYTES
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    if hard == resource.RLIM_INFINITY or lim < hard:
+        resource.setrlimit(resource.RLIMIT_AS, (lim, lim if hard == resource.RLIM_INFINITY else hard))
+
+
+def _serve() -> int:
+    """The reader service: one JSON request a line on stdin (kind, path, out, timeout,
+    max_bytes); each read runs in a fork of this process (the library already imported,
+    so a read costs milliseconds), killed at its time limit; one JSON reply a line on
+    stdout: ``{"exit": rc}``, ``{"signal": n}`` or ``{"timeout": true}``. This process
+    itself never runs the libraries, so forking it is safe."""
+    import signal
+    import time
+
+    imported = set()
+    for line in sys.stdin:
+        req = json.loads(line)
+        kind = req["kind"]
+        if kind not in imported:  # import once, before forking, so every fork has it
+            try:
+                if kind == "usd":
+                    from pxr import Usd, UsdGeom  # noqa: F401
+                else:
+                    from alembic3d import Abc, AbcGeom  # noqa: F401
+            except ImportError:
+                pass
+            imported.add(kind)
+        pid = os.fork()
+        if pid == 0:  # the read itself
+            code = 1
+            try:
+                _limit_memory(req["max_bytes"])
+                code = _child_main(kind, req["path"], req["out"])
+            finally:
+                os._exit(code)
+        deadline = time.monotonic() + float(req["timeout"])
+        reply = None
+        while reply is None:
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                reply = ({"signal": os.WTERMSIG(status)} if os.WIFSIGNALED(status)
+                         else {"exit": os.WEXITSTATUS(status)})
+            elif time.monotonic() > deadline:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                reply = {"timeout": True}
+            else:
+                time.sleep(0.002)
+        sys.stdout.write(json.dumps(reply) + "\n")
+        sys.stdout.flush()
+    return 0
+
+
+class _Service:
+    """The parent's handle on one reader service process (started on first use,
+    restarted when it dies)."""
+
+    def __init__(self):
+        import threading
+
+        self.proc = None
+        self.lock = threading.Lock()
+
+    def _start(self):
+        cmd = [sys.executable, "-c", "import runpy, sys; runpy.run_path(sys.argv[1], run_name='__main__')",
+               os.path.abspath(__file__), "--serve"]
+        self.proc = subprocess.Popen(cmd, cwd=tempfile.gettempdir(), stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+
+    def request(self, req: dict, wait_s: float) -> dict:
+        import select
+
+        with self.lock:
+            for attempt in (0, 1):
+                if self.proc is None or self.proc.poll() is not None:
+                    self._start()
+                try:
+                    self.proc.stdin.write((json.dumps(req) + "\n").encode("utf-8"))
+                    self.proc.stdin.flush()
+                    ready, _, _ = select.select([self.proc.stdout], [], [], wait_s)
+                    line = self.proc.stdout.readline() if ready else b""
+                except (BrokenPipeError, OSError, ValueError):
+                    line = b""
+                if line:
+                    return json.loads(line)
+                self.proc.kill()  # dead or stuck: start a fresh one
+                self.proc.wait()
+                self.proc = None
+            raise NativeReadError("the native reader process did not answer")
+
+
+_SERVICE = _Service()
 
 
 def timeout_s() -> float:
@@ -393,26 +482,21 @@ def read_isolated(kind: str, path, max_bytes: int) -> dict:
     limit = timeout_s()
     with tempfile.TemporaryDirectory(prefix="hdhair-native-") as tmp:
         out = os.path.join(tmp, "raw.npz")
-        cmd = [sys.executable, "-c", "import runpy, sys; runpy.run_path(sys.argv[1], run_name='__main__')",
-               os.path.abspath(__file__), kind, path, out]
-        try:
-            proc = subprocess.run(cmd, cwd=tmp, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.PIPE, timeout=limit, preexec_fn=_limits(max_bytes))
-        except subprocess.TimeoutExpired:
+        reply = _SERVICE.request({"kind": kind, "path": path, "out": out, "timeout": limit,
+                                  "max_bytes": int(max_bytes)}, limit + 60)
+        if reply.get("timeout"):
             raise NativeReadError(f"the {_LIBRARY[kind]} library did not finish within {limit:g} s "
                                   "(HDHAIR_NATIVE_TIMEOUT); the file may refer to a pipe, a device or a "
-                                  "very deep hierarchy") from None
-        if proc.returncode != 0 or not os.path.isfile(out):
-            rc = proc.returncode
-            if rc < 0:
-                try:
-                    how = f"crashed ({signal.Signals(-rc).name})"
-                except ValueError:
-                    how = f"crashed (signal {-rc})"
-            else:
-                last = proc.stderr.decode("utf-8", "replace").strip().splitlines()
-                how = f"failed (exit {rc}{': ' + last[-1][:200] if last else ''})"
-            raise NativeReadError(f"the {_LIBRARY[kind]} library {how} reading this file") from None
+                                  "very deep hierarchy")
+        if "signal" in reply:
+            try:
+                name = signal.Signals(reply["signal"]).name
+            except ValueError:
+                name = f"signal {reply['signal']}"
+            raise NativeReadError(f"the {_LIBRARY[kind]} library crashed ({name}) reading this file")
+        if reply.get("exit") != 0 or not os.path.isfile(out):
+            raise NativeReadError(f"the {_LIBRARY[kind]} library failed (exit {reply.get('exit')}) "
+                                  "reading this file (out of memory under the read budget?)")
         if os.path.getsize(out) > max_bytes:
             raise NativeReadError(f"the file's curves need more than the read budget of {max_bytes:,} bytes "
                                   "(HDHAIR_MAX_READ_BYTES)")
@@ -427,4 +511,4 @@ def read_raw(kind: str, path, max_bytes: int) -> dict:
 
 
 if __name__ == "__main__":
-    sys.exit(_child_main(*sys.argv[-3:]))
+    sys.exit(_serve() if sys.argv[-1] == "--serve" else _child_main(*sys.argv[-3:]))
