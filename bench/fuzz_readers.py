@@ -215,10 +215,12 @@ def run(counts: Dict[str, int], seconds: float = None, seed: int = 0, peer_dir=N
         worker = Worker()
         worker.start()
         exts = [e for e in counts if e in seeds]
-        for ext in exts:
+        end = time.monotonic() + seconds if seconds else None
+        for n_done, ext in enumerate(exts):
             row = {"inputs": 0, "clean": 0, "other": 0, "segfault": 0, "over_5s": 0, "nonfinite": 0,
                    "valid": 0, "max_s": 0.0, "examples": []}
-            deadline = time.monotonic() + seconds / len(exts) if seconds else None
+            # each format gets an equal share of the time the formats before it left over
+            deadline = time.monotonic() + (end - time.monotonic()) / (len(exts) - n_done) if end else None
             p = tmp / f"input{ext}"
             for k, (family, data) in enumerate(inputs(seeds, ext, counts[ext], seed)):
                 if deadline is not None and time.monotonic() > deadline:

@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
-import tempfile
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -96,7 +94,10 @@ def _resolve_device(device) -> torch.device:
         from kernels.interop import default_device
 
         return default_device()
-    dev = torch.device(device)
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise RunError(f"unsupported device {device!r}: use 'cpu' or 'cuda' (or 'cuda:N')") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise RunError("device 'cuda' requested but torch sees no CUDA GPU")
     if dev.type not in ("cpu", "cuda"):
@@ -292,6 +293,56 @@ def make_groom(strands: Strands, inputs, seed: int) -> GroomAttributes:
                            color=strand_colors(base, group, seed)).check(strands.num_strands, strands.num_points)
 
 
+def _checked_before_work(fn):
+    """``run`` with every argument, the weights, the mask and the output folder checked
+    before any work, and the output folder locked (:mod:`pipeline.job.outputs`) for the
+    whole run; stale staging folders of killed runs are removed once the lock is held."""
+    import functools
+    import inspect
+
+    sig = inspect.signature(fn)
+
+    @functools.wraps(fn)
+    def checked(*args, **kwargs):
+        from pipeline.job.outputs import OutputDirError, clean_stale_staging, out_dir_lock
+
+        a = sig.bind(*args, **kwargs)
+        a.apply_defaults()
+        p = a.arguments
+        fmts = _check_params(p["grower"], p["n_strands"], p["resolution"], p["formats"])
+        _resolve_device(p["device"])
+        _weights_path(p["weights"], "irhairnet.pt")
+        if p["grower"] == "net":
+            _weights_path(p["weights"], "growingnet.pt")
+        _check_mask(p["image"], p["mask"])
+        if p["out_dir"] is None:
+            return fn(*args, **kwargs)
+        if not fmts:
+            raise RunError("no strand format to write (formats is empty; e.g. --format data,hair)")
+        try:
+            with out_dir_lock(p["out_dir"]) as out:
+                clean_stale_staging(out)
+                return fn(*args, **kwargs)
+        except OutputDirError as exc:
+            raise RunError(str(exc)) from None
+
+    return checked
+
+
+def _check_mask(image, mask) -> None:
+    """A user mask that cannot be used (unreadable, wrong size, empty, every pixel hair)
+    is refused before any work."""
+    if mask is None:
+        return
+    from pipeline.photo.preprocess import MaskError, load_mask, load_photo
+
+    m = load_mask(mask, load_photo(EXAMPLE_IMAGE if image is None else image).shape[:2])
+    if m.all():
+        raise MaskError("the hair mask is all white (every pixel marked as hair): a hair mask is "
+                        "white on the hair and black everywhere else")
+
+
+@_checked_before_work
 def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         formats: Sequence[str] = DEFAULT_FORMATS, device=None, seed: int = 0,
         n_strands: int = 10000, resolution: int = 1, weights=None, previews: bool = True,
@@ -345,15 +396,16 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         report["asset"] = asset_report(strands, groom, info[0] if info else None, rooting)
     result = RunResult(strands, occ, ori, inputs, grid, timer.timings, report, groom=groom,
                        growth=info[0] if info else None)
+    t_write = time.perf_counter()
+
+    def final_report():  # report.json belongs to the staged set (its write time: up to here)
+        return strict_report(dict(report, timings_s=dict(timer.timings, write=time.perf_counter() - t_write)))
+
     if out_dir is not None:
         with timer.stage("write"):
-            result.files = write_outputs(result, Path(out_dir), fmts, previews)
+            result.files = write_outputs(result, Path(out_dir), fmts, previews, report=final_report)
     report["timings_s"] = dict(timer.timings)
-    report = strict_report(report)
-    result.report = report
-    if out_dir is not None:
-        _write_json(Path(out_dir) / "report.json", report)
-        result.files["report"] = Path(out_dir) / "report.json"
+    result.report = strict_report(report)
     return result
 
 
@@ -437,42 +489,45 @@ def write_mask_png(mask, path) -> None:
     Path(path).write_bytes(buf.tobytes())
 
 
-def write_outputs(result: RunResult, out_dir: Path, formats: Sequence[str], previews: bool) -> Dict[str, Path]:
-    """Write strands in every format, the fields and the previews; all-or-nothing."""
+def write_outputs(result: RunResult, out_dir: Path, formats: Sequence[str], previews: bool,
+                  report=None) -> Dict[str, Path]:
+    """Write strands in every format, the fields, the previews and (when ``report``, a
+    callable returning the report dict, is given) ``report.json``; all-or-nothing: staged,
+    fsynced, moved into place and sealed by ``manifest.json``, written last
+    (:func:`pipeline.job.outputs.commit`), under the output folder's lock."""
     from pipeline.io.formats import save_strands
+    from pipeline.job.outputs import commit, new_staging, out_dir_lock
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(dir=out_dir, prefix=".partial-"))
-    written = {}
-    try:
-        for f in formats:
-            p = stage / f"strands.{f}"
-            save_strands(result.strands, p, **(result.groom.options() if result.groom is not None else {}))
-            written[f"strands.{f}"] = p
-        p = stage / "fields.npz"
-        np.savez_compressed(p, occupancy=result.occupancy.cpu().numpy(),
-                            orientation=result.orientation.cpu().numpy().astype(np.float16))
-        written["fields.npz"] = p
-        if getattr(result.inputs, "mask_photo", None) is not None:
-            p = stage / "mask.png"
-            write_mask_png(result.inputs.mask_photo, p)
-            written["mask.png"] = p
-        from pipeline.photo.debug_sheet import debug_sheet
+    with out_dir_lock(out_dir) as out_dir:
+        stage = new_staging(out_dir)
+        written = {}
+        try:
+            for f in formats:
+                p = stage / f"strands.{f}"
+                save_strands(result.strands, p, **(result.groom.options() if result.groom is not None else {}))
+                written[f"strands.{f}"] = p
+            p = stage / "fields.npz"
+            np.savez_compressed(p, occupancy=result.occupancy.cpu().numpy(),
+                                orientation=result.orientation.cpu().numpy().astype(np.float16))
+            written["fields.npz"] = p
+            if getattr(result.inputs, "mask_photo", None) is not None:
+                p = stage / "mask.png"
+                write_mask_png(result.inputs.mask_photo, p)
+                written["mask.png"] = p
+            from pipeline.photo.debug_sheet import debug_sheet
 
-        written["preprocess.png"] = Path(debug_sheet(result.inputs, stage / "preprocess.png"))
-        if previews:
-            from pipeline.job.preview import write_previews
+            written["preprocess.png"] = Path(debug_sheet(result.inputs, stage / "preprocess.png"))
+            if previews:
+                from pipeline.job.preview import write_previews
 
-            for name, p in write_previews(result, stage).items():
-                written[name] = p
-            from pipeline.viewer.page import write_run_viewer
+                for name, p in write_previews(result, stage).items():
+                    written[name] = p
+                from pipeline.viewer.page import write_run_viewer
 
-            written["viewer.html"] = write_run_viewer(result, stage / "viewer.html")
-        final = {}
-        for name, p in written.items():
-            dst = out_dir / p.name
-            os.replace(p, dst)
-            final[name] = dst
-        return final
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
+                written["viewer.html"] = write_run_viewer(result, stage / "viewer.html")
+            if report is not None:
+                _write_json(stage / "report.json", report())
+                written["report"] = stage / "report.json"
+            return commit(written, out_dir)
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
