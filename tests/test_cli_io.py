@@ -141,3 +141,65 @@ def test_convert_input_units(hair_file, tmp_path):
     path, s = hair_file
     assert cli.main(["convert", str(path), str(tmp_path / "mm.npz"), "--units", "mm"]) == 0
     np.testing.assert_allclose(load_strands(tmp_path / "mm.npz").points, s.points / 1000, rtol=1e-6)
+
+
+def test_convert_hair_to_hair_keeps_every_array_and_the_header(tmp_path, capsys):
+    """.hair -> .hair is byte-identical: per-point thickness, transparency and colours
+    (differing within a strand) and the header defaults and info survive."""
+    from pipeline.io import cem_hair
+
+    rng = np.random.default_rng(2)
+    s = Strands.from_lengths(rng.random((30, 3)).astype(np.float32), np.array([5, 7, 18]))
+    src = tmp_path / "a.hair"
+    src.write_bytes(cem_hair.encode_hair(s, thickness=rng.uniform(1e-5, 1e-4, 30), transparency=rng.random(30),
+                                         colors=rng.random((30, 3)), info="another tool", default_thickness=0.5,
+                                         default_transparency=0.25, default_color=(0.9, 0.8, 0.7),
+                                         default_segments=9))
+    assert cli.main(["convert", str(src), str(tmp_path / "b.hair")]) == 0
+    assert "widths, transparency, colors" in capsys.readouterr().out
+    assert (tmp_path / "b.hair").read_bytes() == src.read_bytes()
+
+
+def test_convert_peer_hair_to_hair_is_byte_identical(tmp_path):
+    from extras import shared_data
+
+    src = shared_data("peer-hair") / "Bangs_100.hair"
+    if not src.is_file():
+        pytest.skip(f"{src} is missing")
+    assert cli.main(["convert", str(src), str(tmp_path / "b.hair")]) == 0
+    assert (tmp_path / "b.hair").read_bytes() == src.read_bytes()
+
+
+@pytest.mark.parametrize("out_ext", [".abc", ".usda"])
+def test_convert_hair_cross_format_keeps_what_both_hold(tmp_path, capsys, out_ext):
+    """.hair (widths, per-strand colour) -> .abc / .usda keeps both; the reader of the
+    output gives them back; .hair -> .npz also keeps the per-point transparency."""
+    need_module(*EXTRA.get(out_ext, EXTRA[".usda"]))
+    from pipeline.io import cem_hair
+    from pipeline.io.formats import load_strands_file
+
+    rng = np.random.default_rng(3)
+    s = Strands.from_lengths(rng.random((30, 3)).astype(np.float32), np.array([5, 7, 18]))
+    widths = rng.uniform(1e-5, 1e-4, 30).astype(np.float32)
+    color = (rng.integers(0, 256, (3, 3)) / 255).astype(np.float32)
+    src = tmp_path / "a.hair"
+    src.write_bytes(cem_hair.encode_hair(s, widths=widths, color=color, transparency=0.5))
+    out = tmp_path / f"b{out_ext}"
+    assert cli.main(["convert", str(src), str(out)]) == 0
+    assert "attributes passed on: widths, color" in capsys.readouterr().out
+    back, got = load_strands_file(out)
+    np.testing.assert_allclose(back.points, s.points, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(got["widths"], widths, rtol=1e-6)
+    np.testing.assert_allclose(got["color"], color, atol=1e-6)
+    assert cli.main(["convert", str(src), str(tmp_path / "c.npz")]) == 0
+    _, npz = load_strands_file(tmp_path / "c.npz")
+    np.testing.assert_array_equal(npz["transparency"], np.full(30, 0.5, np.float32))
+    np.testing.assert_array_equal(npz["color"], color)  # one colour a strand: kept per strand
+
+
+def test_convert_names_what_the_output_cannot_hold(hair_file, tmp_path, capsys):
+    path, s = hair_file
+    save_strands(s, tmp_path / "a.ply", widths=1e-4, guide=np.zeros(5, bool), group_id=0)
+    assert cli.main(["convert", str(tmp_path / "a.ply"), str(tmp_path / "b.glb")]) == 0
+    out = capsys.readouterr().out
+    assert "attributes passed on: guide, group_id" in out and "not held by .glb: widths" in out

@@ -11,6 +11,8 @@ _UNITS_HELP = ("unit of an input file that records none (.data .bin .hair .ply .
                "files without one; default m, USD's own fallback cm); a unit the file records wins")
 #: format-specific per-point arrays that ``convert`` carries between the formats holding them
 _EXTRA_POINT_ATTRS = {"transparency": (".hair", ".npz"), "colors": (".hair", ".npz")}
+#: ``.hair`` header fields that ``convert`` carries from a ``.hair`` file to a ``.hair`` file
+_HAIR_HEADER = ("default_thickness", "default_transparency", "default_color", "default_segments", "info")
 
 
 def _load(path, units):
@@ -51,11 +53,14 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_convert(args) -> int:
+    import os
+
     from pipeline.io.attrs import GROOM_KEYS
-    from pipeline.io.formats import format_for, save_strands
+    from pipeline.io.formats import HOLDS, UNITS, format_for, save_strands
 
     out_fmt = format_for(args.output)  # fail on a bad output extension before reading
-    ext = "." + args.output.lower().rsplit(".", 1)[-1]
+    ext = os.path.splitext(args.output)[1].lower()
+    in_ext = os.path.splitext(args.input)[1].lower()
     if args.abc_units is not None and ext != ".abc":
         raise ValueError("--abc-units applies only to .abc output")
     if args.ascii and ext != ".ply":
@@ -66,23 +71,31 @@ def _cmd_convert(args) -> int:
         keep &= strands.counts >= args.min_points
     if args.drop_empty:
         keep &= strands.counts > 0
-    opts = {k: attrs[k] for k in GROOM_KEYS if attrs.get(k) is not None}
+    found = [k for k in GROOM_KEYS if attrs.get(k) is not None]
+    opts = {k: attrs[k] for k in found if k in HOLDS.get(ext, ())}
     for k, exts in _EXTRA_POINT_ATTRS.items():
-        if ext in exts and attrs.get(k) is not None and not (k == "colors" and "color" in opts):
+        if ext in exts and in_ext in exts and attrs.get(k) is not None and not (k == "colors" and "color" in opts):
             opts[k] = attrs[k]
     if not keep.all():
         point_keep = np.repeat(keep, strands.counts)
         for k, v in opts.items():
             opts[k] = v[keep] if k in ("guide", "group_id", "color") else v[point_keep]
         strands = strands.subset(keep)
+    header = {}
+    if in_ext == ext == ".hair":
+        header = {k: attrs[k] for k in _HAIR_HEADER if attrs.get(k) is not None}
+        if "default_thickness" in header:  # a length, in the file's unit like the points
+            header["default_thickness"] *= UNITS.get(attrs.get("units"), 1.0)
     if args.abc_units is not None:
         opts["units"] = args.abc_units
     if args.ascii:
         opts["ascii"] = True
-    save_strands(strands, args.output, **opts)
-    held = [k for k in GROOM_KEYS if k in opts]
+    save_strands(strands, args.output, **opts, **header)
+    held = [k for k in (*GROOM_KEYS, *_EXTRA_POINT_ATTRS) if k in opts]
+    dropped = [k for k in found if k not in opts]
     print(f"wrote {strands.num_strands} strands, {strands.num_points} points to {args.output} "
-          f"({out_fmt.name}); attributes passed on: {', '.join(held) or '(none)'}")
+          f"({out_fmt.name}); attributes passed on: {', '.join(held) or '(none)'}"
+          + (f"; not held by {ext}: {', '.join(dropped)}" if dropped else ""))
     for note in attrs["notes"]:
         print(f"note: {note}")
     return 0

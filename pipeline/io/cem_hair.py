@@ -138,13 +138,14 @@ def load_hair(path) -> Strands:
 def encode_hair(strands: Strands, path="<bytes>", *, widths=None, guide=None, group_id=None,
                 color=None, thickness=None, transparency=None, colors=None, info: str = "hdhair",
                 default_thickness: float = DEFAULT_WIDTH, default_transparency: float = 0.0,
-                default_color=DEFAULT_COLOR, drop_empty: bool = False) -> bytes:
+                default_color=DEFAULT_COLOR, default_segments=None, drop_empty: bool = False) -> bytes:
     """``.hair`` bytes. ``thickness``/``transparency`` (P,) and ``colors`` (P, 3) are
     optional per-point arrays (a scalar / 3-vector broadcasts to every point); the groom
     options fill them: ``widths`` (metres) is the thickness array, ``color`` (S, 3) the
     colour array (each strand's colour on its points); ``guide``/``group_id`` are checked
     and not stored. The ``default_*`` values go in the header (thickness in metres, like
-    the points). ``drop_empty`` drops zero-point strands (otherwise they raise);
+    the points); ``default_segments`` (header only: the segments array is always written)
+    defaults to the first strand's. ``drop_empty`` drops zero-point strands (otherwise they raise);
     attributes refer to the points, which are unchanged."""
     check_writable(strands, path)
     groom = groom_arrays(strands, path, widths, guide, group_id, color)
@@ -176,7 +177,9 @@ def encode_hair(strands: Strands, path="<bytes>", *, widths=None, guide=None, gr
     for _, flag, arr in arrays:
         if arr is not None:
             flags |= flag
-    d_seg = int(seg[0]) if H else 0
+    d_seg = (int(seg[0]) if H else 0) if default_segments is None else int(default_segments)
+    if not 0 <= d_seg < 2**32:
+        raise StrandFileError(path, f"default_segments {d_seg} does not fit the uint32 header field")
     header = HEADER.pack(b"HAIR", H, P, flags, d_seg, float(default_thickness),
                          float(default_transparency), float(dc[0]), float(dc[1]), float(dc[2]),
                          info_b.ljust(88, b"\0"))

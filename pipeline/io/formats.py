@@ -59,6 +59,13 @@ for _ext in usd.EXTENSIONS:
     FORMATS[_ext] = Format(f"USD BasisCurves {_ext}", usd.load_usd, usd.load_usd_file, usd.save_usd)
 
 
+#: the groom keys each format's files hold (the "holds" column above)
+HOLDS: Dict[str, Tuple[str, ...]] = {
+    ".data": (), ".bin": (), ".obj": (), ".hair": ("widths", "color"),
+    ".ply": GROOM_KEYS, ".npz": GROOM_KEYS, ".abc": GROOM_KEYS, ".glb": ("color", "guide", "group_id"),
+    **{ext: GROOM_KEYS for ext in usd.EXTENSIONS}}
+
+
 def format_for(path) -> Format:
     """The :class:`Format` for ``path``'s extension (case-insensitive)."""
     ext = os.path.splitext(os.fspath(path))[1].lower()
