@@ -10,15 +10,12 @@ from __future__ import annotations
 
 import os
 
-import numpy as np
-
 from kernels.strands import Strands
 
 from .atomic import atomic_write
 from .attrs import groom_arrays
-from .checks import check_writable, read_bytes, reader_errors
-from .errors import StrandFileError
-from .usc_data import parse_counted
+from .checks import read_bytes, reader_errors
+from .counted import encode_counted, parse_counted
 
 POINT_FLOATS = 7
 
@@ -36,18 +33,7 @@ def load_bin(path) -> Strands:
 
 def encode_bin(strands: Strands, path="<bytes>") -> bytes:
     """The ``.bin`` bytes of ``strands`` (the four extra floats per point are zero)."""
-    check_writable(strands, path)
-    S, P = strands.num_strands, strands.num_points
-    if S >= 2**31 or (S and int(strands.counts.max()) >= 2**31):
-        raise StrandFileError(path, "too many strands or points for the int32 counts of .bin")
-    rec = np.zeros((P, POINT_FLOATS), "<f4")
-    rec[:, :3] = strands.points
-    parts = [np.array([S], "<i4").tobytes()]
-    for i, n in enumerate(strands.counts.tolist()):
-        o = int(strands.offsets[i])
-        parts.append(np.array([n], "<i4").tobytes())
-        parts.append(rec[o:o + n].tobytes())
-    return b"".join(parts)
+    return encode_counted(strands, path, POINT_FLOATS, ".bin")
 
 
 def save_bin(strands: Strands, path, *, widths=None, guide=None, group_id=None, color=None) -> None:

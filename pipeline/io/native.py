@@ -431,6 +431,7 @@ class _Service:
         import threading
 
         self.proc = None
+        self.registered = False
         self.lock = threading.Lock()
 
     def _start(self):
@@ -438,6 +439,27 @@ class _Service:
                os.path.abspath(__file__), "--serve"]
         self.proc = subprocess.Popen(cmd, cwd=tempfile.gettempdir(), stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        if not self.registered:
+            import atexit
+
+            atexit.register(self.close)
+            self.registered = True
+
+    def close(self) -> None:
+        """Stop the service (at exit): end of input, then a kill if it lingers."""
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return
+        try:
+            proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
 
     def request(self, req: dict, wait_s: float) -> dict:
         import select
@@ -456,8 +478,7 @@ class _Service:
                 if line:
                     return json.loads(line)
                 self.proc.kill()  # dead or stuck: start a fresh one
-                self.proc.wait()
-                self.proc = None
+                self.close()
             raise NativeReadError("the native reader process did not answer")
 
 

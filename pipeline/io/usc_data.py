@@ -10,71 +10,18 @@ error.
 from __future__ import annotations
 
 import os
-import struct
-
-import numpy as np
 
 from kernels.strands import Strands
 
 from .atomic import atomic_write
 from .attrs import groom_arrays
-from .checks import check_strand_budget, check_writable, make_strands, read_bytes, reader_errors
-from .errors import StrandFileError
-
-_I32_MAX = 2**31 - 1
+from .checks import read_bytes, reader_errors
+from .counted import encode_counted, parse_counted
 
 
 def parse_data(data: bytes, path="<bytes>") -> Strands:
     """Parse the bytes of a ``.data`` file; StrandFileError (naming ``path``) if invalid."""
     return parse_counted(data, path, 3)
-
-
-def parse_counted(data: bytes, path, point_floats: int) -> Strands:
-    """Parse ``int32 S``, then per strand ``int32 n`` + ``n * point_floats`` float32 whose
-    first three are x, y, z (``.data``: 3; CT2Hair ``.bin``: 7). Every count is checked
-    against the bytes left before anything is allocated."""
-    size = len(data)
-    stride = 4 * point_floats
-    if size == 0:
-        raise StrandFileError(path, "empty file (expected an int32 strand count first)")
-    if size < 4:
-        raise StrandFileError(path, f"truncated: {size} bytes, too short for the strand count")
-    (S,) = struct.unpack_from("<i", data, 0)
-    if S < 0:
-        raise StrandFileError(path, f"negative strand count {S}")
-    if S > (size - 4) // 4:  # every strand needs at least its 4-byte point count
-        raise StrandFileError(path, f"strand count {S} is larger than a file of {size} bytes can hold")
-    check_strand_budget(path, S, 0, size)
-    counts = np.empty(S, np.int64)
-    starts = np.empty(S, np.int64)  # byte offset of each strand's first float
-    pos = 4
-    unpack = struct.Struct("<i").unpack_from
-    for i in range(S):
-        if pos + 4 > size:
-            raise StrandFileError(path, f"truncated: file ends before the point count of strand {i} "
-                                        f"(of {S})")
-        (n,) = unpack(data, pos)
-        if n < 0:
-            raise StrandFileError(path, f"negative point count {n} for strand {i}")
-        pos += 4
-        if n > (size - pos) // stride:
-            raise StrandFileError(path, f"truncated: strand {i} claims {n} points but only "
-                                        f"{size - pos} bytes remain")
-        counts[i] = n
-        starts[i] = pos
-        pos += stride * n
-    if pos != size:
-        raise StrandFileError(path, f"{size - pos} unexpected trailing bytes after strand {S - 1}")
-    # gather the float32 payload without the per-strand count words
-    words = np.frombuffer(data, dtype="<f4")
-    P = int(counts.sum())
-    check_strand_budget(path, S, P, size)
-    first = starts // 4
-    before = np.concatenate([[0], np.cumsum(counts)[:-1]]) if S else np.zeros(0, np.int64)
-    point_word = np.repeat(first - point_floats * before, counts) + point_floats * np.arange(P)
-    idx = (point_word[:, None] + np.arange(3)[None, :]).reshape(-1)
-    pts = words[idx].astype(np.float32).reshape(P, 3)
-    return make_strands(pts, counts, path)
 
 
 @reader_errors("USC-HairSalon .data")
@@ -85,18 +32,7 @@ def load_data(path) -> Strands:
 
 def encode_data(strands: Strands, path="<bytes>") -> bytes:
     """The ``.data`` bytes of ``strands`` (checked: finite, counts fit int32)."""
-    check_writable(strands, path)
-    S, P = strands.num_strands, strands.num_points
-    if S > _I32_MAX or (S and int(strands.counts.max()) > _I32_MAX):
-        raise StrandFileError(path, "too many strands or points for the int32 counts of .data")
-    out = np.empty(1 + S + 3 * P, dtype="<i4")
-    out[0] = S
-    head = 1 + np.arange(S, dtype=np.int64) + 3 * strands.offsets[:-1]  # index of each n
-    is_head = np.zeros(out.size, bool)
-    is_head[head] = True
-    out[head] = strands.counts
-    out[1:][~is_head[1:]] = strands.points.astype("<f4").reshape(-1).view("<i4")
-    return out.tobytes()
+    return encode_counted(strands, path, 3, ".data")
 
 
 def save_data(strands: Strands, path, *, widths=None, guide=None, group_id=None, color=None) -> None:
