@@ -18,6 +18,13 @@ Every writer takes the four groom options ``widths`` (P,) metres, ``guide`` (S,)
 ignores the rest; :func:`load_strands_file` returns those keys where the file holds them,
 plus ``units`` and ``units_source`` (how the reader knew the unit: "file", "option",
 "format" (the format is defined in metres) or "default").
+
+Hostile files: every reader failure is a :class:`StrandFileError` naming the file; counts
+and declared sizes are checked against the file and the read budget
+(``HDHAIR_MAX_READ_BYTES``, :mod:`.checks`) before anything is allocated; NaN/inf in
+points or attributes and a ``metersPerUnit`` that is not finite and > 0 are refused; USD
+and Alembic files this project did not write are parsed in a child process
+(:mod:`.native`), so a crash or a hang of the native library is a clean error.
 """
 from __future__ import annotations
 
