@@ -55,6 +55,9 @@ def quick_sheet(monkeypatch):
     ({"out_dir": "A_FILE/sub"}, "is not a folder"),
     ({"mask": "WHITE"}, "all white"),
     ({"mask": "BLACK"}, "empty"),
+    ({"face_index": -1}, "face_index"),
+    ({"hairseg_weights": "EMPTY"}, "hair-segmenter weights not found"),
+    ({"n_strands": 0}, "n_strands"),
 ])
 def test_bad_arguments_fail_before_any_work(tmp_path, no_work, kwargs, match):
     import cv2

@@ -315,6 +315,14 @@ def _checked_before_work(fn):
         if p["grower"] == "net":
             _weights_path(p["weights"], "growingnet.pt")
         _check_mask(p["image"], p["mask"])
+        opts = p.get("preprocess_opts", {})
+        fi = opts.get("face_index", 0)
+        if not isinstance(fi, (int, np.integer)) or isinstance(fi, bool) or fi < 0:
+            raise RunError(f"face_index must be a whole number >= 0 (0 = the largest face), got {fi!r}")
+        if p["mask"] is None and opts.get("hairseg_weights") is not None:  # the automatic mask needs them
+            hw = Path(opts["hairseg_weights"])
+            if not (hw / "hairseg.pt" if hw.is_dir() else hw).is_file():
+                raise RunError(f"hair-segmenter weights not found: {hw}")
         if p["out_dir"] is None:
             return fn(*args, **kwargs)
         if not fmts:
