@@ -13,7 +13,8 @@ file to ``nan``/``inf``), ``junk`` (a span overwritten or inserted with random b
 
 Each input is read by a worker subprocess (restarted when it dies), so a segfault is
 counted, not fatal; an input over the time limit kills the worker and is counted "over
-5 s". The table: inputs, clean error, other exception, segfault, over 5 s, non-finite
+5 s". The worker runs with ``HDHAIR_NATIVE_TIMEOUT=4``: the USD/Alembic readers stop a
+child that runs longer (a clean error), as the CI suite does. The table: inputs, clean error, other exception, segfault, over 5 s, non-finite
 accepted (a file read whose points or attributes hold NaN/inf).
 """
 from __future__ import annotations
@@ -40,6 +41,7 @@ FORMATS = (".data", ".bin", ".hair", ".ply", ".obj", ".npz", ".glb", ".usda", ".
 TEXT = (".obj", ".usda")
 FAMILIES = ("flip", "truncate", "count", "nonfinite", "junk")
 TIME_LIMIT_S = 5.0
+NATIVE_TIMEOUT_S = 4.0  # HDHAIR_NATIVE_TIMEOUT for the worker (the readers' own limit)
 PEER = {".data": ["Bangs_100.data"], ".bin": ["Bangs_100.bin"], ".hair": ["Bangs_100.hair"],
         ".ply": ["Bangs_100_ascii.ply", "Bangs_100_binary.ply"], ".abc": ["Bangs_100.abc"]}
 _HUGE = [-1, -2**31, 2**31 - 1, 2**30, 0x7FFFFFF0, 65535, 65536, 1_000_000_007]
@@ -158,6 +160,12 @@ def check_file(path) -> str:
 
 
 def _worker() -> int:
+    if available(".usda"):  # start the native reader service before the first timed input
+        with tempfile.TemporaryDirectory() as tmp:
+            warm = Path(tmp) / "warm.usda"
+            warm.write_text('#usda 1.0\ndef BasisCurves "c"\n{\n    int[] curveVertexCounts = [2]\n'
+                            '    point3f[] points = [(0, 0, 0), (0, 1, 0)]\n    uniform token type = "linear"\n}\n')
+            check_file(warm)
     for line in sys.stdin:
         req = json.loads(line)
         sys.stdout.write(json.dumps({"outcome": check_file(req["path"])}) + "\n")
@@ -172,7 +180,9 @@ class Worker:
         self.proc = None
 
     def start(self):
-        env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        # USD/Alembic children are stopped before the input's limit: a hang is a clean error
+        env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+                   HDHAIR_NATIVE_TIMEOUT=os.environ.get("HDHAIR_NATIVE_TIMEOUT", str(NATIVE_TIMEOUT_S)))
         self.proc = subprocess.Popen([sys.executable, __file__, "--worker"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env, cwd=str(ROOT))
         # the first request pays for the imports: warm up on a file that needs none
@@ -278,7 +288,8 @@ def main(argv=None) -> int:
     if args.json:
         import platform
 
-        out = {"table": table, "wall_s": wall, "seed": args.seed, "seconds": args.seconds, "counts": counts,
+        out = {"table": table, "wall_s": wall, "native_timeout_s": float(os.environ.get(
+                   "HDHAIR_NATIVE_TIMEOUT", NATIVE_TIMEOUT_S)), "seed": args.seed, "seconds": args.seconds, "counts": counts,
                "families": FAMILIES, "time_limit_s": TIME_LIMIT_S, "cpu_count": os.cpu_count(),
                "machine": platform.machine(), "python": platform.python_version()}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
