@@ -18,6 +18,13 @@ Every writer takes the four groom options ``widths`` (P,) metres, ``guide`` (S,)
 ignores the rest; :func:`load_strands_file` returns those keys where the file holds them,
 plus ``units`` and ``units_source`` (how the reader knew the unit: "file", "option",
 "format" (the format is defined in metres) or "default").
+
+Hostile files: every reader failure is a :class:`StrandFileError` naming the file; counts
+and declared sizes are checked against the file and the read budget
+(``HDHAIR_MAX_READ_BYTES``, :mod:`.checks`) before anything is allocated; NaN/inf in
+points or attributes and a ``metersPerUnit`` that is not finite and > 0 are refused; USD
+and Alembic files this project did not write are parsed in a child process
+(:mod:`.native`), so a crash or a hang of the native library is a clean error.
 """
 from __future__ import annotations
 
@@ -57,6 +64,13 @@ FORMATS: Dict[str, Format] = {
 }
 for _ext in usd.EXTENSIONS:
     FORMATS[_ext] = Format(f"USD BasisCurves {_ext}", usd.load_usd, usd.load_usd_file, usd.save_usd)
+
+
+#: the groom keys each format's files hold (the "holds" column above)
+HOLDS: Dict[str, Tuple[str, ...]] = {
+    ".data": (), ".bin": (), ".obj": (), ".hair": ("widths", "color"),
+    ".ply": GROOM_KEYS, ".npz": GROOM_KEYS, ".abc": GROOM_KEYS, ".glb": ("color", "guide", "group_id"),
+    **{ext: GROOM_KEYS for ext in usd.EXTENSIONS}}
 
 
 def format_for(path) -> Format:
