@@ -140,8 +140,10 @@ def test_example_portrait_is_groom_ready():
 
 def test_covered_scalp_roots_blue_noise_and_gap():
     """Hair layer 5-9 cm off the head: a 3 cm gap covers nothing, so the 6 cm gap is used;
-    the roots lie on the scalp, 0.5 mm off the surface, evenly spread (blue noise: the
-    nearest-neighbour distance never falls far below the mean spacing)."""
+    the roots lie on the scalp, 0.5 mm off the surface, evenly spread (Poisson-disk blue
+    noise: no two roots closer than 0.75 of the mean spacing, the mean nearest-neighbour
+    distance above 0.85 of it; measured 0.82 / 0.89 here, farthest-point sampling of the
+    same candidates gave 0.80 / 0.92)."""
     from scipy.spatial import cKDTree
 
     from pipeline.data.bust import bust_sdf, bust_sdf_reference, in_scalp
@@ -159,6 +161,6 @@ def test_covered_scalp_roots_blue_noise_and_gap():
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
     nn = cKDTree(roots).query(roots, k=2)[0][:, 1]
     spacing = np.sqrt(frac * area / 300)
-    assert nn.min() > 0.6 * spacing and nn.mean() > 0.9 * spacing
+    assert nn.min() > 0.75 * spacing and nn.mean() > 0.85 * spacing, (nn.min() / spacing, nn.mean() / spacing)
     with pytest.raises(RootingError, match="farther than 12 cm"):
         covered_scalp_roots(torch.zeros(GRID.shape, dtype=torch.uint8), GRID, 10)

@@ -10,9 +10,10 @@ and blue-noise roots over the part of the scalp the hair volume covers.
    (:func:`kernels.roots.covered_roots`): the hair layer starts there. The gap is the
    first of :data:`GAPS_M` that covers :data:`MIN_COVERED` of the scalp.
 3. the candidate count is raised until at least ``oversample * n`` candidates are
-   covered, then ``n`` of them are chosen by farthest-point sampling (blue noise) starting
-   from the covered candidate nearest the crown; roots are lifted ``lift`` metres off
-   the surface along the normal (so they read SDF > 0).
+   covered (at least 20,000 candidates are drawn), then ``n`` of them are chosen by
+   parallel dart throwing (Poisson-disk blue noise,
+   :func:`kernels.roots.blue_noise_subset`, seeded by ``seed``); roots are lifted
+   ``lift`` metres off the surface along the normal (so they read SDF > 0).
 """
 from __future__ import annotations
 
@@ -47,6 +48,14 @@ def scalp_mesh() -> Tuple[np.ndarray, np.ndarray]:
     f = f[keep]
     used, inv = np.unique(f.reshape(-1), return_inverse=True)
     return v[used].astype(np.float32), inv.reshape(-1, 3).astype(np.int64)
+
+
+@functools.lru_cache(maxsize=1)
+def scalp_area() -> float:
+    """Area (m^2) of the scalp patch :func:`scalp_mesh`."""
+    v, f = scalp_mesh()
+    tri = v[f].astype(np.float64)
+    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
 
 
 def _project(p: np.ndarray, iters: int = 6) -> np.ndarray:
@@ -85,7 +94,7 @@ def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap=GAPS_M,
         ``(roots (n,3) float32, normals (n,3) float32, covered_fraction, gap)``: world
         metres, the covered share of the scalp's area (from the candidates) and the gap.
     """
-    from kernels.roots import covered_roots, farthest_point_sampling
+    from kernels.roots import blue_noise_subset, covered_roots
 
     n = int(n)
     if n < 1:
@@ -116,6 +125,6 @@ def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap=GAPS_M,
         p, nr, c = covered(m, seed)
     p, nr = p[c], nr[c]
     n_take = min(n, len(p))
-    idx = farthest_point_sampling(p, n_take, int(np.argmax(p[:, 1])))
+    idx, _ = blue_noise_subset(p, n_take, seed=seed, area=frac * scalp_area())
     roots = p[idx] + lift * nr[idx]
     return roots.astype(np.float32), nr[idx].astype(np.float32), frac, gap
