@@ -15,7 +15,7 @@ blue-noise subsets of candidate points.
   at least the highest-ranked undecided candidate; ``O(M k)`` work per round for ``k``
   candidates per disk.
 - :func:`blue_noise_subset`: exactly ``n`` of the candidates: the radius is searched
-  (secant steps on ``count ~ radius^-2`` inside a bisection bracket) until a dart
+  (secant steps on log count against log radius, inside a bisection bracket) until a dart
   throw keeps ``n`` to ``n + n // 1000`` points, and its first ``n`` darts in rank
   order are returned (a prefix of the sequential throw: at most 0.1 % of the disks
   short of complete); after :data:`MAX_RADIUS_TRIALS` the largest radius that keeps
@@ -259,6 +259,7 @@ def blue_noise_subset(points, n: int, seed: int = 0, area: Optional[float] = Non
     r = RADIUS_FACTOR * math.sqrt(max(area, 1e-12) / n)
     lo, hi = 0.0, math.inf  # keeps >= n at lo (all points at radius 0), < n at hi
     best = order
+    seen = []  # (log r, log count) of the trials
     for _trial in range(MAX_RADIUS_TRIALS):
         sel = _select(x, rank, r)
         k = int(sel.numel())
@@ -270,7 +271,11 @@ def blue_noise_subset(points, n: int, seed: int = 0, area: Optional[float] = Non
             hi = r
         if math.isfinite(hi) and hi - lo <= 1e-7 * hi:
             break
-        nxt = r * math.sqrt(k / n) if k > 0 else 0.5 * r
+        seen.append((math.log(r), math.log(max(k, 1))))
+        slope = -2.0  # count ~ r^-2 until two trials measure the local slope
+        if len(seen) >= 2 and seen[-1][0] != seen[-2][0]:
+            slope = min(-0.25, (seen[-1][1] - seen[-2][1]) / (seen[-1][0] - seen[-2][0]))
+        nxt = r * math.exp((math.log(n + n // 2000) - math.log(max(k, 1))) / slope)
         if not lo < nxt < hi:
             nxt = 0.5 * (lo + hi) if math.isfinite(hi) else 2.0 * r
         r = nxt

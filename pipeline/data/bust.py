@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import functools
 import os
+import sys
 from pathlib import Path
 from typing import Dict, Tuple
 
@@ -251,6 +252,20 @@ def _push_kernel(p: wp.array(dtype=wp.vec3), offset: float, iters: int, out: wp.
     out[i] = x
 
 
+@wp.kernel
+def _snap_kernel(p: wp.array(dtype=wp.vec3), iters: int, out: wp.array(dtype=wp.vec3),
+                 normal: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    x = p[i]
+    for _ in range(iters):
+        d = bust_sdf_func(x)
+        if wp.abs(d) < 2.0e-7:  # converged (float32 spacing at 1.7 m is 1.2e-7)
+            break
+        x = x - d * bust_grad_func(x)
+    out[i] = x
+    normal[i] = bust_grad_func(x)
+
+
 def _as_points(points, what):
     """numpy / torch (..., 3) -> (torch float32 (N,3) contiguous, restore-callable)."""
     from kernels.interop import init
@@ -325,6 +340,29 @@ def push_outside(points, offset: float = 0.003, iters: int = 32):
     return np.where(keep, np.asarray(points, out.dtype), out)
 
 
+def snap_to_surface(points, iters: int = 6) -> Tuple[np.ndarray, np.ndarray]:
+    """Points (N,3) moved onto the bust surface by up to ``iters`` steps ``x -= sdf(x)
+    grad(x)`` (until |sdf| < 0.2 um; one Warp thread per point, both CPU cores) -> ``(points (N,3), outward unit normals
+    (N,3))`` float32 numpy; |sdf| < 0.1 mm for points within a few mm of the surface."""
+    from kernels.interop import run_threads, to_warp
+
+    flat, _ = _as_points(np.asarray(points, np.float32), "snap_to_surface")
+    n = flat.shape[0]
+    out = torch.empty((n, 3), dtype=torch.float32)
+    nrm = torch.empty((n, 3), dtype=torch.float32)
+    cut = [0, n // 2, n] if n >= 4096 else [0, n]
+
+    def job(a: int, b: int):
+        if b > a:
+            wp.launch(_snap_kernel, dim=b - a, device="cpu", inputs=[to_warp(flat[a:b], wp.vec3), int(iters)],
+                      outputs=[to_warp(out[a:b], wp.vec3), to_warp(nrm[a:b], wp.vec3)])
+
+    if len(cut) > 2:
+        wp.load_module(sys.modules[__name__], device="cpu")  # compile once before threading
+    run_threads([lambda a=a, b=b: job(a, b) for a, b in zip(cut[:-1], cut[1:])], max_workers=2)
+    return out.numpy(), nrm.numpy()
+
+
 # ---------------------------------------------------------------- scalp
 def head_center() -> np.ndarray:
     """Centre of the cranium ellipsoid (3,) float64, world metres."""
@@ -374,21 +412,29 @@ def _farthest_point_sampling(x: np.ndarray, n: int, start: int = 0) -> np.ndarra
     return farthest_point_sampling(x, n, start)
 
 
+def scalp_face_mask(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) bool: the mesh triangles of the scalp (centroid above the hairline and well
+    above the cut)."""
+    c = np.asarray(vertices, np.float64)[np.asarray(faces)].mean(axis=1)
+    return in_scalp(c) & (c[:, 1] > CUT_Y + 0.3)
+
+
+def sample_triangles(tri: np.ndarray, m: int, rng: np.random.Generator) -> np.ndarray:
+    """``m`` points (m,3) float64 drawn uniformly by area on triangles ``tri`` (F,3,3)."""
+    tri = np.asarray(tri, np.float64)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    f = rng.choice(len(tri), size=int(m), p=area / area.sum())
+    r1, r2 = rng.random(int(m)), rng.random(int(m))
+    s = np.sqrt(r1)
+    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+    return np.einsum("mk,mkj->mj", bary, tri[f])
+
+
 def _build_scalp_roots(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int,
                        oversample: int = 4) -> Tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
-    tri = vertices[faces].astype(np.float64)  # (F, 3, 3)
-    centroid = tri.mean(axis=1)
-    keep = in_scalp(centroid) & (centroid[:, 1] > CUT_Y + 0.3)
-    tri = tri[keep]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    m = n * oversample
-    f = rng.choice(len(tri), size=m, p=area / area.sum())
-    r1, r2 = rng.random(m), rng.random(m)
-    s = np.sqrt(r1)
-    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    cand = np.einsum("mk,mkj->mj", bary, tri[f])
-    cand = _project_to_surface(cand)
+    tri = vertices[faces[scalp_face_mask(vertices, faces)]].astype(np.float64)  # (F, 3, 3)
+    cand = _project_to_surface(sample_triangles(tri, n * oversample, rng))
     cand = cand[in_scalp(cand)]
     if len(cand) < n:
         raise RuntimeError(f"scalp sampling produced {len(cand)} candidates for n={n}")

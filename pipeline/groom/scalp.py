@@ -4,13 +4,13 @@ and blue-noise roots over the part of the scalp the hair volume covers.
 :func:`covered_scalp_roots` (the roots of a run):
 
 1. ``candidates``: points drawn uniformly by area on the bust mesh's scalp triangles,
-   projected onto the analytic surface (``pipeline.data.bust.bust_sdf``), kept where
-   above the hairline; normals are the SDF gradient.
+   projected onto the analytic surface (``pipeline.data.bust.snap_to_surface``, one
+   Warp thread per point), kept where above the hairline; normals are the SDF gradient.
 2. covered: an occupied voxel lies within ``gap`` metres along the normal
    (:func:`kernels.roots.covered_roots`): the hair layer starts there. The gap is the
    first of :data:`GAPS_M` that covers :data:`MIN_COVERED` of the scalp.
-3. the candidate count is raised until at least ``oversample * n`` candidates are
-   covered (at least 20,000 candidates are drawn), then ``n`` of them are chosen by
+3. more candidates are drawn until at least ``oversample * n`` of them are covered
+   (at least 20,000 are drawn), then ``n`` of them are chosen by
    parallel dart throwing (Poisson-disk blue noise,
    :func:`kernels.roots.blue_noise_subset`, seeded by ``seed``); roots are lifted
    ``lift`` metres off the surface along the normal (so they read SDF > 0).
@@ -39,13 +39,11 @@ class RootingError(ValueError):
 @functools.lru_cache(maxsize=1)
 def scalp_mesh() -> Tuple[np.ndarray, np.ndarray]:
     """The bust mesh's scalp patch: ``(vertices (V,3) float32, faces (F,3) int64)``, the
-    triangles whose centroid lies above the hairline. Cached: do not mutate."""
+    triangles :func:`pipeline.data.bust.scalp_face_mask` keeps. Cached: do not mutate."""
     m = bust.reference_bust()
     v = np.asarray(m.vertices, np.float64)
     f = np.asarray(m.faces, np.int64)
-    c = v[f].mean(axis=1)
-    keep = bust.in_scalp(c) & (c[:, 1] > bust.CUT_Y + 0.3)
-    f = f[keep]
+    f = f[bust.scalp_face_mask(v, f)]
     used, inv = np.unique(f.reshape(-1), return_inverse=True)
     return v[used].astype(np.float32), inv.reshape(-1, 3).astype(np.int64)
 
@@ -58,26 +56,14 @@ def scalp_area() -> float:
     return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
 
 
-def _project(p: np.ndarray, iters: int = 6) -> np.ndarray:
-    for _ in range(iters):
-        p = p - bust.bust_sdf(p)[:, None] * bust.bust_sdf_gradient(p)
-    return p
-
-
-def scalp_candidates(m: int, seed: int) -> Tuple[np.ndarray, np.ndarray]:
+def scalp_candidates(m: int, seed) -> Tuple[np.ndarray, np.ndarray]:
     """About ``m`` random scalp points (area-uniform) and their outward normals, (M,3)
-    float64 each, on the analytic surface (|sdf| < 0.1 mm) above the hairline."""
+    float64 each, on the analytic surface (|sdf| < 0.1 mm) above the hairline.
+    ``seed``: anything :func:`numpy.random.default_rng` takes."""
     v, f = scalp_mesh()
-    tri = v[f].astype(np.float64)
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    rng = np.random.default_rng(seed)
-    t = rng.choice(len(tri), size=int(m), p=area / area.sum())
-    r1, r2 = rng.random(int(m)), rng.random(int(m))
-    s = np.sqrt(r1)
-    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    p = _project(np.einsum("mk,mkj->mj", bary, tri[t]))
-    p = p[bust.in_scalp(p)]
-    return p, np.asarray(bust.bust_sdf_gradient(p), np.float64)
+    p, nrm = bust.snap_to_surface(bust.sample_triangles(v[f], int(m), np.random.default_rng(seed)))
+    keep = bust.in_scalp(p)
+    return p[keep].astype(np.float64), nrm[keep].astype(np.float64)
 
 
 def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap=GAPS_M,
@@ -100,12 +86,9 @@ def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap=GAPS_M,
     if n < 1:
         raise RootingError(f"need at least one root, got {n}")
 
-    def covered(m, s):
-        p, nr = scalp_candidates(m, s)
-        return p, nr, covered_roots(occupancy, p, nr, grid, gap).cpu().numpy()
-
     gaps = [float(g) for g in np.atleast_1d(max_gap)]
-    p, nr = scalp_candidates(max(20000, 2 * n), seed)
+    m0 = max(20000, 2 * n)
+    p, nr = scalp_candidates(m0, seed)
     gap, c = gaps[-1], None
     for g in gaps:
         cg = covered_roots(occupancy, p, nr, grid, g).cpu().numpy()
@@ -118,11 +101,14 @@ def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap=GAPS_M,
                            "part of the scalp: no root can be placed")
     frac = float(c.mean())
     want = oversample * n
-    if c.sum() < want:
-        m = int(np.ceil(1.1 * want / frac))
-        if m > 4_000_000:
-            raise RootingError(f"{n} roots over {100 * frac:.1f} % of the scalp need too many candidates ({m})")
-        p, nr, c = covered(m, seed)
+    if c.sum() < want:  # draw the missing covered candidates at the rate just seen
+        extra = int(np.ceil(1.1 * (want - c.sum()) * m0 / c.sum()))
+        if m0 + extra > 4_000_000:
+            raise RootingError(f"{n} roots over {100 * frac:.1f} % of the scalp need too many candidates "
+                               f"({m0 + extra})")
+        p2, nr2 = scalp_candidates(extra, [seed, 1])
+        c2 = covered_roots(occupancy, p2, nr2, grid, gap).cpu().numpy()
+        p, nr, c = np.concatenate([p, p2]), np.concatenate([nr, nr2]), np.concatenate([c, c2])
     p, nr = p[c], nr[c]
     n_take = min(n, len(p))
     idx, _ = blue_noise_subset(p, n_take, seed=seed, area=frac * scalp_area())
