@@ -183,6 +183,17 @@ def check_field(field, grid: HairGrid, name: str = "field") -> torch.Tensor:
     return field
 
 
+def check_growth_fields(orientation, occupancy, grid: HairGrid) -> Tuple[torch.Tensor, torch.Tensor]:
+    """The fields a tracer reads, validated against ``grid``: ``(orientation (D,H,W,3)
+    float32, occupancy (D,H,W) uint8 0/1)``, contiguous, both on the orientation's device."""
+    ori = check_field(orientation, grid, "orientation")
+    occ = check_field(occupancy, grid, "occupancy")
+    if ori.dim() != 4 or ori.shape[3] != 3 or occ.dim() != 3:
+        raise ValueError("orientation must be (D,H,W,3) and occupancy (D,H,W)")
+    dev = ori.device
+    return ori.to(dev, torch.float32).contiguous(), (occ.to(dev) != 0).to(torch.uint8).contiguous()
+
+
 def check_points(points, device, name: str = "points") -> torch.Tensor:
     """(N,3) float32 contiguous tensor on ``device``; raises on bad shape / non-finite."""
     if isinstance(points, torch.Tensor):

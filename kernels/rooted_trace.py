@@ -38,7 +38,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from .field import check_field, check_points, grid_args, nearest_u8, trilinear_vec3, world_to_voxel
+from .field import check_growth_fields, check_points, grid_args, nearest_u8, trilinear_vec3, world_to_voxel
 from .grid import HairGrid
 from .interop import run_threads, to_warp, torch_stream_scope, warp_device
 from .sdf_grid import SdfGridTable, _lookup
@@ -148,13 +148,8 @@ def trace_from_roots(orientation, occupancy, roots, normals, grid: HairGrid, col
         ``(points (P,3) float32, counts (K,) int64, entered (K,) bool)`` on the field
         device: strand k is ``points[cumsum(counts)[k-1]:cumsum(counts)[k]]``, root first.
     """
-    ori = check_field(orientation, grid, "orientation")
-    occ = check_field(occupancy, grid, "occupancy")
-    if ori.dim() != 4 or ori.shape[3] != 3 or occ.dim() != 3:
-        raise ValueError("orientation must be (D,H,W,3) and occupancy (D,H,W)")
+    ori, occ = check_growth_fields(orientation, occupancy, grid)
     dev = ori.device
-    ori = ori.to(dev, torch.float32).contiguous()
-    occ = (occ.to(dev) != 0).to(torch.uint8).contiguous()
     r = check_points(roots, dev, "roots")
     nr = check_points(normals, dev, "normals")
     if nr.shape != r.shape:

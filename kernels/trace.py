@@ -47,7 +47,8 @@ import numpy as np
 import torch
 import warp as wp
 
-from .field import check_field, check_points, grid_args, nearest_u8, trilinear_u8, trilinear_vec3, world_to_voxel
+from .field import (check_growth_fields, check_points, grid_args, nearest_u8, trilinear_u8, trilinear_vec3,
+                    world_to_voxel)
 from .grid import HairGrid
 from .interop import run_threads, to_warp, torch_stream_scope, warp_device
 from .strands import Strands
@@ -224,13 +225,8 @@ def trace_strands(orientation, occupancy, seeds, grid: HairGrid, step: Optional[
     cos_stop = math.cos(math.radians(float(cfg["stop_angle"])))
     cos_blend = -2.0 if cfg["blend_angle"] is None else math.cos(math.radians(float(cfg["blend_angle"])))
 
-    ori = check_field(orientation, grid, "orientation")
-    occ = check_field(occupancy, grid, "occupancy")
-    if ori.dim() != 4 or ori.shape[3] != 3 or occ.dim() != 3:
-        raise ValueError("orientation must be (D,H,W,3) and occupancy (D,H,W)")
+    ori, occ = check_growth_fields(orientation, occupancy, grid)
     dev = ori.device
-    ori = ori.to(dev, torch.float32).contiguous()
-    occ = (occ.to(dev) != 0).to(torch.uint8).contiguous()
     sd = check_points(seeds, dev, "seeds")
     wdev = warp_device(dev)
     K = sd.shape[0]

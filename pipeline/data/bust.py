@@ -79,6 +79,9 @@ def _is_torch(x) -> bool:
 
 
 class _Np:
+    """The array operations of the reference SDF (:func:`bust_sdf_reference`; the fast
+    path is the Warp kernel)."""
+
     sqrt = staticmethod(np.sqrt)
     minimum = staticmethod(np.minimum)
     maximum = staticmethod(np.maximum)
@@ -94,24 +97,6 @@ class _Np:
     @staticmethod
     def const(x, v):
         return np.asarray(v, dtype=x.dtype)
-
-
-class _Torch:
-    sqrt = staticmethod(lambda x: torch.sqrt(x))
-    minimum = staticmethod(lambda a, b: torch.minimum(a, b))
-    maximum = staticmethod(lambda a, b: torch.maximum(a, b))
-
-    @staticmethod
-    def clip(x, lo, hi):
-        return torch.clamp(x, lo, hi)
-
-    @staticmethod
-    def norm(x):
-        return torch.sqrt(torch.sum(x * x, dim=-1))
-
-    @staticmethod
-    def const(x, v):
-        return torch.as_tensor(v, dtype=x.dtype, device=x.device)
 
 
 def _ellipsoid(xp, p, c, r):
