@@ -112,6 +112,26 @@ def test_cli_run_errors(tmp_path, capsys):
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
 
 
+def test_cli_run_rooting_flag(tmp_path, capsys, trace_run):
+    """``--rooting`` defaults to scalp; ``--rooting volume`` runs the unrooted growth (its
+    roots float in the volume, not on the scalp), an unknown value is a usage error."""
+    from pipeline.cli.app import build_parser
+
+    assert build_parser().parse_args(["run"]).rooting == "scalp"
+    assert cli_main(["run", "--rooting", "skin", "-o", str(tmp_path / "bad")]) == 2
+    assert "invalid choice: 'skin'" in capsys.readouterr().err
+    out = tmp_path / "vol"
+    code = cli_main(["run", "--grower", "trace", "--strands", "400", "--rooting", "volume", "--no-previews",
+                     "--format", "npz", "-o", str(out)])
+    assert code == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["asset"]["rooting"] == "volume" and "roots_placed" not in rep["asset"]
+    scalp_rep = trace_run[0].report["asset"]  # the same photo and strands through run(), default rooting
+    assert scalp_rep["rooting"] == "scalp" and scalp_rep["valid_roots"] >= 0.995
+    assert rep["asset"]["valid_roots"] < 0.5
+    assert f"roots on the scalp {100 * rep['asset']['valid_roots']:.1f} %" in capsys.readouterr().out
+
+
 def test_orient_roots_puts_the_scalp_end_first():
     from kernels.strands import Strands
     from pipeline.data.bust import bust_sdf, head_center

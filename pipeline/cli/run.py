@@ -27,7 +27,7 @@ def _cmd_run(args) -> int:
               device=args.device, seed=args.seed, n_strands=args.strands, resolution=args.resolution,
               weights=args.weights, previews=not args.no_previews, progress=progress,
               aligned=args.aligned, flip_average=args.flip_average, face_index=args.face_index,
-              hairseg_weights=args.hairseg_weights)
+              hairseg_weights=args.hairseg_weights, rooting=args.rooting)
     print(f"      done in {time.perf_counter() - t0[0]:.2f} s", file=sys.stderr, flush=True)
     from pipeline.photo.checks import format_warning
 
@@ -48,7 +48,8 @@ def _cmd_run(args) -> int:
 
 
 def register(subparsers) -> None:
-    """``hdhair run [IMAGE] [-o OUT] [--mask M] [--grower net|trace] [--format ...] [--device ...]``."""
+    """``hdhair run [IMAGE] [-o OUT] [--mask M] [--grower net|trace] [--rooting scalp|volume] [--format ...]
+    [--device ...]``."""
     p = subparsers.add_parser(
         "run", help="portrait photo -> 3-D hair strands, report and previews",
         description="Reconstruct 3-D hair strands from one portrait photo. Without IMAGE the shipped "
@@ -59,12 +60,17 @@ def register(subparsers) -> None:
                                  "hair segmenter; every run writes the mask it used as OUT/mask.png)")
     p.add_argument("--grower", choices=("net", "trace"), default="net",
                    help="GrowingNet ('net', default) or the traditional Warp tracer ('trace')")
+    p.add_argument("--rooting", choices=("scalp", "volume"), default="scalp",
+                   help="'scalp' (default): --strands roots spread over the covered scalp, grown root to tip "
+                        "with head collisions; 'volume': seeds in the predicted volume grown both ways "
+                        "(strands not attached to the scalp)")
     from pipeline.io.formats import FORMATS  # every writer (the main job checks the same list)
 
     p.add_argument("--format", default="data,hair,ply,npz",
                    help="comma-separated strand formats: " + ",".join(e.lstrip(".") for e in FORMATS))
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
-    p.add_argument("--strands", type=int, default=10000, help="number of strand seeds (default 10000)")
+    p.add_argument("--strands", type=int, default=10000,
+                   help="number of strands: roots on the scalp, or seeds with --rooting volume (default 10000)")
     p.add_argument("--resolution", type=int, choices=(1, 2, 4), default=1,
                    help="field resolution multiplier (default 1: 96x128x128)")
     p.add_argument("--seed", type=int, default=0)
