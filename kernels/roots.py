@@ -183,7 +183,8 @@ def _select(x: torch.Tensor, rank: torch.Tensor, radius: float) -> torch.Tensor:
         return torch.zeros(0, dtype=torch.int64, device=dev)
     xw, rw = to_warp(x, wp.vec3), to_warp(rank)
     grid = wp.HashGrid(*_hash_dims(x, radius), device=wdev)
-    grid.build(xw, float(radius))
+    with torch_stream_scope(dev):
+        grid.build(xw, float(radius))
     bufs = [torch.zeros(m, dtype=torch.int32, device=dev), torch.empty(m, dtype=torch.int32, device=dev)]
     wbufs = [to_warp(t) for t in bufs]
     # CPU: two launches on two threads, each with its own counter slot (CPU atomics are
@@ -231,8 +232,8 @@ def poisson_disk_select(points, radius: float, seed: int = 0) -> torch.Tensor:
 MAX_RADIUS_TRIALS = 40
 
 
-#: dart radius / sqrt(area / n) of a dart throw that keeps n of 4n area-uniform candidates
-#: (measured on the scalp: 0.69-0.71 for 300-10,000 roots)
+#: first radius guess, in units of sqrt(area / n): a dart throw keeps n of 4n-70n
+#: area-uniform scalp candidates at 0.69-0.82 of it (measured, 300-10,000 roots)
 RADIUS_FACTOR = 0.7
 
 
