@@ -15,7 +15,8 @@ its fields once; then, per repeat and interleaved (so both see the same machine 
   with the root selection swapped for :func:`roots_fps` (before), and with
   ``rooting="volume"`` (no rooting: what rooting costs).
 
-Seconds are medians over ``--repeats``; the JSON also has every repeat, the root spread
+Seconds (wall, and the process's CPU seconds over all threads, which a busy machine
+inflates less) are medians over ``--repeats``; the JSON also has every repeat, the root spread
 (nearest-neighbour distance over the mean spacing) of both selections and the load
 average.
 """
@@ -82,9 +83,12 @@ def spread(roots: np.ndarray, frac: float) -> dict:
     return {"nn_min": float(nn.min() / s), "nn_mean": float(nn.mean() / s)}
 
 
-def timed(fn):
-    t = time.perf_counter()
+def timed(fn, cpu: dict = None, key: str = None):
+    """``(wall seconds, fn())``; the process CPU seconds (all threads) go to ``cpu[key]``."""
+    t, c = time.perf_counter(), time.process_time()
     out = fn()
+    if cpu is not None:
+        cpu.setdefault(key, []).append(time.process_time() - c)
     return time.perf_counter() - t, out
 
 
@@ -121,12 +125,12 @@ def main(argv=None) -> dict:
     reps = {"roots_before": [], "roots_after": []}
     for g in growers:
         reps.update({f"grow_{g}_scalp_before": [], f"grow_{g}_scalp_after": [], f"grow_{g}_volume": []})
-    spreads = {}
+    spreads, cpu = {}, {}
     load = [list(os.getloadavg())]
     for r in range(a.repeats):
-        t, before = timed(lambda: roots_fps(occ_d, grid, a.strands, 0))
+        t, before = timed(lambda: roots_fps(occ_d, grid, a.strands, 0), cpu, "roots_before")
         reps["roots_before"].append(t)
-        t, after = timed(lambda: after_fn(occ_d, grid, a.strands, 0))
+        t, after = timed(lambda: after_fn(occ_d, grid, a.strands, 0), cpu, "roots_after")
         reps["roots_after"].append(t)
         if r == 0:
             spreads = {"before": spread(before[0], before[2]), "after": spread(after[0], after[2])}
@@ -137,23 +141,26 @@ def main(argv=None) -> dict:
                     return grow(ori, occ, grid, grower=g, n_strands=a.strands, seed=0, device=dev, rooting=rooting)
                 finally:
                     scalp.covered_scalp_roots = after_fn
-            reps[f"grow_{g}_scalp_before"].append(timed(lambda: run("scalp", roots_fps))[0])
-            reps[f"grow_{g}_scalp_after"].append(timed(lambda: run("scalp"))[0])
-            reps[f"grow_{g}_volume"].append(timed(lambda: run("volume"))[0])
+            for k, fn in ((f"grow_{g}_scalp_before", lambda: run("scalp", roots_fps)),
+                          (f"grow_{g}_scalp_after", lambda: run("scalp")), (f"grow_{g}_volume", lambda: run("volume"))):
+                reps[k].append(timed(fn, cpu, k)[0])
         load.append(list(os.getloadavg()))
         print(json.dumps({k: round(v[-1], 3) for k, v in reps.items()}), flush=True)
     med = {k: float(np.median(v)) for k, v in reps.items()}
+    med_cpu = {k: float(np.median(v)) for k, v in cpu.items()}
     out = {"bench": "rooting", "device": str(dev), "cpu_count": os.cpu_count(), "platform": platform.platform(),
            "torch_threads": torch.get_num_threads(), "image": pathlib.Path(image).name, "strands": a.strands,
-           "repeats": a.repeats, "fields_s": t_fields, "median_s": med,
+           "repeats": a.repeats, "fields_s": t_fields, "median_s": med, "median_cpu_s": med_cpu,
            "speedup_roots": med["roots_before"] / med["roots_after"],
-           "root_spread": spreads, "load_avg": load, "runs_s": reps,
+           "speedup_roots_cpu": med_cpu["roots_before"] / med_cpu["roots_after"],
+           "root_spread": spreads, "load_avg": load, "runs_s": reps, "runs_cpu_s": cpu,
            "command": "python bench/bench_rooting.py " + " ".join(sys.argv[1:] if argv is None else argv)}
     text = json.dumps(out, indent=2)
     if a.json:
         pathlib.Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         pathlib.Path(a.json).write_text(text)
-    print(json.dumps({"median_s": med, "speedup_roots": out["speedup_roots"], "root_spread": spreads}, indent=2))
+    print(json.dumps({"median_s": med, "median_cpu_s": med_cpu, "speedup_roots": out["speedup_roots"],
+                      "root_spread": spreads}, indent=2))
     return out
 
 
