@@ -3,7 +3,7 @@ networks and growers on held-out synthetic samples, scored against their own str
 
     python bench/bench_quality.py --data DIR --json OUT [--markdown MD] [--quick]
         [--weights W] [--growers net,trace] [--count N] [--strands K] [--gt-strands G]
-        [--seed 31000] [--device cpu|cuda]
+        [--seed 31000] [--device cpu|cuda] [--rootings scalp,volume]
 
 Data: the first ``--count`` samples ``DIR/sample_XXXXXX.npz`` of a dataset built by
 :func:`pipeline.data.dataset.build_dataset` with ``--seed`` (default 31000; the training
@@ -16,8 +16,9 @@ strand count or with augmentation are refused. Per sample:
 1. input: the sample's stored network inputs (``gabor_theta_256``, ``mask_256``,
    ``bust_depth_256``, ``luminance_512``: what the training loop feeds IRHairNet) ->
    :func:`pipeline.job.run.predict` (fields, once per sample);
-2. per grower: :func:`pipeline.job.run.grow` with ``--strands`` roots/seeds (the main
-   job's growth, rooting and pruning);
+2. per grower and rooting (``--rootings``, default ``scalp``, the main job's):
+   :func:`pipeline.job.run.grow` with ``--strands`` roots/seeds (the main job's growth,
+   rooting and pruning);
 3. metrics against the sample's strands (the ground truth): Chamfer (mm) and F-scores at
    (2 mm, 20 deg), (3 mm, 30 deg), (4 mm, 40 deg) on 1 mm samples
    (:mod:`pipeline.metrics.strands`); F on hidden hair and side/back silhouette IoU
@@ -26,8 +27,9 @@ strand count or with augmentation are refused. Per sample:
    (also for the ground truth, as a check of the measure);
 4. seconds of every stage.
 
-The JSON is keyed by grower then metric: ``growers[g]["metrics"][name] = {"mean",
-"per_sample"}`` (shares in [0, 1], distances in mm) and ``growers[g]["seconds"][stage]``.
+The JSON is keyed by grower (``GROWER`` for scalp rooting, ``GROWER/volume`` for volume
+seeds) then metric: ``growers[g]["metrics"][name] = {"mean", "per_sample"}`` (shares in
+[0, 1], distances in mm) and ``growers[g]["seconds"][stage]``.
 The Markdown table puts the means beside the published HairBench-3D rows, which come from
 other data (1,551 held-out hairstyles of that benchmark) and are not comparable number
 for number.
@@ -91,6 +93,18 @@ COLUMNS = (
     ("export success %", "export_success", 100.0, "{:.1f}"),
 )
 GROWER_LABELS = {"net": "hdhair GrowingNet", "trace": "hdhair Warp tracer"}
+ROOTINGS = ("scalp", "volume")
+
+
+def run_key(grower: str, rooting: str) -> str:
+    """The JSON key of one grower and rooting: the grower for scalp rooting (the main
+    job's), ``grower/rooting`` otherwise."""
+    return grower if rooting == "scalp" else f"{grower}/{rooting}"
+
+
+def run_label(key: str) -> str:
+    g, _, rooting = key.partition("/")
+    return GROWER_LABELS.get(g, g) + (f", {rooting} seeds (no rooting)" if rooting else "")
 
 
 def _tkey(d: float, a: float) -> str:
@@ -236,7 +250,7 @@ def markdown(result: dict) -> str:
         for _, key, scale, fmt in COLUMNS:
             v = r["metrics"].get(key, {}).get("mean")
             cells.append(fmt.format(v * scale) if v is not None else "n/a")
-        lines.append(f"| {GROWER_LABELS.get(g, g)} | {ours} | " + " | ".join(cells) + " |")
+        lines.append(f"| {run_label(g)} | {ours} | " + " | ".join(cells) + " |")
     for name, vals in PUBLISHED.items():
         cells = [fmt.format(v) for (_, _, _, fmt), v in zip(COLUMNS, vals)]
         lines.append(f"| {name} (published) | HairBench-3D (1,551 held-out hairstyles) | " + " | ".join(cells) + " |")
@@ -271,6 +285,14 @@ def _growers(text: str):
     return g
 
 
+def _rootings(text: str):
+    r = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [x for x in r if x not in ROOTINGS]
+    if bad or not r:
+        raise argparse.ArgumentTypeError(f"rootings must be from {ROOTINGS}, got {text!r}")
+    return r
+
+
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="held-out sample folder (built there when missing)")
@@ -285,6 +307,8 @@ def parse_args(argv=None):
     ap.add_argument("--seed", type=int, default=HELDOUT_SEED, help="held-out dataset seed")
     ap.add_argument("--n-orient", type=int, default=180, help="Gabor bank of built samples (training: 180)")
     ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    ap.add_argument("--rootings", type=_rootings, default=["scalp"],
+                    help="comma-separated: scalp (roots on the scalp, the main job's) and/or volume (seeds in the volume)")
     a = ap.parse_args(argv)
     for k, lo, hi in (("count", 1, 2000), ("strands", 1, 1_000_000), ("gt_strands", 1, 1_000_000),
                       ("n_orient", 4, 720)):
@@ -301,8 +325,8 @@ def write_result(result: dict, a, rows, secs, gt_rows, gt_secs, predict_s, compl
     result["samples_measured"] = len(predict_s)
     result["complete"] = bool(complete)
     result["seconds"] = {"predict": {"mean": float(np.mean(predict_s)), "per_sample": predict_s}}
-    result["growers"] = {g: {"label": GROWER_LABELS[g], "metrics": aggregate(rows[g]),
-                             "seconds": aggregate(secs[g])} for g in a.growers}
+    result["growers"] = {g: {"label": run_label(g), "metrics": aggregate(rows[g]),
+                             "seconds": aggregate(secs[g])} for g in rows}
     result["ground_truth"] = {"metrics": aggregate(gt_rows), "seconds": aggregate(gt_secs)}
     result["environment"]["load_avg_end"] = list(os.getloadavg())
     result["markdown"] = markdown(result)
@@ -328,7 +352,7 @@ def main(argv=None) -> dict:
     result = {"benchmark": "quality", "quick": bool(a.quick),
               "command": "python bench/bench_quality.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "environment": environment(device),
-              "settings": {**cfg, "seed": a.seed, "growers": a.growers, "weights": a.weights or "weights/",
+              "settings": {**cfg, "seed": a.seed, "growers": a.growers, "rootings": a.rootings, "weights": a.weights or "weights/",
                            "grid_scale": grid.scale, "resample_step_m": BENCH_STEP_M,
                            "thresholds": [list(t) for t in STRAND_THRESHOLDS]},
               "asset_metrics": asset is not None,
@@ -336,8 +360,9 @@ def main(argv=None) -> dict:
               "published": {k: dict(zip([c[1] for c in COLUMNS], v)) for k, v in PUBLISHED.items()},
               "published_units": {c[1]: c[0] for c in COLUMNS},
               "samples": []}
-    rows = {g: [] for g in a.growers}
-    secs = {g: [] for g in a.growers}
+    keys = [(g, r, run_key(g, r)) for g in a.growers for r in a.rootings]
+    rows = {k: [] for _, _, k in keys}
+    secs = {k: [] for _, _, k in keys}
     gt_rows, gt_secs, predict_s = [], [], []
     for i, p in enumerate(paths):
         t = time.perf_counter()
@@ -357,16 +382,16 @@ def main(argv=None) -> dict:
         gts = {}
         gt_rows.append(asset_and_export(gt, asset, gts))
         gt_secs.append(gts)
-        for g in a.growers:
+        for g, rooting, k in keys:
             tm = {}
             t = time.perf_counter()
             pred = grow(ori, occ, grid, grower=g, n_strands=cfg["strands"], seed=i, device=device,
-                        weights=a.weights)
+                        weights=a.weights, rooting=rooting)
             tm["grow"] = time.perf_counter() - t
-            rows[g].append(strand_metrics(pred, gt, gt_samples, surface, grid, device, asset, tm))
-            secs[g].append(tm)
-            print(f"[{i + 1}/{len(paths)}] {meta.get('style')} {g}: chamfer {rows[g][-1]['chamfer_mm']:.2f} mm, "
-                  f"F@4mm {rows[g][-1]['f_4mm_40deg']:.3f}, grow {tm['grow']:.1f} s", flush=True)
+            rows[k].append(strand_metrics(pred, gt, gt_samples, surface, grid, device, asset, tm))
+            secs[k].append(tm)
+            print(f"[{i + 1}/{len(paths)}] {meta.get('style')} {k}: chamfer {rows[k][-1]['chamfer_mm']:.2f} mm, "
+                  f"F@4mm {rows[k][-1]['f_4mm_40deg']:.3f}, grow {tm['grow']:.1f} s", flush=True)
         # written after every sample: a long run that is stopped keeps what it measured
         write_result(result, a, rows, secs, gt_rows, gt_secs, predict_s, complete=i + 1 == len(paths))
     print(result["markdown"])

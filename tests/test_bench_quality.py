@@ -1,6 +1,7 @@
 """Smoke test of bench/bench_quality.py: its ``--quick`` form on one tiny held-out sample
 with tiny weights (an IRHairNet whose occupancy is everywhere on, a random GrowingNet), so
-every stage runs: sample build, predict, both growers, every metric, the table. Checks the
+every stage runs: sample build, predict, both growers with both rootings, every metric,
+the table. Checks the
 JSON's structure, sane ranges and internal consistency, not fixed numbers."""
 import json
 import math
@@ -28,7 +29,7 @@ def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("out")
     js, md = out / "quality.json", out / "quality.md"
     argv = ["--quick", "--data", str(out / "data"), "--weights", str(wdir), "--count", "1",
-            "--strands", "150", "--gt-strands", "300", "--n-orient", "8", "--json", str(js), "--markdown", str(md)]
+            "--strands", "150", "--gt-strands", "300", "--n-orient", "8", "--rootings", "scalp,volume", "--json", str(js), "--markdown", str(md)]
     res = bq.main(argv)
     return res, json.loads(js.read_text()), md.read_text(), out
 
@@ -48,7 +49,8 @@ def test_structure(run):
     res, data, _, out = run
     assert data["benchmark"] == "quality" and data["quick"] is True
     assert data["settings"]["count"] == 1 and data["settings"]["seed"] == bq.HELDOUT_SEED
-    assert set(data["growers"]) == {"net", "trace"}
+    assert set(data["growers"]) == {"net", "trace", "net/volume", "trace/volume"}
+    assert data["settings"]["rootings"] == ["scalp", "volume"]
     assert len(data["samples"]) == 1 and data["samples"][0]["dataset_seed"] == bq.HELDOUT_SEED
     assert data["samples"][0]["gt_strands"] == 300
     assert (out / "data" / "sample_000000.npz").is_file()
@@ -91,22 +93,28 @@ def test_asset_columns(run):
         for k in ("penetration_points", "penetration_strands", "valid_roots"):
             assert 0.0 <= m[k]["mean"] <= 1.0, (g, k)
         assert m["root_distance_mm_median"]["mean"] >= 0
-    # the generator roots its strands on the scalp
+    # the generator roots its strands on the scalp, and so does scalp rooting; volume
+    # seeds in a field that fills the box do not start on it
     assert data["ground_truth"]["metrics"]["valid_roots"]["mean"] > 0.9
+    for g in ("net", "trace"):
+        scalp, vol = (data["growers"][k]["metrics"]["valid_roots"]["mean"] for k in (g, f"{g}/volume"))
+        assert scalp >= 0.99 and vol < 0.5, (g, scalp, vol)
 
 
 def test_markdown_table(run):
     _, data, md, _ = run
     rows = [ln for ln in md.splitlines() if ln.startswith("| ") and "---" not in ln]
-    assert len(rows) == 1 + 2 + len(bq.PUBLISHED)
+    assert len(rows) == 1 + 4 + len(bq.PUBLISHED)
     for name, vals in bq.PUBLISHED.items():
         assert f"| {name} (published) |" in md and f"| {vals[0]:.2f} |" in md
     c = data["growers"]["trace"]["metrics"]["chamfer_mm"]["mean"]
     assert f"| hdhair Warp tracer | this project's held-out synthetic set" in md and f"{c:.2f}" in md
+    assert "| hdhair Warp tracer, volume seeds (no rooting) |" in md
     assert "not comparable" in md
 
 
-@pytest.mark.parametrize("argv", [["--count", "0"], ["--growers", "net,nope"], ["--strands", "-1"]])
+@pytest.mark.parametrize("argv", [["--count", "0"], ["--growers", "net,nope"], ["--strands", "-1"],
+                                  ["--rootings", "skin"]])
 def test_bad_arguments(argv, tmp_path):
     with pytest.raises(SystemExit):
         bq.parse_args(["--data", str(tmp_path), "--json", str(tmp_path / "x.json")] + argv)
