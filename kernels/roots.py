@@ -22,8 +22,9 @@ blue-noise subsets of candidate points.
   more than ``n`` is used the same way.
 - :func:`farthest_point_sampling`: greedy farthest-point subset (the first chosen point
   is ``start``; each next one is the candidate farthest from the chosen set, first
-  maximum wins ties). One Warp thread on the CPU: ``O(n * M)`` work, ~1 s for 10,000 of
-  40,000 candidates (the bust asset's fixed roots; runs use :func:`blue_noise_subset`).
+  maximum wins ties). One Warp thread on the CPU: ``O(n * M)`` work (the bust asset's
+  fixed roots; runs use :func:`blue_noise_subset`, several times faster for 10,000 roots:
+  ``bench/bench_rooting.py``).
 """
 from __future__ import annotations
 
