@@ -1,7 +1,11 @@
 """Automatic hair mask from the learned segmenter (``nets.hairseg``), in the photo's pixels.
 
 1. ``nets.hairseg.segment_hair``: hair probability (H,W) float32 of the whole photo.
-2. Threshold at ``THRESHOLD``.
+2. Threshold at ``THRESHOLD``, then clear the face's interior when landmarks are known:
+   eyes, nose and mouth are never scalp hair (a dark-featured face can look like hair to the
+   net). The zone (``face_interior``) is a half-ellipse pair centred on the nose-bottom
+   landmark, aligned with the eye line: up to ``FACE_INTERIOR[0]`` interocular distances
+   above the eye line, ``FACE_INTERIOR[1]`` below the nose, ``FACE_INTERIOR[2]`` to each side.
 3. Keep the connected parts (8-connected) that reach the head zone: an ellipse around the
    face box, centre ``(x + w/2, y + 0.35 h)``, semi-axes ``HEAD_ZONE`` x (w, h) (hair grows
    from the scalp, so every part of a head's hair touches it; hands, other people and
@@ -30,6 +34,8 @@ HEAD_ZONE = (1.0, 1.0)
 KEEP_FRACTION = 0.2
 REFINE_GRABCUT = False
 HOLE_FRACTION = 0.01
+#: face-interior zone in interocular distances: above the eye line, below the nose, half-width
+FACE_INTERIOR = (0.35, 1.05, 0.95)
 
 _CACHE: dict = {}
 
@@ -80,6 +86,26 @@ def head_zone(shape, face) -> np.ndarray:
     return (X[None, :] ** 2 + Y[:, None] ** 2) <= 1.0
 
 
+def face_interior(shape, face) -> np.ndarray:
+    """(H,W) bool zone of the eyes, nose and mouth of ``face`` (module docstring, step 2);
+    all False when the face has no landmarks."""
+    H, W = shape
+    if face is None or getattr(face, "landmarks", None) is None:
+        return np.zeros((H, W), bool)
+    eyes = face.eye_points()
+    iod = max(face.interocular, 1.0)
+    u = (eyes[1] - eyes[0]) / iod                      # along the eye line, image-right
+    v = np.array([-u[1], u[0]])                        # perpendicular, pointing down the face
+    c = face.nose
+    up = float((c - eyes.mean(0)) @ v) + FACE_INTERIOR[0] * iod
+    down, side = FACE_INTERIOR[1] * iod, FACE_INTERIOR[2] * iod
+    X, Y = np.meshgrid(np.arange(W) + 0.5 - c[0], np.arange(H) + 0.5 - c[1])
+    a = (X * u[0] + Y * u[1]) / side
+    b = X * v[0] + Y * v[1]
+    b = np.where(b < 0, b / max(up, 1.0), b / down)
+    return a * a + b * b <= 1.0
+
+
 def clean_mask(raw: np.ndarray, face=None) -> np.ndarray:
     """Steps 3-4 of the module docstring on a thresholded (H,W) bool mask."""
     m = np.ascontiguousarray(raw, np.uint8)
@@ -117,5 +143,5 @@ def auto_hair_mask(photo: np.ndarray, face=None, *, model=None, weights=None,
     if REFINE_GRABCUT if refine is None else refine:
         from pipeline.photo.hairmask import refine_with_grabcut
 
-        return clean_mask(refine_with_grabcut(img, prob), face)
-    return clean_mask(prob >= threshold, face)
+        return clean_mask(refine_with_grabcut(img, prob) & ~face_interior(img.shape[:2], face), face)
+    return clean_mask((prob >= threshold) & ~face_interior(img.shape[:2], face), face)
