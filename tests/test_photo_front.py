@@ -318,7 +318,7 @@ def test_bench_masks_only_on_two_photos(tmp_path, segmenter_weights):
     assert cv2.imread(str(sheet)).shape[:2] == (192, 8 * 192)
 
 
-def _face(eye_l, eye_r, nose):
+def _face_at(eye_l, eye_r, nose):
     """A FaceBox with its eye corners 10 px either side of the given eye centres."""
     from pipeline.photo.face import FaceBox
 
@@ -331,14 +331,14 @@ def _face(eye_l, eye_r, nose):
 def test_face_interior_covers_eyes_nose_mouth_not_forehead_and_follows_roll():
     from pipeline.photo.segment import face_interior
 
-    f = _face((100, 120), (160, 120), (130, 160))  # interocular 60 px, nose 40 px below the eyes
+    f = _face_at((100, 120), (160, 120), (130, 160))  # interocular 60 px, nose 40 px below the eyes
     z = face_interior((300, 300), f)
     for x, y in [(100, 120), (160, 120), (130, 160), (130, 185), (130, 215)]:  # eyes, nose, mouth, chin
         assert z[y, x], (x, y)
     for x, y in [(130, 90), (130, 240), (50, 140), (215, 140)]:  # forehead, below the chin, beside the face
         assert not z[y, x], (x, y)
     # rolled 90 degrees (eye line vertical, the face pointing image-left): the zone turns with it
-    r = face_interior((300, 300), _face((150, 100), (150, 160), (110, 130)))
+    r = face_interior((300, 300), _face_at((150, 100), (150, 160), (110, 130)))
     assert r[130, 110] and r[130, 85] and not r[130, 200] and not r[130, 160 + 60]
     assert not face_interior((50, 50), None).any()
 
@@ -348,7 +348,7 @@ def test_auto_mask_clears_the_face_interior_but_keeps_the_hair():
     face can give): the cap stays, eyes and mouth go."""
     from pipeline.photo.segment import auto_hair_mask
 
-    f = _face((100, 120), (160, 120), (130, 160))
+    f = _face_at((100, 120), (160, 120), (130, 160))
     prob = np.zeros((300, 300), np.float32)
     prob[30:100, 60:200] = 1.0       # cap above the brows
     prob[100:125, 90:110] = 1.0      # left eye, touching the cap
