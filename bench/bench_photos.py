@@ -2,7 +2,7 @@
 
     python bench/bench_photos.py --photos DIR [--photos DIR2 ...] [--weights HAIRSEG.pt]
         --json OUT [--sheet PNG] [--limit N] [--masks-only] [--grabcut] [--refine]
-        [--strands 10000] [--runs auto,gt] [--device cpu]
+        [--strands 10000] [--runs auto,gt] [--device cpu] [--resume]
     python bench/bench_photos.py --calibrate --photos DIR [--limit N] --json OUT
 
 Every photo of DIR (``*.jpg`` / ``*.png``, ``NAME_hair.png`` beside it is its ground-truth
@@ -26,6 +26,9 @@ over the sorted list (a fixed subset). Per photo:
 where it is null, and ``n`` says over how many). ``--sheet``: a contact sheet, one tile per
 photo (automatic mask outline green, ground truth red; with the 3-D stages, the strands
 projected onto the photo beside it).
+
+``--json`` is rewritten after every photo (``"complete": false`` until the last);
+``--resume`` keeps the photos an interrupted run with the same settings left there.
 
 ``--calibrate``: the constants of ``pipeline.photo.mask_align`` and ``pipeline.photo.checks``
 measured on ground-truth masks of photos with a detected face (use training photos).
@@ -263,40 +266,72 @@ def summarize(rows: List[Dict]) -> Dict:
     return out
 
 
+def _settings(folders, weights, limit, masks_only, strands, device, runs) -> Dict:
+    """What a partial result must match to be resumed."""
+    return {"bench": "photos", "masks_only": bool(masks_only), "folders": [str(f) for f in folders],
+            "limit": limit, "runs": list(runs) if not masks_only else [],
+            "weights": str(weights or "weights/hairseg.pt"), "strands": int(strands), "device": str(device)}
+
+
+def resumable_rows(path, settings: Dict) -> List[Dict]:
+    """Rows of an earlier, interrupted run written to ``path`` with the same ``settings``
+    (empty when the file is absent); a file from other settings is a ``ValueError``."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        return []
+    with open(path) as f:
+        old = json.load(f)
+    differ = sorted(k for k, v in settings.items() if old.get(k) != v)
+    if differ:
+        raise ValueError(f"--resume: {path} was written with other settings ({', '.join(differ)})")
+    return list(old.get("rows", []))
+
+
 def run_bench(folders, *, weights=None, limit=None, masks_only=False, grabcut=False, refine=False,
-              strands=10000, device="cpu", sheet=None, progress=True, runs=("auto", "gt")) -> Dict:
-    """The whole bench (module docstring) -> the JSON-ready result."""
+              strands=10000, device="cpu", sheet=None, progress=True, runs=("auto", "gt"),
+              checkpoint=None, resume=False) -> Dict:
+    """The whole bench (module docstring) -> the JSON-ready result. ``checkpoint``: a JSON
+    path rewritten after every photo (``"complete": false`` until the end); ``resume``: keep
+    the rows already there (same settings) and run only the missing photos (the contact
+    sheet then shows only the photos run now)."""
     import torch
 
     from pipeline.photo.checks import strict_json
     from pipeline.photo.segment import load_segmenter
 
+    settings = _settings(folders, weights, limit, masks_only, strands, device, runs)
+    rows: List[Dict] = resumable_rows(checkpoint, settings) if (resume and checkpoint) else []
+    done = {(r["folder"], r["photo"]) for r in rows}
     model = load_segmenter(weights)
     tiles = [] if sheet else None
-    rows: List[Dict] = []
     t_all = time.perf_counter()
+
+    def result(complete: bool) -> Dict:
+        groups = sorted({r["folder"] for r in rows})
+        return strict_json({
+            **settings, "complete": complete, "torch_threads": torch.get_num_threads(),
+            "platform": platform.platform(), "cpu_count": os.cpu_count(), "seconds": time.perf_counter() - t_all,
+            "summary": {"all": summarize(rows), **{g: summarize([r for r in rows if r["folder"] == g]) for g in groups}},
+            "rows": rows,
+        })
+
     for folder in folders:
         files = list_photos(folder, limit)
         for k, p in enumerate(files):
+            if (p.parent.parent.name + "/" + p.parent.name, p.name) in done:
+                continue
             rows.append(bench_photo(p, model, masks_only=masks_only, grabcut=grabcut, refine=refine,
                                     strands=strands, device=device, hairseg_weights=weights, tiles=tiles,
                                     runs=runs))
+            if checkpoint:
+                _write_json(pathlib.Path(checkpoint), result(False))
             if progress:
                 m = rows[-1]["mask"]
                 print(f"[{k + 1}/{len(files)}] {p.name}: face {rows[-1]['face_found']}, "
                       f"IoU {m['iou']:.3f}" if m else f"[{k + 1}/{len(files)}] {p.name}", file=sys.stderr, flush=True)
-    groups = sorted({r["folder"] for r in rows})
-    res = {
-        "bench": "photos", "masks_only": bool(masks_only), "folders": [str(f) for f in folders],
-        "limit": limit, "runs": list(runs) if not masks_only else [], "weights": str(weights or "weights/hairseg.pt"), "strands": int(strands),
-        "device": str(device), "torch_threads": torch.get_num_threads(), "platform": platform.platform(),
-        "cpu_count": os.cpu_count(), "seconds": time.perf_counter() - t_all,
-        "summary": {"all": summarize(rows), **{g: summarize([r for r in rows if r["folder"] == g]) for g in groups}},
-        "rows": rows,
-    }
     if sheet:
         _write_png(pathlib.Path(sheet), contact_sheet(tiles))
-    return strict_json(res)
+    return result(True)
 
 
 def calibrate(folders, limit=None) -> Dict:
@@ -359,6 +394,8 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--calibrate", action="store_true", help="measure the mask-alignment constants")
+    p.add_argument("--resume", action="store_true", help="--json is rewritten after every photo; with --resume "
+                                                         "the photos already there (same settings) are kept")
     a = p.parse_args(argv)
     if a.threads:
         import torch
@@ -369,7 +406,7 @@ def main(argv=None) -> int:
     else:
         res = run_bench(a.photos, weights=a.weights, limit=a.limit, masks_only=a.masks_only, grabcut=a.grabcut,
                         refine=a.refine, strands=a.strands, device=a.device, sheet=a.sheet,
-                        runs=tuple(r for r in a.runs.split(",") if r))
+                        runs=tuple(r for r in a.runs.split(",") if r), checkpoint=a.json, resume=a.resume)
     _write_json(pathlib.Path(a.json), res)
     print(json.dumps(res.get("summary", res), indent=1))
     return 0

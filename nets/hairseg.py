@@ -75,6 +75,18 @@ class HairSegConfig:
         return cls()
 
     @classmethod
+    def wide(cls) -> "HairSegConfig":
+        """Wider deep stages (160, 256, 384 ch at strides 8-32): 320 px, 1.51 M parameters."""
+        return cls(widths=(32, 64, 160, 256, 384))
+
+    @classmethod
+    def preset(cls, name: str) -> "HairSegConfig":
+        """``"full"``, ``"wide"`` or ``"tiny"``."""
+        if name not in ("full", "wide", "tiny"):
+            raise ValueError(f"unknown HairSegConfig preset {name!r} (full, wide, tiny)")
+        return getattr(cls, name)()
+
+    @classmethod
     def tiny(cls) -> "HairSegConfig":
         """For tests: 64 px input, a few thousand parameters."""
         return cls(size=64, widths=(8, 12, 16, 24, 32), depth=1, context=True)

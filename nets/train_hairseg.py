@@ -581,7 +581,7 @@ def main(argv=None) -> int:
     t.add_argument("--batch-size", type=int, default=32)
     t.add_argument("--lr", type=float, default=2e-3)
     t.add_argument("--size", type=int, default=None)
-    t.add_argument("--config", choices=["full", "tiny"], default="full")
+    t.add_argument("--config", choices=["full", "wide", "tiny"], default="full")
     t.add_argument("--loss", choices=["bce", "bce_dice"], default="bce_dice")
     t.add_argument("--balance", type=float, default=0.0)
     t.add_argument("--val-every", type=int, default=20)
@@ -617,7 +617,7 @@ def main(argv=None) -> int:
     tm.add_argument("--repeats", type=int, default=11)
     a = ap.parse_args(argv)
     if a.cmd == "train":
-        cfg = HairSegConfig.full() if a.config == "full" else HairSegConfig.tiny()
+        cfg = HairSegConfig.preset(a.config)
         r = train_hairseg(a.data, a.out, steps=a.steps, time_limit_s=a.time_limit_s, batch_size=a.batch_size,
                           lr=a.lr, device=a.device, resume=a.resume, size=a.size, config=cfg,
                           log_every=a.log_every, ckpt_every=a.ckpt_every, eval_every=a.eval_every,

@@ -318,6 +318,37 @@ def test_bench_masks_only_on_two_photos(tmp_path, segmenter_weights):
     assert cv2.imread(str(sheet)).shape[:2] == (192, 8 * 192)
 
 
+@needs_data
+def test_bench_resume_keeps_done_photos_and_refuses_other_settings(tmp_path, segmenter_weights):
+    import shutil
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    import bench_photos
+
+    folder = tmp_path / "set" / "photos"
+    folder.mkdir(parents=True)
+    names = ["lfw_Aaron_Peirsol_0001", "lfw_Joe_Torre_0002"]
+    for n in names:
+        for suffix in (".jpg", "_hair.png"):
+            shutil.copy(DATA / "lfw" / "test" / f"{n}{suffix}", folder / f"{n}{suffix}")
+    out = tmp_path / "b.json"
+    args = ["--photos", str(folder), "--masks-only", "--json", str(out)]
+    assert bench_photos.main(args) == 0
+    full = json.loads(out.read_text())
+    assert full["complete"] is True
+    # an interrupted run: only the first photo is on record, marked with a sentinel
+    part = dict(full, complete=False, rows=[dict(full["rows"][0], sentinel=1)])
+    out.write_text(json.dumps(part))
+    assert bench_photos.main(args + ["--resume"]) == 0
+    res = json.loads(out.read_text())
+    assert res["complete"] is True and [r["photo"] for r in res["rows"]] == [n + ".jpg" for n in names]
+    assert res["rows"][0].get("sentinel") == 1 and "sentinel" not in res["rows"][1]  # kept, not re-run
+    assert res["rows"][1]["mask"]["iou"] == pytest.approx(full["rows"][1]["mask"]["iou"], abs=1e-12)
+    assert res["summary"]["all"]["mask.iou"]["n"] == 2
+    with pytest.raises(ValueError, match="other settings.*limit"):
+        bench_photos.main(args + ["--resume", "--limit", "1"])
+
+
 def _face_at(eye_l, eye_r, nose):
     """A FaceBox with its eye corners 10 px either side of the given eye centres."""
     from pipeline.photo.face import FaceBox

@@ -183,7 +183,7 @@ def _cmd_train_hairseg(args) -> int:
 
     if not Path(args.data).exists():
         raise ValueError(f"--data {args.data}: no such folder or file")
-    config = HairSegConfig.full() if args.config == "full" else HairSegConfig.tiny()
+    config = HairSegConfig.preset(args.config)
     res = train_hairseg(args.data, args.out, steps=args.steps, time_limit_s=args.time_limit,
                         batch_size=args.batch, lr=args.lr, device=args.device, resume=args.resume,
                         size=args.size, config=config, log_every=args.log_every, ckpt_every=args.ckpt_every,
@@ -227,7 +227,7 @@ def _register_hairseg(subparsers) -> None:
     t.add_argument("--batch", type=int, default=32)
     t.add_argument("--lr", type=float, default=2e-3)
     t.add_argument("--size", type=int, default=None, help="network input px (multiple of 32)")
-    t.add_argument("--config", choices=("full", "tiny"), default="full")
+    t.add_argument("--config", choices=("full", "wide", "tiny"), default="full")
     t.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     t.add_argument("--workers", type=int, default=0, help="DataLoader workers")
