@@ -36,6 +36,7 @@ measured on ground-truth masks of photos with a detected face (use training phot
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import pathlib
@@ -303,13 +304,17 @@ def run_bench(folders, *, weights=None, limit=None, masks_only=False, grabcut=Fa
     rows: List[Dict] = resumable_rows(checkpoint, settings) if (resume and checkpoint) else []
     done = {(r["folder"], r["photo"]) for r in rows}
     model = load_segmenter(weights)
+    from nets.hairseg import DEFAULT_WEIGHTS
+
+    wpath = pathlib.Path(weights) if weights else DEFAULT_WEIGHTS
+    md5 = hashlib.md5((wpath / "hairseg.pt" if wpath.is_dir() else wpath).read_bytes()).hexdigest()
     tiles = [] if sheet else None
     t_all = time.perf_counter()
 
     def result(complete: bool) -> Dict:
         groups = sorted({r["folder"] for r in rows})
         return strict_json({
-            **settings, "complete": complete, "torch_threads": torch.get_num_threads(),
+            **settings, "weights_md5": md5, "complete": complete, "torch_threads": torch.get_num_threads(),
             "platform": platform.platform(), "cpu_count": os.cpu_count(), "seconds": time.perf_counter() - t_all,
             "summary": {"all": summarize(rows), **{g: summarize([r for r in rows if r["folder"] == g]) for g in groups}},
             "rows": rows,
