@@ -8,25 +8,29 @@ side with the page of an earlier commit, for the same strands, in one run.
 Strands: the generator's ``long_wavy`` style (seed 0, ``--points`` points per strand; the
 page shows at most ``DEFAULT_MAX_POINTS``, thinned along each strand). Pages: this
 checkout's ``pipeline.viewer.page.build_page`` (bust included) and, with ``--baseline REF``
-(default: the commit before the startup work; ``none`` to skip), the same data block in
-``REF``'s ``pipeline/viewer/viewer.html`` (read with ``git show``; the points rewritten as
-the plain int16 codes that template reads, everything else as is). Each repeat opens every page once, alternating, in a fresh ``chromium --headless
+(default: the commit before the preview first frame; ``none`` to skip), the same data in
+``REF``'s ``pipeline/viewer/viewer.html`` (read with ``git show``) as that template reads
+it: one data block (the bust moved into it, no preview), the points as they are for a
+template that inflates them (``DecompressionStream``), else as plain int16 codes. Each repeat opens every page once, alternating, in a fresh ``chromium --headless
 --disable-gpu`` (SwiftShader WebGL) driven over the DevTools pipe
 (:class:`pipeline.viewer.headless.Browser`), and waits for the page to finish.
 
 Reported per page, medians over the repeats (all values kept), from the page's own
 ``performance.now()`` marks (ms since navigation start, real time):
 
-- ``load_ms``: navigation -> the data block is parsed (file read, HTML parse; the page of
-  this checkout makes its GL context, shaders and pipeline warm-up meanwhile, the page of
-  the baseline after it);
-- ``js_decode_ms``: the data block's JSON parse, and the strands' decoding and buffer build
+- ``load_ms``: navigation -> the block the first frame is drawn from is parsed (file read,
+  HTML parse up to it: the small first block for a page with a preview, the data block
+  otherwise; the GL context, shaders and pipeline warm-up run before it, in the pages since
+  8043658);
+- ``js_decode_ms``: that block's JSON parse and the strands' decoding and buffer build
   (base64 -> typed arrays, tangents, index, upload calls);
 - ``js_other_ms``: the rest of the script before the frame is waited on: bust, camera and
-  controls, the draw calls (and, in the baseline, the GL context and shaders);
+  controls, the draw calls;
 - ``draw_ms``: draw issued -> frame finished (``readPixels`` waits for the GPU process);
-- ``first_frame_ms``: their sum, the first frame with strands; ``full_frame_ms`` where the
-  page draws a coarse level first (software renderers), the frame with every point;
+- ``first_frame_ms``: their sum, the first frame with strands (``first_frame_kind``:
+  ``preview``, ``coarse`` or ``full``); ``shown_ms``: the first animation frame after it
+  (the page composited); ``data_ms``: the data block parsed; ``full_frame_ms``: the frame
+  with every point, where the first frame is a preview or a coarse level;
 - ``cpu_s``: CPU seconds (user + system) of the whole browser from navigation until the page
   is done (full frame included), a measure of the work that load on the machine does not
   stretch the way it stretches wall time.
@@ -60,14 +64,16 @@ import numpy as np  # noqa: E402
 from pipeline.viewer import headless  # noqa: E402
 from pipeline.viewer.page import DATA_MARK, build_page, decode_points  # noqa: E402
 
-#: main before the viewer's startup work (the page measured at 5.6 s to the first frame)
-BASELINE_REF = "ec239b94eb9acf800c1d6c5fa95ace2f0566c848"
+#: main before the preview first frame (3.7 s to its coarse first frame, docs/bench/viewer_cpu.json
+#: of that commit); ec239b94eb9acf800c1d6c5fa95ace2f0566c848 is main before any startup work
+BASELINE_REF = "f0c34e74828c37a0b8430416a071366c8ca4296d"
 DATA_RE = re.compile(r'(<script type="application/json" id="hdhair-data">)(.*?)(</script>)', re.S)
+FIRST_RE = re.compile(r'<script type="application/json" id="hdhair-first">(.*?)</script>', re.S)
 
 
 def baseline_page(html: str, ref: str) -> str:
-    """The data of page ``html`` in the viewer template of git commit ``ref`` (the points as
-    plain int16 codes, as that template reads them)."""
+    """The data of page ``html`` in the viewer template of git commit ``ref``, laid out as
+    that template reads it (module docstring)."""
     r = subprocess.run(["git", "-C", str(ROOT), "show", f"{ref}:pipeline/viewer/viewer.html"],
                        capture_output=True, text=True)
     if r.returncode != 0:
@@ -78,11 +84,15 @@ def baseline_page(html: str, ref: str) -> str:
     m = DATA_RE.search(html)
     if m is None:
         raise RuntimeError("the page has no data block")
-    # the baseline reads plain int16 codes (its layout); the same escaping as build_page
     d = json.loads(m.group(2))
-    counts = np.frombuffer(base64.b64decode(d["counts"]), "<u4")
-    q = decode_points(base64.b64decode(d["points"]), counts)
-    d["points"] = base64.b64encode(q.astype("<i2").tobytes()).decode("ascii")
+    first = FIRST_RE.search(html)
+    if first is not None and "bust" in json.loads(first.group(1)):
+        d["bust"] = json.loads(first.group(1))["bust"]
+    if "DecompressionStream" not in template:  # plain int16 codes (the layout before 83256a6)
+        counts = np.frombuffer(base64.b64decode(d["counts"]), "<u4")
+        q = decode_points(base64.b64decode(d["points"]), counts)
+        d["points"] = base64.b64encode(q.astype("<i2").tobytes()).decode("ascii")
+    # the same escaping as build_page
     text = json.dumps(d, separators=(",", ":")).replace("<", "\\u003c").replace("://", ":\\/\\/")
     return template.replace(DATA_MARK, text)
 
@@ -90,13 +100,21 @@ def baseline_page(html: str, ref: str) -> str:
 def split(phases: dict) -> dict:
     """The page's phase marks (ms since navigation) -> the durations of the module docstring."""
     p = phases
-    loaded = p.get("data", p["start"])  # the data block is parsed; the script may start earlier
-    strands0 = p.get("bust", p["context"])  # the strands' decoding starts after the bust's
-    decode = (p["parsed"] - loaded) + (p["strands"] - strands0)
+    if "first_decoded" in p:  # a preview drawn from the first block
+        loaded = p["first_data"]
+        decode = (p["first_parsed"] - loaded) + (p["first_decoded"] - p["bust"])
+    elif "first_data" in p:  # this layout without a preview: the bust decoded before "data"
+        loaded = p["data"]
+        decode = p["strands"] - loaded
+    else:  # earlier layouts: the bust decoded after the data block's parse
+        loaded = p.get("data", p["start"])  # the data block is parsed; the script may start earlier
+        strands0 = p.get("bust", p["context"])  # the strands' decoding starts after the bust's
+        decode = (p["parsed"] - loaded) + (p["strands"] - strands0)
     out = {"load_ms": loaded, "js_decode_ms": decode, "js_other_ms": p["drawn"] - loaded - decode,
            "draw_ms": p["first_frame"] - p["drawn"], "first_frame_ms": p["first_frame"]}
-    if "full_frame" in p:
-        out["full_frame_ms"] = p["full_frame"]
+    for key, mark in (("shown_ms", "first_shown"), ("data_ms", "data"), ("full_frame_ms", "full_frame")):
+        if mark in p:
+            out[key] = p[mark]
     return {k: round(v, 1) for k, v in out.items()}
 
 
@@ -114,6 +132,9 @@ def run_page(path: pathlib.Path, hash_: str, size) -> dict:
     row.update(cpu_s=round(out["cpu_s"], 2), load_avg_1min=round(load, 2))
     if rep:
         row["first_frame_coarse"] = bool(rep.get("first_frame_coarse"))
+        row["first_frame_kind"] = rep.get("first_frame_kind") or ("coarse" if rep.get("first_frame_coarse") else "full")
+        if rep.get("preview_points"):
+            row.update(preview_strands=rep["preview_strands"], preview_points=rep["preview_points"])
         row["renderer"] = rep.get("renderer")
         for k in ("redraw_ms", "redraw_coarse_ms"):
             if rep.get(k) is not None:

@@ -32,6 +32,14 @@ def page_data(html: str) -> dict:
     return json.loads(m.group(1))
 
 
+def first_block(html: str) -> dict:
+    """The page's first (small) data block: bust, preview strands, meta."""
+    m = re.search(r'<script type="application/json" id="hdhair-first">(.*?)</script>', html, re.S)
+    assert m, "no first block in the page"
+    assert m.start() < html.index('id="hdhair-data"')  # before the data block in the file
+    return json.loads(m.group(1))
+
+
 def decode(s: str, dtype, cols=None) -> np.ndarray:
     a = np.frombuffer(base64.b64decode(s), dtype=dtype)
     return a.reshape(-1, cols) if cols else a
@@ -122,6 +130,32 @@ def test_point_coding_round_trips_with_wrapping_deltas():
         decode_points(blob, counts + np.eye(len(counts), dtype=int)[0])
 
 
+def test_preview_is_every_mth_strand_thinned_with_roots_and_tips():
+    """The first block's preview: plain int16 codes of every m-th strand shown, each a
+    subsequence of that strand's points (root and tip kept), within the point budget, with
+    that strand's colours; absent when the points shown fit the budget."""
+    s = random_strands(3000, 40, seed=4)
+    color = np.random.default_rng(5).random((3000, 3))
+    html = build_page(s, bust=False, color=color, preview_points=9000)
+    d, f = page_data(html), first_block(html)
+    pv = f["preview"]
+    m = pv["strand_stride"]
+    counts, codes = decode(pv["counts"], "<u4"), decode(pv["points"], "<i2", 3)
+    assert m > 1 and len(counts) == len(range(0, 3000, m)) and counts.sum() == len(codes) <= 9000
+    assert counts.min() >= 8  # each preview strand is still a curve
+    full, fc = page_codes(d), decode(d["counts"], "<u4")
+    offs, poffs = (np.concatenate([[0], np.cumsum(c.astype(np.int64))]) for c in (fc, counts))
+    for j, i in enumerate(range(0, 3000, m)):
+        mine, theirs = codes[poffs[j]:poffs[j + 1]], full[offs[i]:offs[i + 1]]
+        np.testing.assert_array_equal(mine[[0, -1]], theirs[[0, -1]])
+        hit = (theirs[None, :, :] == mine[:, None, :]).all(axis=2)  # (mine, theirs)
+        assert (np.diff(hit.argmax(axis=1)) > 0).all() and hit.any(axis=1).all()  # a subsequence
+    for mode in ("id", "hair"):
+        np.testing.assert_array_equal(decode(pv["colors"][mode], "u1", 3), decode(d["colors"][mode], "u1", 3)[::m])
+    assert f["meta"] == d["meta"] and f["lo"] == d["lo"] and f["step"] == d["step"]
+    assert "preview" not in first_block(build_page(s, bust=False, preview_points=120000))
+
+
 def test_default_colours_are_shared_with_the_previews():
     s = random_strands(50, 10)
     d = page_data(build_page(s, bust=False))
@@ -165,6 +199,8 @@ def test_bad_input_is_refused():
         build_page(s, color=np.full((10, 3), 2.0))
     with pytest.raises(ValueError, match="guide"):
         build_page(s, guide=np.zeros(3, bool))
+    with pytest.raises(ValueError, match="preview_points"):
+        build_page(s, preview_points=1)
     bad = s.with_points(np.where(np.arange(s.num_points)[:, None] == 3, np.nan, s.points).astype(np.float32))
     with pytest.raises(ValueError):
         build_page(bad)
@@ -173,8 +209,9 @@ def test_bad_input_is_refused():
 def test_bust_is_decimated_and_close_to_the_reference():
     from pipeline.data.bust import bust_sdf_reference, reference_bust
 
-    d = page_data(build_page(random_strands(5, 5)))
-    b = d["bust"]
+    html = build_page(random_strands(5, 5))
+    assert "bust" not in page_data(html)  # in the first block only
+    b = first_block(html)["bust"]
     v = np.asarray(b["lo"]) + (decode(b["points"], "<i2", 3).astype(np.float64) + 32768) * np.asarray(b["step"])
     f = decode(b["faces"], "<u2" if b["index_bytes"] == 2 else "<u4", 3)
     assert f.max() < len(v) and len(f) < len(reference_bust().faces) / 2
@@ -267,7 +304,9 @@ def rendered(hair, tmp_path_factory):
                         ("front_bust", "view=front&ui=0"), ("guides", "view=front&bust=0&ui=0&guides=only")):
         shots[name] = _drawn(headless.screenshot(page, tmp / f"{name}.png", hash_, (W, H)))
     report = headless.first_frame(page, "view=back&color=depth", (W, H))
-    return page, page_data(page.read_text()), shots, report
+    d = page_data(page.read_text())
+    d["first"] = first_block(page.read_text())
+    return page, d, shots, report
 
 
 @pytest.mark.parametrize("view", ["front", "side"])
@@ -304,7 +343,7 @@ def test_chromium_draws_the_bust_inside_its_silhouette(rendered):
     page, d, shots, _ = rendered
     _, hair_only = shots["front"]
     img, with_bust = shots["front_bust"]
-    b = d["bust"]
+    b = d["first"]["bust"]
     v = np.asarray(b["lo"]) + (decode(b["points"], "<i2", 3).astype(np.float64) + 32768) * np.asarray(b["step"])
     f = decode(b["faces"], "<u2" if b["index_bytes"] == 2 else "<u4", 3)
     q = camera.project(v, d["meta"]["cameras"]["front"], W, H)[:, :2]
@@ -339,6 +378,7 @@ def test_chromium_reports_the_first_frame(rendered):
     assert report["view"] == "back" and report["color"] == "depth"  # the URL hash was applied
     assert "first frame" in report["title"]
     assert report["antialias"] is False  # SwiftShader is recognised as a software renderer
+    assert report["first_frame_kind"] == "preview"  # 60,000 points: more than the preview's 40,000
 
 
 def test_chromium_draws_the_coarse_level_first_then_every_point(tmp_path):
@@ -370,3 +410,33 @@ def test_chromium_draws_the_coarse_level_first_then_every_point(tmp_path):
         assert near[name][drawn].mean() > 0.99, name  # drawn along its own polylines
     assert near["coarse"][shots["full"]].mean() < 0.8  # the zigzag is not the straight line
     assert (shots["full"] & ~shots["coarse"]).sum() > 0.3 * shots["full"].sum()  # steep lines: a pixel a row
+
+
+@pytest.mark.parametrize("view", ["front", "side"])
+def test_chromium_draws_the_preview_first_then_every_point(tmp_path, hair, view):
+    """A page with more points than its preview budget draws the preview strands (every m-th
+    strand, from the first block) as its first frame, then every strand. #lod=3 keeps the
+    preview as a still: it is drawn along the preview strands' projection only, and the
+    settled view (no #lod) fills in between them. (The other Chromium tests check such a
+    page's settled view against the projection of every strand: `rendered` has a preview.)"""
+    need_program("chromium", "chromium")
+    page = write_page(tmp_path / "hair.html", hair, bust=False, preview_points=3000)
+    text = page.read_text()
+    d, pv = page_data(text), first_block(text)["preview"]
+    rep = headless.page_report(page, f"view={view}&ui=0")["report"]
+    m, counts = pv["strand_stride"], decode(pv["counts"], "<u4")
+    assert rep["error"] is None and rep["first_frame_kind"] == "preview" and rep["first_frame_coarse"] is False
+    assert rep["preview_strands"] == len(counts) == len(range(0, hair.num_strands, m)) and m > 1
+    assert rep["phases"]["full_frame"] > rep["first_frame_ms"]
+    cam = d["meta"]["cameras"][view]
+    codes = decode(pv["points"], "<i2", 3).astype(np.float64)
+    p = np.asarray(d["lo"]) + (codes + 32768.0) * np.asarray(d["step"])
+    ps = Strands.from_lengths(p.astype(np.float32), counts)
+    near = cv2.dilate(_region(camera.project(ps.points, cam, W, H)[:, :2], ps), np.ones((7, 7), np.uint8)) > 0
+    shots = {name: _drawn(headless.screenshot(page, tmp_path / f"{name}.png", f"view={view}&ui=0{h}", (W, H)))[1]
+             for name, h in (("preview", "&lod=3"), ("settled", ""))}
+    drawn, settled = shots["preview"], shots["settled"]
+    assert drawn.sum() > 3000
+    assert drawn[near].sum() / drawn.sum() > 0.99  # only the preview strands are drawn
+    assert settled.sum() > 2 * drawn.sum()  # the settled view draws every strand:
+    assert drawn[near].mean() < 0.6 and settled[near].mean() > 0.85  # it fills in between the preview's

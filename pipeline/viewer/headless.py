@@ -231,7 +231,8 @@ def first_frame(path, hash_: str = "", size: Tuple[int, int] = (800, 600), timeo
                 extra_flags=()) -> Dict:
     """Open page ``path`` and return what it reports once done:
     ``{"first_frame_ms": float or None, "phases": {...}, "error": str or None, "title": str,
-    "view", "color", "antialias", "redraw_ms"}``. ``first_frame_ms`` is the page's
+    "view", "color", "antialias", "redraw_ms", "first_frame_coarse", "first_frame_kind"
+    (``preview``, ``coarse`` or ``full``), "cpu_s"}``. ``first_frame_ms`` is the page's
     ``performance.now()`` when its first frame was finished (milliseconds since navigation
     start, real time). ``extra_flags`` are added to :data:`FLAGS` (e.g. ``--in-process-gpu``)."""
     out = page_report(path, hash_, size, timeout, extra_flags)
@@ -240,4 +241,5 @@ def first_frame(path, hash_: str = "", size: Tuple[int, int] = (800, 600), timeo
             "error": rep.get("error") or data.get("error"), "title": out["title"],
             "view": data.get("view"), "color": data.get("color"), "antialias": data.get("antialias") == "1",
             "redraw_ms": rep.get("redraw_ms"), "first_frame_coarse": rep.get("first_frame_coarse"),
+            "first_frame_kind": rep.get("first_frame_kind"),
             "cpu_s": out["cpu_s"]}

@@ -1,18 +1,28 @@
 """Build the self-contained 3-D viewer page (``viewer.html``) for a strand model.
 
 The page is one HTML file: the template ``viewer.html`` of this package (WebGL code, no
-external script, no network) with the data block filled in. Data, all little-endian and
-base64-encoded inside a ``<script type="application/json" id="hdhair-data">`` block:
+external script, no network) with two data blocks filled in, all binary arrays
+little-endian and base64-encoded inside ``<script type="application/json">`` blocks. The
+small first block (``id="hdhair-first"``) comes before the large one in the file, so the
+page draws its first frame from it while the browser still parses the rest:
 
-| key | content |
-| --- | --- |
-| ``points`` | (P', 3) int16 quantised positions (below), delta-coded and deflated (below) |
-| ``counts`` | (S,) uint32 points per strand shown |
-| ``colors`` | mode -> (S, 3) uint8 per-strand sRGB (:mod:`.colors`: ``id``, ``hair`` when known) |
-| ``guide`` | (S,) uint8, 1 for guide strands (only when the groom has guides) |
-| ``bust`` | (V, 3) int16 vertices quantised the same way, (F, 3) uint16/uint32 faces |
-| ``photo``, ``mask`` | data URIs (JPEG, PNG) of the side panel, when known |
-| ``meta`` | counts, lengths (metres, from the full-resolution strands), cameras |
+| block | key | content |
+| --- | --- | --- |
+| first | ``bust`` | (V, 3) int16 vertices quantised the same way, (F, 3) uint16/uint32 faces |
+| first | ``preview`` | the preview strands (below), when the page shows more than ``preview_points`` |
+| first | ``meta``, ``lo``, ``step`` | as in the data block |
+| data | ``points`` | (P', 3) int16 quantised positions (below), delta-coded and deflated (below) |
+| data | ``counts`` | (S,) uint32 points per strand shown |
+| data | ``colors`` | mode -> (S, 3) uint8 per-strand sRGB (:mod:`.colors`: ``id``, ``hair`` when known) |
+| data | ``guide`` | (S,) uint8, 1 for guide strands (only when the groom has guides) |
+| data | ``photo``, ``mask`` | data URIs (JPEG, PNG) of the side panel, when known |
+| data | ``meta`` | counts, lengths (metres, from the full-resolution strands), cameras |
+
+Preview (:func:`preview_strands`): every ``strand_stride``-th strand shown, thinned along
+each strand (:func:`thin_strands`) to at most ``preview_points`` points in all, as
+``{"strand_stride": m, "counts": (S0,) uint32, "points": (P0, 3) int16 plain codes,
+"colors": mode -> (S0, 3) uint8}`` (preview strand ``j`` is strand ``j * m``). The page
+draws it as its first frame, then every point once the data block is parsed.
 
 Quantisation: with ``lo`` the box minimum and ``step = (hi - lo) / 65535`` per axis,
 ``q = round((p - lo) / step) - 32768`` (int16) and ``p' = lo + (q + 32768) * step``, so
@@ -32,7 +42,7 @@ import functools
 import json
 import zlib
 from pathlib import Path
-from typing import Dict, Optional
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 
@@ -44,8 +54,14 @@ from .colors import check_strand_colors, default_mode, strand_id_colors
 TEMPLATE = Path(__file__).with_name("viewer.html")
 #: placeholder in the template replaced by the JSON data block
 DATA_MARK = "/*HDHAIR_DATA*/"
+#: placeholder in the template replaced by the first (small) JSON block
+FIRST_MARK = "/*HDHAIR_FIRST*/"
 #: points shown at most (10,000 strands of 60 points); more are thinned along each strand
 DEFAULT_MAX_POINTS = 600_000
+#: points of the preview strands at most (the first frame, drawn before the data block is parsed)
+DEFAULT_PREVIEW_POINTS = 40_000
+#: points per preview strand aimed at (fewer strands, each still a curve)
+PREVIEW_STRAND_POINTS = 30
 #: bust vertex-cluster size in metres (97k triangles -> 27k)
 BUST_CELL_M = 0.006
 #: longest side of the side-panel images in pixels
@@ -130,6 +146,23 @@ def thin_strands(strands: Strands, max_points: int) -> Strands:
     return Strands.from_lengths(strands.points[keep], np.bincount(sid[keep], minlength=strands.num_strands))
 
 
+def preview_strands(strands: Strands, max_points: int):
+    """``(m, preview)``: every ``m``-th strand of ``strands``, thinned along each strand to
+    at most ``max_points`` points in all (about :data:`PREVIEW_STRAND_POINTS` per strand);
+    None when ``strands`` already fit in ``max_points`` (the page then needs no preview)."""
+    S = strands.num_strands
+    if strands.num_points <= max_points:
+        return None
+    if max_points < 2:
+        raise ValueError(f"preview_points={max_points} cannot show a strand (needs at least 2 points)")
+    m = max(1, -(-S * PREVIEW_STRAND_POINTS // max_points))
+    while True:
+        sub = strands.subset(np.arange(0, S, m))
+        if 2 * sub.num_strands <= max_points or sub.num_points <= max_points:
+            return m, thin_strands(sub, max_points)
+        m += 1
+
+
 @functools.lru_cache(maxsize=1)
 def _bust_mesh():
     from pipeline.data.bust import reference_bust
@@ -165,8 +198,10 @@ def _image_uri(img: np.ndarray, kind: str) -> str:
 
 
 def page_data(strands: Strands, *, color=None, guide=None, photo=None, mask=None, title: str = "",
-              bust: bool = True, max_points: int = DEFAULT_MAX_POINTS) -> Dict:
-    """The page's data block (a JSON-ready dict); arguments as in :func:`build_page`."""
+              bust: bool = True, max_points: int = DEFAULT_MAX_POINTS,
+              preview_points: int = DEFAULT_PREVIEW_POINTS) -> Tuple[Dict, Dict]:
+    """The page's ``(first, data)`` blocks (JSON-ready dicts, module docstring); arguments as
+    in :func:`build_page`."""
     strands.validate()
     strands.check_finite()
     S = strands.num_strands
@@ -190,12 +225,19 @@ def page_data(strands: Strands, *, color=None, guide=None, photo=None, mask=None
             raise ValueError(f"guide must have shape ({S},), got {g.shape}")
         if g.any():
             data["guide"] = _b64(g.astype(bool), "u1")
+    first = {"lo": data["lo"], "step": data["step"]}
     if bust:
         v, f = _bust_mesh()
         blo, bstep = quantization_box(v)
-        data["bust"] = {"points": _b64(quantize(v, blo, bstep), "<i2"), "lo": [float(x) for x in blo],
-                        "step": [float(x) for x in bstep], "index_bytes": 2 if len(v) < 65536 else 4}
-        data["bust"]["faces"] = _b64(f, "<u2" if len(v) < 65536 else "<u4")
+        first["bust"] = {"points": _b64(quantize(v, blo, bstep), "<i2"), "lo": [float(x) for x in blo],
+                         "step": [float(x) for x in bstep], "index_bytes": 2 if len(v) < 65536 else 4}
+        first["bust"]["faces"] = _b64(f, "<u2" if len(v) < 65536 else "<u4")
+    pre = preview_strands(shown, int(preview_points))
+    if pre is not None:
+        m, ps = pre
+        first["preview"] = {"strand_stride": m, "counts": _b64(ps.counts, "<u4"),
+                            "points": _b64(quantize(ps.points, lo, step), "<i2"),
+                            "colors": {k: _b64(np.round(c[::m] * 255), "u1") for k, c in colors.items()}}
     if photo is not None:
         data["photo"] = _image_uri(photo, "photo")
     if mask is not None:
@@ -217,11 +259,18 @@ def page_data(strands: Strands, *, color=None, guide=None, photo=None, mask=None
         "cameras": camera.presets(strands.bbox()),
         "background": [245, 245, 245],
     }
-    return data
+    first["meta"] = data["meta"]
+    return first, data
+
+
+def _json_block(obj) -> str:
+    # "<" escaped so no "</script>" can end the block; "://" escaped so the page names no URL
+    return json.dumps(obj, separators=(",", ":")).replace("<", "\\u003c").replace("://", ":\\/\\/")
 
 
 def build_page(strands: Strands, *, color=None, guide=None, photo=None, mask=None, title: str = "",
-               bust: bool = True, max_points: int = DEFAULT_MAX_POINTS) -> str:
+               bust: bool = True, max_points: int = DEFAULT_MAX_POINTS,
+               preview_points: int = DEFAULT_PREVIEW_POINTS) -> str:
     """The viewer page as HTML text.
 
     Args:
@@ -233,15 +282,18 @@ def build_page(strands: Strands, *, color=None, guide=None, photo=None, mask=Non
         title: shown in the page's title and header (e.g. the file name).
         bust: include the reference bust mesh.
         max_points: at most this many points are shown (see :func:`thin_strands`).
+        preview_points: at most this many points in the first frame's preview strands
+            (:func:`preview_strands`; no preview when the points shown fit).
     """
-    data = page_data(strands, color=color, guide=guide, photo=photo, mask=mask, title=title,
-                     bust=bust, max_points=max_points)
-    # "<" escaped so no "</script>" can end the block; "://" escaped so the page names no URL
-    text = json.dumps(data, separators=(",", ":")).replace("<", "\\u003c").replace("://", ":\\/\\/")
+    first, data = page_data(strands, color=color, guide=guide, photo=photo, mask=mask, title=title,
+                            bust=bust, max_points=max_points, preview_points=preview_points)
     template = TEMPLATE.read_text(encoding="utf-8")
-    if template.count(DATA_MARK) != 1:
-        raise RuntimeError(f"{TEMPLATE} must hold the data mark {DATA_MARK} exactly once")
-    return template.replace(DATA_MARK, text)
+    if template.count(FIRST_MARK) != 1 or template.count(DATA_MARK) != 1 or \
+            template.index(FIRST_MARK) > template.index(DATA_MARK):
+        raise RuntimeError(f"{TEMPLATE} must hold the marks {FIRST_MARK} and then {DATA_MARK}, once each")
+    head, rest = template.split(FIRST_MARK)
+    mid, tail = rest.split(DATA_MARK)  # split, not replace: a title may spell a mark
+    return head + _json_block(first) + mid + _json_block(data) + tail
 
 
 def write_page(path, strands: Strands, **kw) -> Path:
