@@ -13,9 +13,17 @@ file to ``nan``/``inf``), ``junk`` (a span overwritten or inserted with random b
 
 Each input is read by a worker subprocess (restarted when it dies), so a segfault is
 counted, not fatal; an input over the time limit kills the worker and is counted "over
-5 s". The worker runs with ``HDHAIR_NATIVE_TIMEOUT=4``: the USD/Alembic readers stop a
-child that runs longer (a clean error), as the CI suite does. The table: inputs, clean error, other exception, segfault, over 5 s, non-finite
-accepted (a file read whose points or attributes hold NaN/inf).
+5 s", as is an answer that comes later than 5 s. The worker runs with
+``HDHAIR_NATIVE_TIMEOUT=3`` (:data:`NATIVE_TIMEOUT_S`): the USD/Alembic readers stop a
+child that runs longer (a clean error), as the CI suite does. The inputs that reach that
+limit are ones on which the native library itself allocates gigabytes (a damaged
+``.usdc`` count: 5 GB for a 1.7 KB file); the 2 s left for the fork, the kill and the
+reply keep the 5 s limit on a loaded CPU.
+
+The table: inputs, clean error, other exception, segfault, over 5 s, non-finite accepted
+(a file read whose points or attributes hold NaN/inf), valid strands, slowest input (s).
+The JSON adds the examples (input index, family, outcome, seconds), the slowest inputs
+and the 1-minute load average sampled during the run.
 """
 from __future__ import annotations
 
@@ -41,7 +49,7 @@ FORMATS = (".data", ".bin", ".hair", ".ply", ".obj", ".npz", ".glb", ".usda", ".
 TEXT = (".obj", ".usda")
 FAMILIES = ("flip", "truncate", "count", "nonfinite", "junk")
 TIME_LIMIT_S = 5.0
-NATIVE_TIMEOUT_S = 4.0  # HDHAIR_NATIVE_TIMEOUT for the worker (the readers' own limit)
+NATIVE_TIMEOUT_S = 3.0  # HDHAIR_NATIVE_TIMEOUT for the worker (the readers' own limit)
 PEER = {".data": ["Bangs_100.data"], ".bin": ["Bangs_100.bin"], ".hair": ["Bangs_100.hair"],
         ".ply": ["Bangs_100_ascii.ply", "Bangs_100_binary.ply"], ".abc": ["Bangs_100.abc"]}
 _HUGE = [-1, -2**31, 2**31 - 1, 2**30, 0x7FFFFFF0, 65535, 65536, 1_000_000_007]
@@ -215,10 +223,30 @@ class Worker:
             self.proc.wait()
 
 
-def run(counts: Dict[str, int], seconds: float = None, seed: int = 0, peer_dir=None) -> Dict:
+class LoadSampler:
+    """The 1-minute load average, sampled at most every ``every_s`` seconds."""
+
+    def __init__(self, every_s: float = 30.0):
+        self.every_s, self.samples, self.next = every_s, [], 0.0
+
+    def tick(self):
+        if time.monotonic() >= self.next:
+            self.samples.append(round(os.getloadavg()[0], 2))
+            self.next = time.monotonic() + self.every_s
+
+    def summary(self) -> Dict:
+        s = self.samples or [round(os.getloadavg()[0], 2)]
+        return {"min": min(s), "mean": round(float(np.mean(s)), 2), "max": max(s), "samples": len(s),
+                "every_s": self.every_s}
+
+
+def run(counts: Dict[str, int], seconds: float = None, seed: int = 0, peer_dir=None,
+        load: LoadSampler = None) -> Dict:
     """The fuzz table: ext -> {inputs, clean, other, segfault, over_5s, nonfinite, valid,
-    examples}; stops each format at its count or at its share of ``seconds``."""
+    max_s, examples, slowest}; stops each format at its count or at its share of
+    ``seconds``."""
     table = {}
+    load = load or LoadSampler()
     with tempfile.TemporaryDirectory(prefix="hdhair-fuzz-") as tmp:
         tmp = Path(tmp)
         seeds = seed_files(tmp, peer_dir)
@@ -228,13 +256,14 @@ def run(counts: Dict[str, int], seconds: float = None, seed: int = 0, peer_dir=N
         end = time.monotonic() + seconds if seconds else None
         for n_done, ext in enumerate(exts):
             row = {"inputs": 0, "clean": 0, "other": 0, "segfault": 0, "over_5s": 0, "nonfinite": 0,
-                   "valid": 0, "max_s": 0.0, "examples": []}
+                   "valid": 0, "max_s": 0.0, "examples": [], "slowest": []}
             # each format gets an equal share of the time the formats before it left over
             deadline = time.monotonic() + (end - time.monotonic()) / (len(exts) - n_done) if end else None
             p = tmp / f"input{ext}"
             for k, (family, data) in enumerate(inputs(seeds, ext, counts[ext], seed)):
                 if deadline is not None and time.monotonic() > deadline:
                     break
+                load.tick()
                 p.write_bytes(data)
                 outcome, dt = worker.check(p)
                 row["inputs"] += 1
@@ -244,14 +273,23 @@ def run(counts: Dict[str, int], seconds: float = None, seed: int = 0, peer_dir=N
                 row[key] += 1
                 if dt > TIME_LIMIT_S and key != "over_5s":
                     row["over_5s"] += 1
-                if key not in ("clean", "valid") and len(row["examples"]) < 10:
-                    row["examples"].append({"input": k, "family": family, "outcome": outcome})
+                case = {"input": k, "family": family, "outcome": outcome, "seconds": round(dt, 3)}
+                if (key not in ("clean", "valid") or dt > TIME_LIMIT_S) and len(row["examples"]) < 10:
+                    row["examples"].append(case)
+                if len(row["slowest"]) < 5 or dt > row["slowest"][-1]["seconds"]:
+                    row["slowest"] = sorted(row["slowest"] + [case], key=lambda c: -c["seconds"])[:5]
+                if row["inputs"] % 1000 == 0:
+                    print(f"{ext}: {_summary(row)} so far ({time.strftime('%H:%M:%S')})",
+                          file=sys.stderr, flush=True)
             table[ext] = row
-            print(f"{ext}: {row['inputs']} inputs, {row['clean']} clean, {row['other']} other, "
-                  f"{row['segfault']} segfault, {row['over_5s']} over 5 s, {row['nonfinite']} non-finite",
-                  file=sys.stderr, flush=True)
+            print(f"{ext}: {_summary(row)}", file=sys.stderr, flush=True)
         worker.close()
     return table
+
+
+def _summary(row: Dict) -> str:
+    return (f"{row['inputs']} inputs, {row['clean']} clean, {row['other']} other, {row['segfault']} segfault, "
+            f"{row['over_5s']} over 5 s, {row['nonfinite']} non-finite, max {row['max_s']:.2f} s")
 
 
 def markdown(table: Dict) -> str:
@@ -271,7 +309,10 @@ def main(argv=None) -> int:
                     help="inputs per format (default: the issue's counts, 12,000-40,000)")
     ap.add_argument("--formats", default=",".join(FORMATS))
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--peer", default=str(ROOT.parent / "shared" / "data" / "peer-hair"))
+    shared = os.environ.get("HDHAIR_SHARED_DATA") or str(ROOT.parent / "shared" / "data")
+    ap.add_argument("--peer", default=str(Path(shared) / "peer-hair"),
+                    help="other tools' files to mutate too (default $HDHAIR_SHARED_DATA/peer-hair, "
+                         "else shared/data/peer-hair beside the repository)")
     ap.add_argument("--json", help="write the table and the setup as JSON here")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -281,8 +322,10 @@ def main(argv=None) -> int:
                ".usda": 12000, ".usdc": 15000, ".abc": 15000, ".bin": 15000, ".glb": 15000}
     exts = [e.strip() for e in args.formats.split(",") if e.strip()]
     counts = {e: args.counts or default[e] for e in exts if available(e)}
+    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     t0 = time.perf_counter()
-    table = run(counts, args.seconds, args.seed, Path(args.peer))
+    load = LoadSampler()
+    table = run(counts, args.seconds, args.seed, Path(args.peer), load)
     wall = time.perf_counter() - t0
     print(markdown(table))
     if args.json:
@@ -291,7 +334,9 @@ def main(argv=None) -> int:
         out = {"table": table, "wall_s": wall, "native_timeout_s": float(os.environ.get(
                    "HDHAIR_NATIVE_TIMEOUT", NATIVE_TIMEOUT_S)), "seed": args.seed, "seconds": args.seconds, "counts": counts,
                "families": FAMILIES, "time_limit_s": TIME_LIMIT_S, "cpu_count": os.cpu_count(),
-               "machine": platform.machine(), "python": platform.python_version()}
+               "machine": platform.machine(), "python": platform.python_version(),
+               "peer_files": Path(args.peer).is_dir(),
+               "started_utc": started, "load_avg_1min": load.summary()}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2))
     return 0
