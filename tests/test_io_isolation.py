@@ -73,6 +73,30 @@ def test_fifo_sublayer_and_time_limit(tmp_path, monkeypatch):
         load_strands(_deep(tmp_path))
 
 
+def _service_children():
+    """Pids of the reader service's child processes (killed forks not reaped included)."""
+    pid = native._SERVICE.proc.pid
+    with open(f"/proc/{pid}/task/{pid}/children") as f:
+        return f.read().split()
+
+
+def test_killed_forks_are_answered_then_reaped(tmp_path, monkeypatch):
+    """Forks past their limit give clean errors and are answered for before they are
+    reaped; later requests reap them, so no killed fork is left behind."""
+    _need(".usda")
+    monkeypatch.setenv("HDHAIR_NATIVE_TIMEOUT", "0.05")
+    for _ in range(3):
+        with pytest.raises(StrandFileError, match="did not finish within 0.05 s"):
+            load_strands(_deep(tmp_path))
+    monkeypatch.setenv("HDHAIR_NATIVE_TIMEOUT", "60")
+    for _ in range(100):  # each request first reaps the forks that have died by then
+        assert load_strands(_ok(tmp_path)).num_points == 2
+        if not _service_children():
+            break
+        time.sleep(0.1)
+    assert _service_children() == []
+
+
 def _deep(tmp_path):
     q = tmp_path / "slow.usda"
     q.write_text(usda(depth=5_000))  # parses for longer than 0.05 s

@@ -12,10 +12,13 @@ crash or a hang of the library kept out of this process.
    (for a service that reads uploads).
 2. Any other file is read in a child process: this module runs as a script (the standard
    library and numpy only at import time, never torch or warp) serving requests, and
-   forks once per file (so a read costs milliseconds once the library is loaded), with a
+   forks once per file (a read costs about 70 ms for USD, 35 ms for Alembic, against 1-3
+   ms in this process: the fork, and the library's plugin set-up in every fork), with a
    time limit of ``HDHAIR_NATIVE_TIMEOUT`` seconds (default :data:`DEFAULT_TIMEOUT_S`)
    and an address-space limit of the read budget plus :data:`CHILD_BASE_BYTES`. The fork
-   writes the raw arrays into an ``.npz`` (read back without pickle).
+   writes the raw arrays into an ``.npz`` (read back without pickle). A fork past its
+   limit is killed and the answer given at once; it is reaped later, since freeing the
+   gigabytes that a damaged file made the library allocate can take seconds.
 3. A crash (signal), a time-out or an error in the child becomes :class:`NativeReadError`
    with a one-line problem; the readers (:mod:`.usd`, :mod:`.alembic`) turn it into a
    :class:`~pipeline.io.errors.StrandFileError` naming the file.
@@ -379,13 +382,22 @@ def _serve() -> int:
     """The reader service: one JSON request a line on stdin (kind, path, out, timeout,
     max_bytes); each read runs in a fork of this process (the library already imported,
     so a read costs milliseconds), killed at its time limit; one JSON reply a line on
-    stdout: ``{"exit": rc}``, ``{"signal": n}`` or ``{"timeout": true}``. This process
-    itself never runs the libraries, so forking it is safe."""
+    stdout: ``{"exit": rc}``, ``{"signal": n}`` or ``{"timeout": true}``. A fork killed at
+    its limit is answered at once and reaped before a later fork (or at the end).
+    This process itself never runs the libraries, so forking it is safe."""
     import signal
     import time
 
     imported = set()
+    killed = []  # forks killed at their limit, not yet reaped
+
+    def reap(block: bool) -> None:
+        for pid in list(killed):
+            if os.waitpid(pid, 0 if block else os.WNOHANG)[0]:
+                killed.remove(pid)
+
     for line in sys.stdin:
+        reap(block=False)
         req = json.loads(line)
         kind = req["kind"]
         if kind not in imported:  # import once, before forking, so every fork has it
@@ -414,12 +426,13 @@ def _serve() -> int:
                          else {"exit": os.WEXITSTATUS(status)})
             elif time.monotonic() > deadline:
                 os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
+                killed.append(pid)
                 reply = {"timeout": True}
             else:
                 time.sleep(0.002)
         sys.stdout.write(json.dumps(reply) + "\n")
         sys.stdout.flush()
+    reap(block=True)
     return 0
 
 
@@ -501,7 +514,8 @@ def read_isolated(kind: str, path, max_bytes: int) -> dict:
 
     path = os.path.abspath(os.fspath(path))
     limit = timeout_s()
-    with tempfile.TemporaryDirectory(prefix="hdhair-native-") as tmp:
+    # a fork killed at its limit dies in the background: its last call may land after this
+    with tempfile.TemporaryDirectory(prefix="hdhair-native-", ignore_cleanup_errors=True) as tmp:
         out = os.path.join(tmp, "raw.npz")
         reply = _SERVICE.request({"kind": kind, "path": path, "out": out, "timeout": limit,
                                   "max_bytes": int(max_bytes)}, limit + 60)
