@@ -17,8 +17,8 @@ counted, not fatal; an input over the time limit kills the worker and is counted
 ``HDHAIR_NATIVE_TIMEOUT=3`` (:data:`NATIVE_TIMEOUT_S`): the USD/Alembic readers stop a
 child that runs longer (a clean error), as the CI suite does. The inputs that reach that
 limit are ones on which the native library itself allocates gigabytes (a damaged
-``.usdc`` count: 5 GB for a 1.7 KB file); the 2 s left for the fork, the kill and the
-reply keep the 5 s limit on a loaded CPU.
+``.usdc`` count: 5 GB for a 1.7 KB file); the killed child is answered for at once (its
+memory is freed after), and the 2 s left cover the fork and the reply on a loaded CPU.
 
 The table: inputs, clean error, other exception, segfault, over 5 s, non-finite accepted
 (a file read whose points or attributes hold NaN/inf), valid strands, slowest input (s).
