@@ -387,3 +387,18 @@ def test_auto_mask_clears_the_face_interior_but_keeps_the_hair():
     m = auto_hair_mask(np.zeros((300, 300, 3), np.uint8), f, probability=prob)
     assert m[30:95, 60:200].all()
     assert not m[112:125, 95:105].any() and not m[180:190, 115:145].any()
+
+
+def test_auto_mask_drops_dark_collars_under_the_chin_but_keeps_long_hair():
+    """Parts that start below the chin (a collar, a dark neck ring) are not the head's hair;
+    long hair that falls past the chin from the scalp is."""
+    from pipeline.photo.segment import auto_hair_mask
+
+    f = _face_at((100, 120), (160, 120), (130, 160))   # box rows 60-220: chin at 220
+    prob = np.zeros((320, 300), np.float32)
+    prob[30:100, 40:220] = 1.0       # cap
+    prob[30:300, 40:60] = 1.0        # a lock from the cap down past the chin
+    prob[230:260, 90:200] = 1.0      # collar just under the chin, inside the head ellipse
+    m = auto_hair_mask(np.zeros((320, 300, 3), np.uint8), f, probability=prob)
+    assert m[30:90, 60:220].all() and m[30:300, 40:60].all()
+    assert not m[230:260, 90:200].any()

@@ -380,8 +380,8 @@ def _limit_memory(max_bytes: int) -> None:
 
 def _serve() -> int:
     """The reader service: one JSON request a line on stdin (kind, path, out, timeout,
-    max_bytes); each read runs in a fork of this process (the library already imported,
-    so a read costs milliseconds), killed at its time limit; one JSON reply a line on
+    max_bytes); each read runs in a fork of this process (the library imported once, before
+    the first fork), killed at its time limit; one JSON reply a line on
     stdout: ``{"exit": rc}``, ``{"signal": n}`` or ``{"timeout": true}``. A fork killed at
     its limit is answered at once and reaped before a later fork (or at the end).
     This process itself never runs the libraries, so forking it is safe."""
