@@ -284,12 +284,16 @@ def test_segmenter_mask_in_the_photos_pixels(segmenter_weights):
 
 
 # ---------------------------------------------------------------- the bench
-@needs_data
-def test_bench_masks_only_on_two_photos(tmp_path, segmenter_weights):
-    import shutil
-
+def _bench_photos():
     sys.path.insert(0, str(ROOT / "bench"))
     import bench_photos
+
+    return bench_photos
+
+
+def _two_lfw_photos(tmp_path):
+    """A folder with two LFW test photos and their masks -> (folder, names)."""
+    import shutil
 
     folder = tmp_path / "set" / "photos"
     folder.mkdir(parents=True)
@@ -297,6 +301,13 @@ def test_bench_masks_only_on_two_photos(tmp_path, segmenter_weights):
     for n in names:
         for suffix in (".jpg", "_hair.png"):
             shutil.copy(DATA / "lfw" / "test" / f"{n}{suffix}", folder / f"{n}{suffix}")
+    return folder, names
+
+
+@needs_data
+def test_bench_masks_only_on_two_photos(tmp_path, segmenter_weights):
+    bench_photos = _bench_photos()
+    folder, names = _two_lfw_photos(tmp_path)
     out = tmp_path / "b.json"
     sheet = tmp_path / "sheet.png"
     assert bench_photos.main(["--photos", str(folder), "--masks-only", "--grabcut", "--json", str(out),
@@ -320,17 +331,8 @@ def test_bench_masks_only_on_two_photos(tmp_path, segmenter_weights):
 
 @needs_data
 def test_bench_resume_keeps_done_photos_and_refuses_other_settings(tmp_path, segmenter_weights):
-    import shutil
-
-    sys.path.insert(0, str(ROOT / "bench"))
-    import bench_photos
-
-    folder = tmp_path / "set" / "photos"
-    folder.mkdir(parents=True)
-    names = ["lfw_Aaron_Peirsol_0001", "lfw_Joe_Torre_0002"]
-    for n in names:
-        for suffix in (".jpg", "_hair.png"):
-            shutil.copy(DATA / "lfw" / "test" / f"{n}{suffix}", folder / f"{n}{suffix}")
+    bench_photos = _bench_photos()
+    folder, names = _two_lfw_photos(tmp_path)
     out = tmp_path / "b.json"
     args = ["--photos", str(folder), "--masks-only", "--json", str(out)]
     assert bench_photos.main(args) == 0
