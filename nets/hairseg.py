@@ -71,12 +71,13 @@ class HairSegConfig:
 
     @classmethod
     def full(cls) -> "HairSegConfig":
-        """The shipped model: 320 px input, 0.76 M parameters."""
+        """320 px input, 0.76 M parameters (the CPU-trained files used it)."""
         return cls()
 
     @classmethod
     def wide(cls) -> "HairSegConfig":
-        """Wider deep stages (160, 256, 384 ch at strides 8-32): 320 px, 1.51 M parameters."""
+        """The shipped model: wider deep stages (160, 256, 384 ch at strides 8-32), 320 px,
+        1.51 M parameters."""
         return cls(widths=(32, 64, 160, 256, 384))
 
     @classmethod
