@@ -138,7 +138,7 @@ class HairSegNet(nn.Module):
 
     def __init__(self, config: Optional[HairSegConfig] = None):
         super().__init__()
-        self.config = config = config or HairSegConfig.full()
+        self.config = config = config or HairSegConfig.wide()
         w = config.widths
         self.register_buffer("mean", torch.tensor(_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(_STD).view(1, 3, 1, 1), persistent=False)

@@ -402,7 +402,7 @@ def train_hairseg(data, out, *, steps: Optional[int] = None, time_limit_s: Optio
             fp16), ``hairseg_best.pt`` (best held-out IoU), ``val.json``.
         steps: total steps (default 20000; with only ``time_limit_s``, the schedule still
             assumes ``steps``).
-        size: network input px (overrides ``config.size``); config: default ``full()``.
+        size: network input px (overrides ``config.size``); config: default ``wide()`` (the shipped preset).
         val_every: hold out every n-th image for validation (0: none); ``indices``: train
             on these items only (then nothing is held out).
         loss: ``"bce"`` or ``"bce_dice"``; balance: source weighting (see module doc);
@@ -436,7 +436,7 @@ def train_hairseg(data, out, *, steps: Optional[int] = None, time_limit_s: Optio
     latest = ckpt_dir / "latest.pt"
     ck = load_checkpoint(latest) if (resume and latest.is_file()) else None
     init_model = load_hairseg(init) if (init is not None and ck is None) else None
-    config = init_model.config if init_model is not None else (config or HairSegConfig.full())
+    config = init_model.config if init_model is not None else (config or HairSegConfig.wide())
     if size is not None:
         config = HairSegConfig.from_dict({**config.to_dict(), "size": int(size)})
     if ck is not None:
@@ -581,7 +581,7 @@ def main(argv=None) -> int:
     t.add_argument("--batch-size", type=int, default=32)
     t.add_argument("--lr", type=float, default=2e-3)
     t.add_argument("--size", type=int, default=None)
-    t.add_argument("--config", choices=["full", "wide", "tiny"], default="full")
+    t.add_argument("--config", choices=["full", "wide", "tiny"], default="wide")
     t.add_argument("--loss", choices=["bce", "bce_dice"], default="bce_dice")
     t.add_argument("--balance", type=float, default=0.0)
     t.add_argument("--val-every", type=int, default=20)

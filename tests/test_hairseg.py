@@ -57,6 +57,16 @@ def test_config_round_trip_and_presets():
         HairSegConfig(size=100)
     with pytest.raises(ValueError):
         HairSegConfig.from_dict({"size": 64, "colour": 1})
+    assert HairSegConfig.preset("wide") == HairSegConfig.wide() != full
+    assert HairSegNet().config == HairSegConfig.wide()   # the default is the shipped preset
+    with pytest.raises(ValueError, match="unknown HairSegConfig preset 'huge'"):
+        HairSegConfig.preset("huge")
+
+
+def test_shipped_weights_are_the_default_preset():
+    from nets.hairseg import DEFAULT_WEIGHTS, load_hairseg
+
+    assert load_hairseg(DEFAULT_WEIGHTS).config == HairSegConfig.wide()
 
 
 @pytest.mark.parametrize("hw", [(37, 91), (301, 123), (64, 64), (517, 389)])

@@ -227,7 +227,7 @@ def _register_hairseg(subparsers) -> None:
     t.add_argument("--batch", type=int, default=32)
     t.add_argument("--lr", type=float, default=2e-3)
     t.add_argument("--size", type=int, default=None, help="network input px (multiple of 32)")
-    t.add_argument("--config", choices=("full", "wide", "tiny"), default="full")
+    t.add_argument("--config", choices=("full", "wide", "tiny"), default="wide")
     t.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     t.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     t.add_argument("--workers", type=int, default=0, help="DataLoader workers")
