@@ -4,7 +4,7 @@ Each stage fits a time-boxed call on a GPU box (``--time-limit``) and can be re-
 generation skips finished samples, training resumes from its latest checkpoint and stops
 cleanly at ``--time-limit`` seconds (checkpoint + exported weights written).
 
-    python scripts/train_recipe.py data    --out DATA --count 600 --seed 1000 --workers 14 --device cuda
+    python scripts/train_recipe.py data    --out DATA --count 600 --seed 1000 --workers 14 --device cuda [--styles all --render photo]
     python scripts/train_recipe.py data    --out HELD --count 16  --seed 9000 --workers 14 --device cuda
     python scripts/train_recipe.py coarse  --data DATA --run RUN --time-limit 480 --batch 4 --preload [--init weights/irhairnet.pt]
     python scripts/train_recipe.py fine    --data DATA --run RUN --time-limit 240 --batch 4 --preload
@@ -35,7 +35,7 @@ IRHAIRNET_KEYS = ("mask_256", "gabor_theta_256", "dir2d_256", "bust_depth_256", 
 
 
 def _data_worker(args_tuple):
-    out, count, seed, shard, n, n_strands, device, deadline, light = args_tuple
+    out, count, seed, shard, n, n_strands, device, deadline, light, styles, render = args_tuple
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import cv2
     import torch
@@ -45,7 +45,7 @@ def _data_worker(args_tuple):
     from pipeline.data.dataset import build_dataset
 
     build_dataset(out, count, seed=seed, shard=(shard, n), progress=False, n_strands=n_strands,
-                  device=device, deadline=deadline, light=light)
+                  device=device, deadline=deadline, light=light, styles=styles, render=render)
 
 
 def cmd_data(a) -> None:
@@ -57,7 +57,10 @@ def cmd_data(a) -> None:
     t0 = time.time()
     n_before = len(list(Path(a.out).glob("sample_*.npz")))
     deadline = None if a.time_limit is None else t0 + float(a.time_limit)
-    jobs = [(a.out, a.count, a.seed, i, a.workers, a.n_strands, a.device, deadline, a.light)
+    from pipeline.cli.synth import parse_styles
+
+    styles = parse_styles(a.styles)  # before any worker starts: a bad name is one clear error
+    jobs = [(a.out, a.count, a.seed, i, a.workers, a.n_strands, a.device, deadline, a.light, styles, a.render)
             for i in range(a.workers)]
     ctx = mp.get_context("spawn")
     with ctx.Pool(a.workers) as pool:
@@ -224,11 +227,16 @@ def main(argv=None) -> int:
     d.add_argument("--device", default=None)
     d.add_argument("--time-limit", type=float, default=None,
                    help="seconds after which no new sample is started")
-    from pipeline.data.dataset import LIGHT_MODES
+    from pipeline.data.dataset import LIGHT_MODES, RENDER_MODES
 
     d.add_argument("--light", choices=LIGHT_MODES, default="fixed",
                    help="render light: fixed (dataset version 3) or random per sample "
                         "(pipeline.data.dataset.draw_light)")
+    d.add_argument("--styles", default="base",
+                   help="style families, sample k gets styles[k %% len]: base (the 7 of dataset version 3), "
+                        "all (the 12), or a comma list (as `hdhair synth --styles`)")
+    d.add_argument("--render", choices=RENDER_MODES, default="plain",
+                   help="plain (dataset version 3) or photo (photo-like renders, pipeline.data.synth_render)")
     for name in ("coarse", "fine"):
         t = sub.add_parser(name)
         t.add_argument("--data", required=True)

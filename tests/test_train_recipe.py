@@ -23,8 +23,13 @@ def _run(*args):
 def recipe_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("recipe")
     data, run, weights = root / "data", root / "run", root / "weights"
-    info = _run("data", "--out", data, "--count", 2, "--seed", 3, "--workers", 1, "--n-strands", 600)
+    info = _run("data", "--out", data, "--count", 2, "--seed", 3, "--workers", 1, "--n-strands", 600,
+                "--styles", "ponytail,bun", "--render", "photo")
     assert info["samples"] == 2
+    from pipeline.data.dataset import load_sample
+
+    metas = [json.loads(str(load_sample(p)["meta"])) for p in sorted(data.glob("sample_*.npz"))]
+    assert [(m["style"], m["render"]) for m in metas] == [("ponytail", "photo"), ("bun", "photo")]
     common = ["--data", data, "--run", run, "--config", "tiny", "--batch", 1, "--points", 512,
               "--workers", 0, "--device", "cpu", "--time-limit", 120]
     c = _run("coarse", *common, "--max-steps", 3, "--chunk", 2)
@@ -163,7 +168,7 @@ def test_a_run_takes_in_samples_written_while_it_trains(recipe_run, tmp_path, mo
     shutil.copytree(recipe_run["run"].parent / "data", data)
     shutil.copytree(data, aside)
     assert _run("data", "--out", aside, "--count", 3, "--seed", 3, "--workers", 1,
-                "--n-strands", 600)["built_now"] == 1
+                "--n-strands", 600, "--styles", "ponytail,bun", "--render", "photo")["built_now"] == 1
     real, calls = T.train_irhairnet, []
 
     def train_then_write(ds, *args, **kwargs):
