@@ -6,6 +6,9 @@
 #             here after each job (point it at a synced or mounted folder on a spot box)
 #   SEED      dataset seed of the training samples (default 17000; 9000 is the held-out set)
 #   LIGHT     render light, fixed (default) or random (its own data folder)
+#   STYLES    style families: base (default, the 7 of the shipped weights), all (the 12) or a
+#             comma list; RENDER: plain (default) or photo. Other than the defaults, each
+#             combination gets its own data folder.
 #   GEN_WORKERS  sample builders run beside training (default: CPU cores - 4, at least 1)
 export PYTHONPATH=$PWD:$PYTHONPATH PYTHONUNBUFFERED=1
 WORK=${WORK:-$HOME/hdhair-gpu}
@@ -14,6 +17,8 @@ export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$WORK/warpcache}
 mkdir -p "$WORK" "$RESULTS" "$WARP_CACHE_PATH"
 SEED=${SEED:-17000}
 D=$WORK/data_s${SEED}; [ "${LIGHT:-fixed}" = random ] && D=${D}_light_random
+[ "${STYLES:-base}" = base ] || D=${D}_styles_$(echo "$STYLES" | tr ',' '-')
+[ "${RENDER:-plain}" = plain ] || D=${D}_render_${RENDER}
 RUN=$WORK/run_s${SEED}
 cores=$(nproc 2>/dev/null || echo 8)
 GEN_WORKERS=${GEN_WORKERS:-$(( cores > 5 ? cores - 4 : 1 ))}
@@ -24,7 +29,8 @@ python3 -c "import warp, trimesh, torch; assert torch.cuda.is_available()" 2>/de
 # background at nice 19 (training keeps its speed), starting no sample after SECONDS.
 start_builders() {
   nice -n 19 python3 scripts/train_recipe.py data --out "$D" --count 20000 --seed $SEED \
-    --workers $GEN_WORKERS --device cpu --light ${LIGHT:-fixed} --time-limit $1 > "$RESULTS/build_s${SEED}.json" &
+    --workers $GEN_WORKERS --device cpu --light ${LIGHT:-fixed} --styles ${STYLES:-base} --render ${RENDER:-plain} \
+    --time-limit $1 > "$RESULTS/build_s${SEED}.json" &
   builders=$!
 }
 # builders_alive: after the head start, stop when the folder still holds no sample.
