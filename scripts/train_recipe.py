@@ -53,13 +53,16 @@ def cmd_data(a) -> None:
     ``--time-limit`` no sample is started after that many seconds (re-run to resume)."""
     import multiprocessing as mp
 
+    from pipeline.cli.synth import parse_styles
+
+    try:  # before anything is written: a bad name is one clear error
+        styles = parse_styles(a.styles)
+    except ValueError as e:
+        raise SystemExit(f"train_recipe data: {e}") from None
     Path(a.out).mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     n_before = len(list(Path(a.out).glob("sample_*.npz")))
     deadline = None if a.time_limit is None else t0 + float(a.time_limit)
-    from pipeline.cli.synth import parse_styles
-
-    styles = parse_styles(a.styles)  # before any worker starts: a bad name is one clear error
     jobs = [(a.out, a.count, a.seed, i, a.workers, a.n_strands, a.device, deadline, a.light, styles, a.render)
             for i in range(a.workers)]
     ctx = mp.get_context("spawn")

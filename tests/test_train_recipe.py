@@ -200,3 +200,10 @@ def test_data_light_option_reaches_the_samples(tmp_path):
     m = DS.sample_meta(DS.load_sample(out / "sample_000000.npz"))
     assert m["light"] == "random"
     assert m["light_dir"] == pytest.approx(list(DS.draw_light(DS.sample_seed(4, 0))))
+
+
+def test_data_refuses_an_unknown_style_before_writing(tmp_path):
+    out = subprocess.run(RECIPE + ["data", "--out", str(tmp_path / "d"), "--count", "1", "--styles", "short,mohawk"],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode != 0 and "unknown style(s) ['mohawk']" in out.stderr
+    assert not (tmp_path / "d").exists()
