@@ -51,6 +51,8 @@ os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp-cache"))
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from bench.common import comma_list, cpu_model  # noqa: E402
+
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
@@ -87,21 +89,12 @@ MAX_COUNT = 1_000_000
 
 
 # ----------------------------------------------------------------------------- environment
-def _cpu_model() -> str:
-    try:
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
 
 def environment(device: torch.device) -> dict:
     """Versions and hardware of this run."""
     env = {"device": str(device), "torch": torch.__version__, "warp": wp.config.version,
            "numpy": np.__version__, "python": platform.python_version(), "platform": platform.platform(),
-           "cpu_model": _cpu_model(), "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+           "cpu_model": cpu_model(), "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
            "load_avg_start": list(os.getloadavg()), "gpu_model": None}
     if device.type == "cuda":
         env["gpu_model"] = torch.cuda.get_device_name(device)
@@ -394,11 +387,7 @@ def _counts(text: str):
 
 
 def _growers(text: str):
-    vals = [x.strip() for x in text.split(",") if x.strip()]
-    bad = [v for v in vals if v not in GROWERS]
-    if not vals or bad:
-        raise argparse.ArgumentTypeError(f"unknown grower(s) {bad or text!r}; choose from {list(GROWERS)}")
-    return vals
+    return comma_list(text, GROWERS, "grower(s)")
 
 
 def parse_args(argv=None):

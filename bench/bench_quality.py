@@ -52,6 +52,8 @@ os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp-cache"))
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from bench.common import comma_list, cpu_model  # noqa: E402
+
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
@@ -113,14 +115,7 @@ def _tkey(d: float, a: float) -> str:
 
 # ----------------------------------------------------------------------------- environment
 def environment(device: torch.device) -> dict:
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     import warp as wp
 
     env = {"device": str(device), "torch": torch.__version__, "warp": wp.config.version,
@@ -278,19 +273,11 @@ def markdown(result: dict) -> str:
 
 # ----------------------------------------------------------------------------- main
 def _growers(text: str):
-    g = [x.strip() for x in text.split(",") if x.strip()]
-    bad = [x for x in g if x not in GROWERS]
-    if bad or not g:
-        raise argparse.ArgumentTypeError(f"growers must be from {GROWERS}, got {text!r}")
-    return g
+    return comma_list(text, GROWERS, "grower(s)")
 
 
 def _rootings(text: str):
-    r = [x.strip() for x in text.split(",") if x.strip()]
-    bad = [x for x in r if x not in ROOTINGS]
-    if bad or not r:
-        raise argparse.ArgumentTypeError(f"rootings must be from {ROOTINGS}, got {text!r}")
-    return r
+    return comma_list(text, ROOTINGS, "rooting(s)")
 
 
 def parse_args(argv=None):

@@ -59,6 +59,8 @@ os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp-cache"))
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from bench.common import cpu_model  # noqa: E402
+
 import numpy as np  # noqa: E402
 
 from pipeline.viewer import headless  # noqa: E402
@@ -152,13 +154,8 @@ def summarise(rows) -> dict:
 
 
 def device() -> dict:
-    model = ""
-    try:
-        model = next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
     ver = subprocess.run([headless.chromium_path(), "--version"], capture_output=True, text=True).stdout.strip()
-    return {"cpu_model": model or platform.processor(), "cpu_count": os.cpu_count(),
+    return {"cpu_model": cpu_model(), "cpu_count": os.cpu_count(),
             "cpu_affinity": len(os.sched_getaffinity(0)), "niceness": os.nice(0), "chromium": ver,
             "platform": platform.platform()}
 
