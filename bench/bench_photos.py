@@ -2,7 +2,7 @@
 
     python bench/bench_photos.py --photos DIR [--photos DIR2 ...] [--weights HAIRSEG.pt]
         --json OUT [--sheet PNG] [--limit N] [--masks-only] [--grabcut] [--refine]
-        [--strands 10000] [--runs auto,gt] [--device cpu] [--resume]
+        [--strands 10000] [--runs auto,gt] [--fit on,off] [--growers net,trace] [--device cpu] [--resume]
     python bench/bench_photos.py --calibrate --photos DIR [--limit N] --json OUT
 
 Every photo of DIR (``*.jpg`` / ``*.png``, ``NAME_hair.png`` beside it is its ground-truth
@@ -17,10 +17,14 @@ over the sorted list (a fixed subset). Per photo:
   mask (``pipeline.photo.hairmask.auto_hair_mask``, photos with a face); ``--refine``: the
   mask with the GrabCut refinement toggled against ``pipeline.photo.segment.REFINE_GRABCUT``
   (``mask_refined`` when the default is off, ``mask_unrefined`` when it is on);
-- without ``--masks-only``: ``pipeline.run`` (previews off) with the automatic mask and with
-  the ground-truth mask: orientation L1 and angle error (``pipeline.metrics.image``),
-  silhouette IoU of the projected strands (parts hidden by the bust removed) against the
-  ground-truth mask in the photo's pixels, occupied voxels, strand count, seconds per stage.
+- without ``--masks-only``: the pipeline's stages (previews off) with the automatic mask and
+  with the ground-truth mask, one preprocessing and one IRHairNet prediction shared by every
+  variant of ``--fit`` (photo fit on / off) and ``--growers``: orientation L1 and angle error
+  (``pipeline.metrics.image``), silhouette IoU / precision / recall of the projected strands
+  (parts hidden by the bust removed) against the ground-truth mask in the photo's pixels and
+  against the run's own mask, mean strand length, valid roots and points inside the head,
+  occupied voxels, strand count, seconds per stage. The default variant (fit on, GrowingNet)
+  is ``run_auto`` / ``run_gt``; the others ``run_auto_nofit_trace`` and so on.
 
 ``summary`` holds the means per folder and over all photos (a metric's mean skips photos
 where it is null, and ``n`` says over how many). ``--sheet``: a contact sheet, one tile per
@@ -87,16 +91,11 @@ def ground_truth(photo_path: pathlib.Path, shape) -> Optional[np.ndarray]:
 
 
 def mask_scores(pred: np.ndarray, gt: Optional[np.ndarray]) -> Optional[Dict[str, float]]:
-    """IoU / precision / recall of bool masks (an empty prediction has precision 0 unless the
-    truth is empty too); None without a ground truth."""
-    if gt is None:
-        return None
-    tp = int(np.count_nonzero(pred & gt))
-    npred, ngt = int(np.count_nonzero(pred)), int(np.count_nonzero(gt))
-    union = npred + ngt - tp
-    return {"iou": tp / union if union else 1.0,
-            "precision": tp / npred if npred else (1.0 if ngt == 0 else 0.0),
-            "recall": tp / ngt if ngt else (1.0 if npred == 0 else 0.0)}
+    """IoU / precision / recall of bool masks (:func:`pipeline.metrics.image.mask_overlap`);
+    None without a ground truth."""
+    from pipeline.metrics.image import mask_overlap
+
+    return None if gt is None else mask_overlap(pred, gt)
 
 
 def frame_to_photo_mask(frame_mask: np.ndarray, transform: np.ndarray, shape) -> np.ndarray:
@@ -117,12 +116,9 @@ def frame_to_photo_mask(frame_mask: np.ndarray, transform: np.ndarray, shape) ->
 
 def strand_silhouette(strands, inputs, size: int = 256) -> np.ndarray:
     """(size,size) bool front view of the strands, the parts behind the bust hidden."""
-    from kernels.grid import HairGrid
-    from kernels.raster import rasterize_strands
+    from pipeline.metrics.image import strand_silhouette as silhouette
 
-    r = rasterize_strands(strands.points, strands.offsets, HairGrid.default(), size, width_px=1.5,
-                          occluder_depth=np.asarray(inputs.bust_depth_256, np.float32))
-    return r.mask.cpu().numpy().astype(bool)
+    return silhouette(strands, inputs.bust_depth_256, size=size)
 
 
 def _outline(img: np.ndarray, mask: Optional[np.ndarray], colour) -> None:
@@ -155,26 +151,66 @@ def contact_sheet(tiles: List[np.ndarray], columns: int = 8) -> np.ndarray:
     return sheet
 
 
-def _full_run(photo, mask, *, strands: int, device, hairseg_weights):
-    """``pipeline.run`` (previews off, nothing written) -> (RunResult, seconds)."""
-    from pipeline.job.run import run
+def _variant_runs(photo, mask, gt, *, strands: int, device, hairseg_weights, fits=(True,), growers=("net",)):
+    """The pipeline's stages with one preprocessing and one IRHairNet prediction shared by
+    every variant (photo fit on / off x grower), as ``pipeline.run`` chains them (previews
+    off, nothing written) -> ({variant: row}, strands of the first variant, inputs)."""
+    import torch
 
+    from kernels.grid import HairGrid
+    from pipeline.fit.report import strand_measures
+    from pipeline.job.run import _resolve_device, cover_photo, fit_to_photo, grow, predict
+    from pipeline.metrics.asset import asset_metrics
+    from pipeline.metrics.image import image_angle_error, image_orientation_l1
+    from pipeline.photo.preprocess import preprocess
+
+    dev = _resolve_device(device)
+    grid = HairGrid(1)
+    t = {}
     t0 = time.perf_counter()
-    res = run(photo, mask=mask, n_strands=strands, device=device, previews=False, out_dir=None,
-              hairseg_weights=hairseg_weights)
-    return res, time.perf_counter() - t0
-
-
-def _run_row(res, gt, shape) -> Dict:
-    sil = frame_to_photo_mask(strand_silhouette(res.strands, res.inputs), res.inputs.transform, shape)
-    m = res.report["metrics"]
-    return {"orientation_l1": m["orientation_l1"], "angle_error_deg": m["angle_error_deg"],
-            "silhouette": mask_scores(sil, gt), "occupied_voxels": res.report["occupied_voxels"],
-            "num_strands": res.report["num_strands"], "timings_s": dict(res.report["timings_s"])}
+    inputs = preprocess(photo, mask=mask, hairseg_weights=hairseg_weights)
+    t["preprocess"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    occ, ori = predict(inputs, grid, dev)
+    t["irhairnet"] = time.perf_counter() - t0
+    out, first = {}, None
+    for fit in fits:
+        o, r, rep_fit = occ, ori, None
+        tt = dict(t)
+        if fit:
+            t0 = time.perf_counter()
+            fitted = fit_to_photo(occ, ori, inputs, grid)
+            tt["fit"] = time.perf_counter() - t0
+            o, r = fitted.occupancy, fitted.orientation
+            rep_fit = {"field": {"before": fitted.before, "after": fitted.after}, **fitted.counts}
+        for grower in growers:
+            t0 = time.perf_counter()
+            st = grow(r, o, grid, grower=grower, n_strands=int(strands), seed=0, device=dev)
+            tg = dict(tt, **{f"grow_{grower}": time.perf_counter() - t0})
+            if fit:
+                t0 = time.perf_counter()
+                st = cover_photo(st, fitted, inputs, grid, dev, 0)
+                tg["fit_cover"] = time.perf_counter() - t0
+                rep_fit.update(fitted.counts)
+            sil = frame_to_photo_mask(strand_silhouette(st, inputs), inputs.transform, photo.shape[:2])
+            am = asset_metrics(st)
+            row = {"orientation_l1": image_orientation_l1(st, inputs.theta_256, inputs.mask_256),
+                   "angle_error_deg": image_angle_error(st, inputs.theta_256, inputs.mask_256),
+                   "silhouette": mask_scores(sil, gt), "silhouette_run_mask": strand_measures(st, inputs)["silhouette"],
+                   "occupied_voxels": int(torch.count_nonzero(o)), "num_strands": st.num_strands,
+                   "strand_length_m": float(st.lengths().mean()), "valid_roots": am["valid_roots"],
+                   "penetration_points": am["penetration_points"], "timings_s": tg}
+            if rep_fit is not None:
+                row["fit"] = rep_fit
+            out[f"{'fit' if fit else 'nofit'}_{grower}"] = row
+            if first is None:
+                first = st
+    return out, first, inputs
 
 
 def bench_photo(path: pathlib.Path, model, *, masks_only: bool, grabcut: bool, refine: bool,
-                strands: int, device, hairseg_weights, tiles: Optional[list], runs=("auto", "gt")) -> Dict:
+                strands: int, device, hairseg_weights, tiles: Optional[list], runs=("auto", "gt"),
+                fits=(True,), growers=("net",)) -> Dict:
     """One photo's row (module docstring)."""
     from pipeline.photo.checks import input_warnings
     from pipeline.photo.face import detect_faces
@@ -214,18 +250,22 @@ def bench_photo(path: pathlib.Path, model, *, masks_only: bool, grabcut: bool, r
         for key, m in (("auto", None), ("gt", gt)):
             if key not in runs or (key == "gt" and gt is None):
                 continue
+            t0 = time.perf_counter()
             try:
-                res, sec = _full_run(photo, m, strands=strands, device=device, hairseg_weights=hairseg_weights)
+                variants, first, inputs = _variant_runs(photo, m, gt, strands=strands, device=device,
+                                                        hairseg_weights=hairseg_weights, fits=fits, growers=growers)
             except ValueError as e:  # no face, empty mask, empty prediction: recorded, not fatal
                 row[f"run_{key}"] = {"error": str(e)}
                 continue
-            r = _run_row(res, gt, photo.shape[:2])
-            r["seconds_total"] = sec
-            row[f"run_{key}"] = r
+            sec = time.perf_counter() - t0
+            for name, r in variants.items():
+                # the default pipeline (fit on, GrowingNet) keeps the short key run_auto / run_gt
+                r["seconds_total"] = sec
+                row[f"run_{key}" if name == "fit_net" else f"run_{key}_{name}"] = r
             if key == "auto":
                 from pipeline.job.preview import overlay_on_photo
 
-                overlay = overlay_on_photo(res.strands, res.inputs, max_strands=1500)
+                overlay = overlay_on_photo(first, inputs, max_strands=1500)
     if tiles is not None:
         img = photo.copy()
         _outline(img, gt, (255, 0, 0))
@@ -256,10 +296,20 @@ SUMMARY_KEYS = ("face_found", "mask.iou", "mask.precision", "mask.recall", "mask
                 "run_gt.occupied_voxels", "run_gt.num_strands")
 
 
+#: per-run numbers summarised for every run variant present (run_auto_nofit_trace, ...)
+RUN_KEYS = ("orientation_l1", "angle_error_deg", "silhouette.iou", "silhouette.precision", "silhouette.recall",
+            "silhouette_run_mask.iou", "silhouette_run_mask.recall", "strand_length_m", "valid_roots",
+            "penetration_points", "timings_s.fit", "timings_s.fit_cover", "fit.field.after.silhouette.iou",
+            "fit.branches", "num_strands")
+
+
 def summarize(rows: List[Dict]) -> Dict:
-    """Means (and counts) of :data:`SUMMARY_KEYS` over ``rows``, nulls skipped."""
+    """Means (and counts) of :data:`SUMMARY_KEYS` and of :data:`RUN_KEYS` for every run
+    variant over ``rows``, nulls skipped."""
     out: Dict = {"photos": len(rows)}
-    for k in SUMMARY_KEYS:
+    variants = sorted({k for r in rows for k in r if k.startswith("run_")})
+    keys = list(SUMMARY_KEYS) + [f"{v}.{k}" for v in variants for k in RUN_KEYS]
+    for k in dict.fromkeys(keys):
         vals = [_get(r, k) for r in rows]
         vals = [float(v) for v in vals if v is not None]
         if vals:
@@ -267,11 +317,12 @@ def summarize(rows: List[Dict]) -> Dict:
     return out
 
 
-def _settings(folders, weights, limit, masks_only, strands, device, runs) -> Dict:
+def _settings(folders, weights, limit, masks_only, strands, device, runs, fits=(True,), growers=("net",)) -> Dict:
     """What a partial result must match to be resumed."""
     return {"bench": "photos", "masks_only": bool(masks_only), "folders": [str(f) for f in folders],
             "limit": limit, "runs": list(runs) if not masks_only else [],
-            "weights": str(weights or "weights/hairseg.pt"), "strands": int(strands), "device": str(device)}
+            "weights": str(weights or "weights/hairseg.pt"), "strands": int(strands), "device": str(device),
+            "fit": ["on" if f else "off" for f in fits], "growers": list(growers)}
 
 
 def resumable_rows(path, settings: Dict) -> List[Dict]:
@@ -290,7 +341,7 @@ def resumable_rows(path, settings: Dict) -> List[Dict]:
 
 def run_bench(folders, *, weights=None, limit=None, masks_only=False, grabcut=False, refine=False,
               strands=10000, device="cpu", sheet=None, progress=True, runs=("auto", "gt"),
-              checkpoint=None, resume=False) -> Dict:
+              checkpoint=None, resume=False, fits=(True,), growers=("net",)) -> Dict:
     """The whole bench (module docstring) -> the JSON-ready result. ``checkpoint``: a JSON
     path rewritten after every photo (``"complete": false`` until the end); ``resume``: keep
     the rows already there (same settings) and run only the missing photos (the contact
@@ -300,7 +351,7 @@ def run_bench(folders, *, weights=None, limit=None, masks_only=False, grabcut=Fa
     from pipeline.photo.checks import strict_json
     from pipeline.photo.segment import load_segmenter
 
-    settings = _settings(folders, weights, limit, masks_only, strands, device, runs)
+    settings = _settings(folders, weights, limit, masks_only, strands, device, runs, fits, growers)
     rows: List[Dict] = resumable_rows(checkpoint, settings) if (resume and checkpoint) else []
     done = {(r["folder"], r["photo"]) for r in rows}
     model = load_segmenter(weights)
@@ -327,7 +378,7 @@ def run_bench(folders, *, weights=None, limit=None, masks_only=False, grabcut=Fa
                 continue
             rows.append(bench_photo(p, model, masks_only=masks_only, grabcut=grabcut, refine=refine,
                                     strands=strands, device=device, hairseg_weights=weights, tiles=tiles,
-                                    runs=runs))
+                                    runs=runs, fits=fits, growers=growers))
             if checkpoint:
                 _write_json(pathlib.Path(checkpoint), result(False))
             if progress:
@@ -396,12 +447,19 @@ def main(argv=None) -> int:
     p.add_argument("--strands", type=int, default=10000)
     p.add_argument("--runs", default="auto,gt", help="whole-pipeline runs: auto (segmenter mask), gt "
                                                      "(ground-truth mask), or both (default)")
+    p.add_argument("--fit", default="on", help="photo fit of the runs: on, off or on,off (both on the same "
+                                               "preprocessing and prediction; default on)")
+    p.add_argument("--growers", default="net", help="growers of the runs: net, trace or net,trace (default net)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--calibrate", action="store_true", help="measure the mask-alignment constants")
     p.add_argument("--resume", action="store_true", help="--json is rewritten after every photo; with --resume "
                                                          "the photos already there (same settings) are kept")
     a = p.parse_args(argv)
+    fits = tuple(dict.fromkeys({"on": True, "off": False}[f] for f in a.fit.split(",") if f))
+    growers = tuple(dict.fromkeys(g for g in a.growers.split(",") if g))
+    if not fits or not growers or any(g not in ("net", "trace") for g in growers):
+        p.error("--fit takes on/off and --growers net/trace, comma-separated")
     if a.threads:
         import torch
 
@@ -411,7 +469,8 @@ def main(argv=None) -> int:
     else:
         res = run_bench(a.photos, weights=a.weights, limit=a.limit, masks_only=a.masks_only, grabcut=a.grabcut,
                         refine=a.refine, strands=a.strands, device=a.device, sheet=a.sheet,
-                        runs=tuple(r for r in a.runs.split(",") if r), checkpoint=a.json, resume=a.resume)
+                        runs=tuple(r for r in a.runs.split(",") if r), checkpoint=a.json, resume=a.resume,
+                        fits=fits, growers=growers)
     _write_json(pathlib.Path(a.json), res)
     print(json.dumps(res.get("summary", res), indent=1))
     return 0

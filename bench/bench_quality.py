@@ -3,7 +3,7 @@ networks and growers on held-out synthetic samples, scored against their own str
 
     python bench/bench_quality.py --data DIR --json OUT [--markdown MD] [--quick]
         [--weights W] [--growers net,trace] [--count N] [--strands K] [--gt-strands G]
-        [--seed 31000] [--device cpu|cuda] [--rootings scalp,volume]
+        [--seed 31000] [--device cpu|cuda] [--rootings scalp,volume] [--fit off|on|on,off]
 
 Data: the first ``--count`` samples ``DIR/sample_XXXXXX.npz`` of a dataset built by
 :func:`pipeline.data.dataset.build_dataset` with ``--seed`` (default 31000; the training
@@ -16,9 +16,11 @@ strand count or with augmentation are refused. Per sample:
 1. input: the sample's stored network inputs (``gabor_theta_256``, ``mask_256``,
    ``bust_depth_256``, ``luminance_512``: what the training loop feeds IRHairNet) ->
    :func:`pipeline.job.run.predict` (fields, once per sample);
-2. per grower and rooting (``--rootings``, default ``scalp``, the main job's):
-   :func:`pipeline.job.run.grow` with ``--strands`` roots/seeds (the main job's growth,
-   rooting and pruning);
+2. per grower, rooting (``--rootings``, default ``scalp``, the main job's) and photo fit
+   (``--fit``, default off; ``on`` fits the fields to the sample's own render,
+   :func:`pipeline.job.run.fit_to_photo`, and branches strands into visible hair no scalp
+   strand reached, as the main job does): :func:`pipeline.job.run.grow` with ``--strands``
+   roots/seeds (the main job's growth, rooting and pruning);
 3. metrics against the sample's strands (the ground truth): Chamfer (mm) and F-scores at
    (2 mm, 20 deg), (3 mm, 30 deg), (4 mm, 40 deg) on 1 mm samples
    (:mod:`pipeline.metrics.strands`); F on hidden hair and side/back silhouette IoU
@@ -28,7 +30,7 @@ strand count or with augmentation are refused. Per sample:
 4. seconds of every stage.
 
 The JSON is keyed by grower (``GROWER`` for scalp rooting, ``GROWER/volume`` for volume
-seeds) then metric: ``growers[g]["metrics"][name] = {"mean", "per_sample"}`` (shares in
+seeds, ``+fit`` appended with the photo fit) then metric: ``growers[g]["metrics"][name] = {"mean", "per_sample"}`` (shares in
 [0, 1], distances in mm) and ``growers[g]["seconds"][stage]``.
 The Markdown table puts the means beside the published HairBench-3D rows, which come from
 other data (1,551 held-out hairstyles of that benchmark) and are not comparable number
@@ -61,7 +63,7 @@ from kernels.grid import HairGrid  # noqa: E402
 from kernels.interop import init as warp_init  # noqa: E402
 from kernels.strands import Strands  # noqa: E402
 from pipeline.data.dataset import build_dataset, load_sample, sample_meta, sample_path  # noqa: E402
-from pipeline.job.run import GROWERS, grow, predict  # noqa: E402
+from pipeline.job.run import GROWERS, cover_photo, fit_to_photo, grow, predict  # noqa: E402
 from pipeline.metrics.export import export_check  # noqa: E402
 from pipeline.metrics.strands import (BENCH_STEP_M, STRAND_THRESHOLDS, StrandSamples,  # noqa: E402
                                       strand_chamfer_mm, strand_f_score)
@@ -98,15 +100,17 @@ GROWER_LABELS = {"net": "hdhair GrowingNet", "trace": "hdhair Warp tracer"}
 ROOTINGS = ("scalp", "volume")
 
 
-def run_key(grower: str, rooting: str) -> str:
-    """The JSON key of one grower and rooting: the grower for scalp rooting (the main
-    job's), ``grower/rooting`` otherwise."""
-    return grower if rooting == "scalp" else f"{grower}/{rooting}"
+def run_key(grower: str, rooting: str, fit: bool = False) -> str:
+    """The JSON key of one grower, rooting and photo fit: the grower for scalp rooting (the
+    main job's), ``grower/rooting`` otherwise; ``+fit`` when the photo fit ran."""
+    return (grower if rooting == "scalp" else f"{grower}/{rooting}") + ("+fit" if fit else "")
 
 
 def run_label(key: str) -> str:
+    key, plus, _ = key.partition("+")
     g, _, rooting = key.partition("/")
-    return GROWER_LABELS.get(g, g) + (f", {rooting} seeds (no rooting)" if rooting else "")
+    return (GROWER_LABELS.get(g, g) + (f", {rooting} seeds (no rooting)" if rooting else "")
+            + (", photo fit" if plus else ""))
 
 
 def _tkey(d: float, a: float) -> str:
@@ -131,7 +135,8 @@ def environment(device: torch.device) -> dict:
 
 
 # ----------------------------------------------------------------------------- data
-def heldout_samples(data: pathlib.Path, count: int, seed: int, gt_strands: int, n_orient: int):
+def heldout_samples(data: pathlib.Path, count: int, seed: int, gt_strands: int, n_orient: int,
+                    styles=None, render: str = "plain"):
     """Paths of samples 0..count-1 of the held-out set in ``data`` (built when missing)."""
     if seed in TRAINING_SEEDS:
         raise SystemExit(f"--seed {seed} is a training seed ({TRAINING_SEEDS.start}-{TRAINING_SEEDS.stop - 1}): "
@@ -141,7 +146,7 @@ def heldout_samples(data: pathlib.Path, count: int, seed: int, gt_strands: int, 
         print(f"building {len(missing)} held-out samples in {data} (seed {seed})", flush=True)
     t0 = time.perf_counter()
     paths = build_dataset(data, count, seed=seed, progress=False, n_strands=gt_strands, n_orient=n_orient,
-                          augment=False, **SAMPLE_POINTS)
+                          augment=False, styles=styles, render=render, **SAMPLE_POINTS)
     build_s = time.perf_counter() - t0
     for p in paths:
         meta = sample_meta(load_sample(p))
@@ -156,11 +161,13 @@ def heldout_samples(data: pathlib.Path, count: int, seed: int, gt_strands: int, 
 
 
 def sample_inputs(sample: dict) -> types.SimpleNamespace:
-    """The sample's stored network inputs in the fields :func:`pipeline.job.run.predict` reads."""
+    """The sample's stored network inputs in the fields :func:`pipeline.job.run.predict` and
+    the photo fit (:mod:`pipeline.fit`, which also reads the Gabor confidence) read."""
     return types.SimpleNamespace(theta_256=sample["gabor_theta_256"].astype(np.float32),
                                  mask_256=sample["mask_256"].astype(bool),
                                  bust_depth_256=sample["bust_depth_256"].astype(np.float32),
-                                 luminance_fine=sample["luminance_512"].astype(np.float32))
+                                 luminance_fine=sample["luminance_512"].astype(np.float32),
+                                 confidence_256=sample["gabor_conf_256"].astype(np.float32))
 
 
 def asset_module():
@@ -276,6 +283,11 @@ def _growers(text: str):
     return comma_list(text, GROWERS, "grower(s)")
 
 
+def _fits(text: str):
+    vals = comma_list(text, ("on", "off"), "--fit")
+    return [v == "on" for v in vals]
+
+
 def _rootings(text: str):
     return comma_list(text, ROOTINGS, "rooting(s)")
 
@@ -294,6 +306,14 @@ def parse_args(argv=None):
     ap.add_argument("--seed", type=int, default=HELDOUT_SEED, help="held-out dataset seed")
     ap.add_argument("--n-orient", type=int, default=180, help="Gabor bank of built samples (training: 180)")
     ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    ap.add_argument("--styles", default=None,
+                    help="comma-separated style families of built samples (default: the training mix; "
+                         "'all' for the 12 families)")
+    ap.add_argument("--render", default="plain", choices=["plain", "photo"],
+                    help="renders of built samples: plain (default) or photo-like")
+    ap.add_argument("--fit", type=_fits, default=[False],
+                    help="photo fit of the runs: off (default: the network's fields), on, or on,off "
+                         "(both on the same prediction)")
     ap.add_argument("--rootings", type=_rootings, default=["scalp"],
                     help="comma-separated: scalp (roots on the scalp, the main job's) and/or volume (seeds in the volume)")
     a = ap.parse_args(argv)
@@ -334,12 +354,18 @@ def main(argv=None) -> dict:
     device = torch.device(a.device)
     grid = HairGrid.default()
     data = pathlib.Path(a.data)
-    paths, build_s, built = heldout_samples(data, cfg["count"], a.seed, cfg["gt_strands"], a.n_orient)
+    from pipeline.data.synth import STYLES
+
+    styles = None if a.styles is None else (list(STYLES) if a.styles == "all"
+                                            else comma_list(a.styles, STYLES, "--styles"))
+    paths, build_s, built = heldout_samples(data, cfg["count"], a.seed, cfg["gt_strands"], a.n_orient,
+                                            styles=styles, render=a.render)
     asset = asset_module()
     result = {"benchmark": "quality", "quick": bool(a.quick),
               "command": "python bench/bench_quality.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "environment": environment(device),
               "settings": {**cfg, "seed": a.seed, "growers": a.growers, "rootings": a.rootings, "weights": a.weights or "weights/",
+                           "fit": ["on" if f else "off" for f in a.fit], "styles": styles, "render": a.render,
                            "grid_scale": grid.scale, "resample_step_m": BENCH_STEP_M,
                            "thresholds": [list(t) for t in STRAND_THRESHOLDS]},
               "asset_metrics": asset is not None,
@@ -347,9 +373,9 @@ def main(argv=None) -> dict:
               "published": {k: dict(zip([c[1] for c in COLUMNS], v)) for k, v in PUBLISHED.items()},
               "published_units": {c[1]: c[0] for c in COLUMNS},
               "samples": []}
-    keys = [(g, r, run_key(g, r)) for g in a.growers for r in a.rootings]
-    rows = {k: [] for _, _, k in keys}
-    secs = {k: [] for _, _, k in keys}
+    keys = [(g, r, f, run_key(g, r, f)) for g in a.growers for r in a.rootings for f in a.fit]
+    rows = {k: [] for *_, k in keys}
+    secs = {k: [] for *_, k in keys}
     gt_rows, gt_secs, predict_s = [], [], []
     for i, p in enumerate(paths):
         t = time.perf_counter()
@@ -369,12 +395,24 @@ def main(argv=None) -> dict:
         gts = {}
         gt_rows.append(asset_and_export(gt, asset, gts))
         gt_secs.append(gts)
-        for g, rooting, k in keys:
-            tm = {}
+        fitted = None
+        if any(f for *_, f, _ in keys):
             t = time.perf_counter()
-            pred = grow(ori, occ, grid, grower=g, n_strands=cfg["strands"], seed=i, device=device,
+            fitted = fit_to_photo(occ, ori, sample_inputs(s), grid)
+            fit_s = time.perf_counter() - t
+        for g, rooting, fit, k in keys:
+            tm = {}
+            o, r = (fitted.occupancy, fitted.orientation) if fit else (occ, ori)
+            t = time.perf_counter()
+            pred = grow(r, o, grid, grower=g, n_strands=cfg["strands"], seed=i, device=device,
                         weights=a.weights, rooting=rooting)
             tm["grow"] = time.perf_counter() - t
+            if fit:
+                tm["fit"] = fit_s
+                if rooting == "scalp":
+                    t = time.perf_counter()
+                    pred = cover_photo(pred, fitted, sample_inputs(s), grid, device, i)
+                    tm["fit_cover"] = time.perf_counter() - t
             rows[k].append(strand_metrics(pred, gt, gt_samples, surface, grid, device, asset, tm))
             secs[k].append(tm)
             print(f"[{i + 1}/{len(paths)}] {meta.get('style')} {k}: chamfer {rows[k][-1]['chamfer_mm']:.2f} mm, "

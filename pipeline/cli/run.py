@@ -1,6 +1,7 @@
 """``hdhair run``: the main job on the command line."""
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 
@@ -9,7 +10,9 @@ def _cmd_run(args) -> int:
     from pipeline.job.run import EXAMPLE_IMAGE, run
 
     image = args.image or str(EXAMPLE_IMAGE)
-    stages = ["preprocess", "irhairnet", f"grow_{args.grower}", "groom", "metrics", "write"]
+    fit = ["fit"] if args.fit else []
+    stages = (["preprocess", "irhairnet"] + fit + [f"grow_{args.grower}"]
+              + (["fit_cover"] if args.fit and args.rooting == "scalp" else []) + ["groom", "metrics", "write"])
     t0 = [time.perf_counter()]
     seen = []
 
@@ -27,7 +30,7 @@ def _cmd_run(args) -> int:
               device=args.device, seed=args.seed, n_strands=args.strands, resolution=args.resolution,
               weights=args.weights, previews=not args.no_previews, progress=progress,
               aligned=args.aligned, flip_average=args.flip_average, face_index=args.face_index,
-              hairseg_weights=args.hairseg_weights, rooting=args.rooting)
+              hairseg_weights=args.hairseg_weights, rooting=args.rooting, fit=args.fit)
     print(f"      done in {time.perf_counter() - t0[0]:.2f} s", file=sys.stderr, flush=True)
     from pipeline.photo.checks import format_warning
 
@@ -38,6 +41,17 @@ def _cmd_run(args) -> int:
     score = (f"orientation L1 {l1:.4f}, angle error {ang:.1f} deg" if l1 is not None and ang is not None
              else "orientation metrics: none (no strand point inside the hair mask)")
     print(f"{res.strands.num_strands} strands, {res.strands.num_points} points ({score})")
+    f = res.report.get("fit") or {}
+    if f.get("enabled"):
+        b, a_ = f["field"]["before"], f["field"]["after"]
+
+        def num(x, spec):
+            return "n/a" if x is None else format(x, spec)
+
+        print(f"photo fit: volume vs mask IoU {num(b['silhouette']['iou'], '.3f')} -> "
+              f"{num(a_['silhouette']['iou'], '.3f')}, visible angle error {num(b['angle_error_deg'], '.1f')} -> "
+              f"{num(a_['angle_error_deg'], '.1f')} deg (+{f['added_voxels']} / -{f['carved_voxels']} voxels, "
+              f"{num(f['seconds'], '.2f')} s)")
     a = res.report.get("asset")
     if a:
         print(f"roots on the scalp {100 * a['valid_roots']:.1f} %, points inside the head "
@@ -84,4 +98,7 @@ def register(subparsers) -> None:
     p.add_argument("--no-previews", action="store_true", help="skip the preview PNGs")
     p.add_argument("--flip-average", action="store_true",
                    help="average IRHairNet's fields with those of the mirrored photo (twice its time)")
+    p.add_argument("--fit", action=argparse.BooleanOptionalAction, default=True,
+                   help="fit the network's hair volume and directions to the photo before growth "
+                        "(default on; --no-fit grows in the network's fields as they are)")
     p.set_defaults(func=_cmd_run)

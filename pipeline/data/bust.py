@@ -508,6 +508,22 @@ def scalp_roots(n: int = 10000, seed: int = 0) -> Tuple[np.ndarray, np.ndarray]:
     return r.copy(), nr.copy()
 
 
+@functools.lru_cache(maxsize=3)
+def _voxel_sdf(scale: int) -> np.ndarray:
+    from kernels.grid import HairGrid
+
+    grid = HairGrid(scale)
+    d = np.asarray(bust_sdf(grid.voxel_centers().reshape(-1, 3))).reshape(grid.shape)
+    d.setflags(write=False)
+    return d
+
+
+def voxel_sdf(grid) -> np.ndarray:
+    """(D, H, W) signed distance (m, the dtype of :func:`bust_sdf`) of the bust at every voxel centre of ``grid``
+    (negative inside the body); computed once per resolution and shared read-only."""
+    return _voxel_sdf(int(grid.scale))
+
+
 # ---------------------------------------------------------------- landmarks
 def _ray_hit(origin, direction, t_max: float = 1.0) -> np.ndarray:
     """First hit of a ray with the analytic surface (sphere tracing + bisection)."""

@@ -162,10 +162,9 @@ def bust_prior(grid: HairGrid, max_distance: float = BUST_PRIOR_MAX_M) -> torch.
     """(D,H,W) bool: voxel centres outside the bust and within ``max_distance`` metres of it."""
     key = (grid.scale, float(max_distance))
     if key not in _prior_cache:
-        from pipeline.data.bust import bust_sdf
+        from pipeline.data.bust import voxel_sdf
 
-        c = grid.voxel_centers().reshape(-1, 3)
-        d = np.asarray(bust_sdf(c)).reshape(grid.shape)
+        d = voxel_sdf(grid)
         _prior_cache[key] = torch.from_numpy((d >= 0) & (d <= max_distance))
     return _prior_cache[key]
 
@@ -354,7 +353,8 @@ def _check_mask(image, mask) -> None:
 def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         formats: Sequence[str] = DEFAULT_FORMATS, device=None, seed: int = 0,
         n_strands: int = 10000, resolution: int = 1, weights=None, previews: bool = True,
-        progress=None, flip_average: bool = False, rooting: str = "scalp", **preprocess_opts) -> RunResult:
+        progress=None, flip_average: bool = False, rooting: str = "scalp", fit: bool = True,
+        **preprocess_opts) -> RunResult:
     """Portrait photo -> strands, fields, report and previews.
 
     Args:
@@ -376,6 +376,11 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
             photo (twice the network time; see ``weights/README.md`` for what it gives).
         rooting: "scalp" (strands rooted on the scalp, collisions during growth) or
             "volume" (seeds in the volume, no rooting: the earlier behaviour).
+        fit: fit IRHairNet's fields to the photo before growth (:mod:`pipeline.fit`:
+            volume added and carved to the mask, visible directions turned to the photo's,
+            directions kept inside the volume) and, with scalp rooting, branch strands into
+            visible hair no scalp strand reached; False grows in the network's fields as
+            they are.
         **preprocess_opts: passed to :func:`pipeline.photo.preprocess.preprocess`.
     """
     from pipeline.photo.preprocess import preprocess
@@ -390,10 +395,18 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         inputs = preprocess(image, mask=mask, **preprocess_opts)
     with timer.stage("irhairnet"):
         occ, ori = predict(inputs, grid, dev, weights, flip_average=flip_average)
+    fitted = None
+    if fit:
+        with timer.stage("fit"):
+            fitted = fit_to_photo(occ, ori, inputs, grid)
+            occ, ori = fitted.occupancy, fitted.orientation
     info = []
     with timer.stage(f"grow_{grower}"):
         strands = grow(ori, occ, grid, grower=grower, n_strands=int(n_strands), seed=seed,
                        device=dev, weights=weights, rooting=rooting, info=info)
+    if fitted is not None and rooting == "scalp":
+        with timer.stage("fit_cover"):
+            strands = cover_photo(strands, fitted, inputs, grid, dev, seed)
     if strands.num_strands == 0:
         raise RunError("no strand survived pruning: the predicted hair volume is too thin")
     with timer.stage("groom"):
@@ -402,6 +415,8 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         report = make_report(strands, inputs, occ, grid, grower, dev, seed)
         report["flip_average"] = bool(flip_average)
         report["asset"] = asset_report(strands, groom, info[0] if info else None, rooting)
+        report["fit"] = fit_report(fitted, strands, inputs, grid,
+                                   timer.timings.get("fit", 0.0) + timer.timings.get("fit_cover", 0.0))
     result = RunResult(strands, occ, ori, inputs, grid, timer.timings, report, groom=groom,
                        growth=info[0] if info else None)
     t_write = time.perf_counter()
@@ -415,6 +430,42 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
     report["timings_s"] = dict(timer.timings)
     result.report = strict_report(report)
     return result
+
+
+def fit_to_photo(occupancy, orientation, inputs, grid: HairGrid):
+    """:func:`pipeline.fit.fit_fields` with the fit's measures of the field before and after
+    (``.before`` / ``.after``) attached."""
+    from pipeline.fit import fit_fields
+    from pipeline.fit.report import field_measures
+
+    res = fit_fields(occupancy, orientation, inputs, grid)
+    res.before = field_measures(occupancy, orientation, res.columns)
+    res.after = field_measures(res.occupancy, res.orientation, res.columns)
+    return res
+
+
+def cover_photo(strands: Strands, fitted, inputs, grid: HairGrid, device, seed: int) -> Strands:
+    """Branch strands into the visible hair no scalp strand reached
+    (:func:`pipeline.fit.cover.cover_visible`); its counts join ``fitted.counts``."""
+    from pipeline.fit.cover import cover_visible
+
+    out, info = cover_visible(strands, fitted.occupancy, fitted.orientation, inputs, fitted.columns, grid,
+                              grow_occupancy=dilate_occupancy(fitted.occupancy, 1), reach_m=2 * GROWTH_REACH_M,
+                              device=device, seed=seed)
+    fitted.counts.update(info)
+    return out
+
+
+def fit_report(fitted, strands: Strands, inputs, grid: HairGrid, seconds) -> Dict:
+    """The report's "fit" section: on/off, the field's silhouette and angle error against the
+    run's mask before and after the fit, the strands' after it, voxel counts and seconds."""
+    from pipeline.fit.report import strand_measures
+
+    if fitted is None:
+        return {"enabled": False}
+    return {"enabled": True, "field": {"before": fitted.before, "after": fitted.after},
+            "strands": strand_measures(strands, inputs, grid), **fitted.counts,
+            "seconds": float(seconds) if seconds is not None else None}
 
 
 def make_report(strands: Strands, inputs, occupancy, grid: HairGrid, grower: str, device, seed: int) -> Dict:

@@ -99,3 +99,32 @@ def image_angle_error(strands: Strands, theta: np.ndarray, mask: np.ndarray,
     rmask = r.mask.detach().cpu().numpy().astype(bool) & mask
     rtheta = np.arctan2(d2[..., 1], d2[..., 0]) % np.pi
     return angle_between_maps(rtheta, theta, rmask)
+
+
+def mask_overlap(pred: np.ndarray, ref: np.ndarray) -> dict:
+    """IoU / precision / recall of a bool mask ``pred`` against ``ref`` (same shape). An
+    empty prediction has precision 0 unless ``ref`` is empty too (then 1); likewise recall."""
+    pred, ref = np.asarray(pred, bool), np.asarray(ref, bool)
+    if pred.shape != ref.shape:
+        raise ValueError(f"masks of different shapes {pred.shape} and {ref.shape}")
+    tp = int(np.count_nonzero(pred & ref))
+    npred, nref = int(np.count_nonzero(pred)), int(np.count_nonzero(ref))
+    union = npred + nref - tp
+    return {"iou": tp / union if union else 1.0,
+            "precision": tp / npred if npred else (1.0 if nref == 0 else 0.0),
+            "recall": tp / nref if nref else (1.0 if npred == 0 else 0.0)}
+
+
+#: splat diameter (px of the 256 frame) of the strands' silhouette
+SILHOUETTE_WIDTH_PX = 1.5
+
+
+def strand_silhouette(strands: Strands, occluder_depth, grid: HairGrid = HairGrid.default(),
+                      size: int = 256, width_px: float = SILHOUETTE_WIDTH_PX) -> np.ndarray:
+    """(size, size) bool front view of ``strands`` in the grid's image frame, the parts behind
+    ``occluder_depth`` ((size, size) vz, e.g. the bust depth of the preprocessing) hidden."""
+    from kernels.raster import rasterize_strands
+
+    r = rasterize_strands(strands.points, strands.offsets, grid, size, width_px=width_px,
+                          occluder_depth=np.asarray(occluder_depth, np.float32))
+    return r.mask.cpu().numpy().astype(bool)

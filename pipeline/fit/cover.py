@@ -1,0 +1,144 @@
+"""Coverage fit: branch strands into visible hair that no scalp strand reached.
+
+Growth follows the field from the scalp, and the field of the network does not always lead
+there: on real photos hair draped over a shoulder in front of the body is often a volume of
+its own, while the strands from the scalp run down behind the shoulders (hidden from the
+camera). After growth:
+
+1. the strands' front silhouette (parts behind the bust hidden) is compared with the
+   mask: hair columns that show volume but no strand are *uncovered*;
+2. a seed on every ``stride``-th uncovered column (the front voxel of its visible hair) is
+   traced upstream through the fitted field (:func:`kernels.trace.trace_strands`, whose
+   backward end is the root end);
+3. where that upstream end lies within :data:`CONNECT_VOXELS` of a grown strand, a branch is
+   made: the grown strand from its root to its point nearest the end, a cubic Hermite
+   bridge (the parent's tangent to the trace's) to the end, then a strand traced from the
+   end with bust collisions (:func:`pipeline.groom.grow.grow_from_roots`, the tracer),
+   which passes the uncovered hair again. Every branch is rooted where its parent is (on
+   the scalp) and, like every grown point, outside the head (bridge points are pushed out
+   of the body).
+
+At most :data:`MAX_FRACTION` of the strand count is added.
+"""
+from __future__ import annotations
+
+from typing import Dict, Tuple
+
+import numpy as np
+import torch
+
+from kernels.grid import HairGrid
+from kernels.strands import Strands
+
+#: branch strands at most, as a fraction of the grown strands
+MAX_FRACTION = 0.2
+#: voxels (x1 grid: 8 cm) between a traced upstream end and a grown strand for a branch
+#: to join it; measured on real photos, the upstream ends of draped hair lie a median
+#: 20 voxels from the nearest grown strand, so a branch joins its parent by a short
+#: Hermite bridge
+CONNECT_VOXELS = 14.0
+#: one seed per this many uncovered columns along each axis
+STRIDE = 2
+#: shortest upstream trace (voxels) worth a branch
+MIN_TRACE_VOXELS = 4.0
+
+
+def uncovered_columns(strands: Strands, occupancy: torch.Tensor, inputs, cols, grid: HairGrid
+                      ) -> Tuple[np.ndarray, np.ndarray]:
+    """((H, W) bool uncovered hair columns, (H, W) int front voxel of the visible hair)."""
+    from kernels.photo_fit import visible_span
+    from pipeline.metrics.image import strand_silhouette
+
+    sil = strand_silhouette(strands, inputs.bust_depth_256, grid.at_scale(1))
+    n = grid.W
+    f = sil.shape[0] // n if sil.shape[0] >= n else 1
+    covered = sil.reshape(n, f, n, f).any(axis=(1, 3)) if f > 1 else sil
+    front, _ = visible_span(occupancy, torch.from_numpy(cols.zlim).to(occupancy.device))
+    front = front.cpu().numpy()
+    return cols.hair & (front >= 0) & ~covered, front
+
+
+def cover_visible(strands: Strands, occupancy: torch.Tensor, orientation: torch.Tensor, inputs, cols,
+                  grid: HairGrid, *, grow_occupancy: torch.Tensor, reach_m: float, device=None,
+                  seed: int = 0) -> Tuple[Strands, Dict]:
+    """``strands`` with branch strands appended (module docstring) and counts
+    (``uncovered_columns``, ``branch_seeds``, ``branches``).
+
+    ``occupancy`` / ``orientation`` are the fitted fields, ``grow_occupancy`` the (dilated)
+    occupancy growth used, ``reach_m`` the longest branch tail, as for
+    :func:`pipeline.groom.grow.grow_from_roots`."""
+    from scipy.spatial import cKDTree
+
+    from kernels.trace import trace_strands
+    from pipeline.data.bust import push_outside
+    from pipeline.groom.grow import COLLISION_OFFSET_M, grow_from_roots
+
+    info = {"uncovered_columns": 0, "branch_seeds": 0, "branches": 0}
+    if strands.num_strands == 0:
+        return strands, info
+    unc, front = uncovered_columns(strands, occupancy, inputs, cols, grid)
+    info["uncovered_columns"] = int(unc.sum())
+    yy, xx = np.nonzero(unc & (np.arange(grid.H)[:, None] % STRIDE == 0) & (np.arange(grid.W)[None] % STRIDE == 0))
+    cap = int(MAX_FRACTION * strands.num_strands)
+    if len(yy) > cap:
+        pick = np.sort(np.random.default_rng(seed).choice(len(yy), cap, replace=False))
+        yy, xx = yy[pick], xx[pick]
+    info["branch_seeds"] = int(len(yy))
+    if len(yy) == 0:
+        return strands, info
+    dev = occupancy.device
+    v = np.stack([xx + 0.5, yy + 0.5, front[yy, xx] + 0.5], axis=1)
+    seeds = torch.from_numpy(grid.voxel_to_world(v).astype(np.float32)).to(dev)
+    pts, offs, _ = trace_strands(orientation, grow_occupancy, seeds, grid, max_steps=400, return_tensors=True)
+    pts, offs = pts.cpu().numpy(), offs.cpu().numpy()
+    if len(offs) < 2:
+        return strands, info
+    start = pts[offs[:-1]]
+    second = pts[np.minimum(offs[:-1] + 1, offs[1:] - 1)]
+    long_enough = (offs[1:] - offs[:-1]) * 0.5 >= MIN_TRACE_VOXELS
+    tree = cKDTree(strands.points)
+    dist, near = tree.query(start, distance_upper_bound=CONNECT_VOXELS * grid.voxel_size)
+    ok = np.isfinite(dist) & long_enough
+    if not ok.any():
+        return strands, info
+    roots = np.asarray(push_outside(start[ok], offset=COLLISION_OFFSET_M), np.float32)
+    heads = second[ok] - start[ok]
+    heads /= np.maximum(np.linalg.norm(heads, axis=1, keepdims=True), 1e-9)
+    tails, entered = grow_from_roots(orientation, grow_occupancy, grid, roots, heads.astype(np.float32),
+                                     grower="trace", reach_m=reach_m, device=device, max_gap=grid.voxel_size)
+    parents = near[ok][entered]
+    sid = strands.strand_ids()
+    pieces, counts = [strands.points], [strands.counts]
+    tangents = strands.tangents()
+    for k, p in enumerate(parents):
+        lo = strands.offsets[sid[p]]
+        tail = tails.points[tails.offsets[k]:tails.offsets[k + 1]]
+        bridge = _bridge(strands.points[p], tangents[p], tail, 0.5 * grid.voxel_size)
+        piece = np.concatenate([strands.points[lo:p + 1], bridge, tail])
+        pieces.append(piece)
+        counts.append(np.array([len(piece)], np.int64))
+    info["branches"] = int(len(parents))
+    c = np.concatenate(counts)
+    if len(pieces) > 1:  # bridges may cut a corner of the body: out, as every grown point
+        allp = np.concatenate(pieces)
+        n0 = strands.num_points
+        allp[n0:] = np.asarray(push_outside(allp[n0:], offset=COLLISION_OFFSET_M), np.float32)
+        pieces = [allp]
+    return Strands(np.concatenate(pieces).astype(np.float32), np.concatenate([[0], np.cumsum(c)]).astype(np.int64)), info
+
+
+def _bridge(p: np.ndarray, t: np.ndarray, tail: np.ndarray, step: float) -> np.ndarray:
+    """Points of a cubic Hermite curve from ``p`` (tangent ``t``) to the first point of
+    ``tail`` (tangent along its first segment), every ``step`` metres, both ends excluded."""
+    q = tail[0].astype(np.float64)
+    p = p.astype(np.float64)
+    L = float(np.linalg.norm(q - p))
+    n = int(L // step)
+    if n < 1:
+        return np.zeros((0, 3), np.float32)
+    t0 = t / max(np.linalg.norm(t), 1e-9) * L
+    t1 = (tail[1] - tail[0]) if len(tail) > 1 else (q - p)
+    t1 = t1 / max(np.linalg.norm(t1), 1e-9) * L
+    u = (np.arange(1, n + 1) / (n + 1))[:, None]
+    h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
+    return (h00 * p + h10 * t0 + h01 * q + h11 * t1).astype(np.float32)
