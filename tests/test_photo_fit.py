@@ -404,3 +404,53 @@ def test_cli_fit_flag():
     p = build_parser()
     assert p.parse_args(["run"]).fit is True
     assert p.parse_args(["run", "--no-fit"]).fit is False
+
+
+def test_cover_branches_strands_into_unreached_visible_hair(bust_maps):
+    """A cap of hair on the head (grown from the scalp) and, 6 voxels below it, a separate
+    sheet in front of the chest that no scalp strand can reach: branches from the cap's
+    strands cover the sheet, rooted on the scalp, outside the head."""
+    from pipeline.data.bust import bust_sdf_reference, voxel_sdf
+    from pipeline.fit import photo_columns
+    from pipeline.fit.cover import cover_visible
+    from pipeline.fit.length import fit_length
+    from pipeline.job.run import GROWTH_REACH_M, dilate_occupancy, grow
+    from pipeline.metrics.asset import asset_metrics
+    from pipeline.metrics.image import strand_silhouette
+
+    g = HairGrid(1)
+    sdf = voxel_sdf(g)
+    yc = np.arange(g.H)[None, :, None]
+    cap = (sdf > 0.002) & (sdf < 0.025) & (yc < 46)
+    depth, bmask = bust_maps
+    zl = photo_columns(_inputs(np.ones((256, 256), bool), bust_maps), g).zlim
+    top = int(np.nonzero(cap.any((0, 2)))[0].max()) + 7
+    sheet = np.zeros(g.shape, bool)
+    z1 = int(np.floor(zl[top:top + 30, 52:76].min())) - 2  # a flat sheet in front of face and neck
+    sheet[z1 - 3:z1, top:top + 30, 52:76] = True
+    assert sheet.sum() > 1000 and not (sheet & (sdf < 0)).any()
+    occ = torch.from_numpy((cap | sheet).astype(np.uint8))
+    d = np.zeros(g.shape + (3,), np.float32)
+    d[cap | sheet] = (0.0, -1.0, 0.0)  # hair falls; kept inside the layers as the fit does
+    ori = fit_length(torch.from_numpy(d), occ)
+    front = occ.numpy().astype(bool)
+    mask = np.repeat(np.repeat(front.any(0), 2, 0), 2, 1)
+    inputs = _inputs(mask, bust_maps)
+    cols = photo_columns(inputs, g)
+    st = grow(ori, occ, g, grower="trace", n_strands=2000, seed=0, device="cpu")
+    sil0 = strand_silhouette(st, depth)
+    sheet_px = np.repeat(np.repeat(sheet.any(0), 2, 0), 2, 1)
+    assert (sil0 & sheet_px).sum() < 0.05 * sheet_px.sum(), "the constructed sheet must be unreachable"
+    out, info = cover_visible(st, occ, ori, inputs, cols, g, grow_occupancy=dilate_occupancy(occ, 1),
+                              reach_m=2 * GROWTH_REACH_M, device="cpu")
+    assert info["branches"] > 10 and out.num_strands == st.num_strands + info["branches"]
+    assert out.num_strands <= st.num_strands * 1.2 + 1
+    sil1 = strand_silhouette(out, depth)
+    assert (sil1 & sheet_px).sum() > 0.4 * sheet_px.sum()  # from under 5 %
+    # the grown strands are kept as they were, branches start at their parents' roots
+    np.testing.assert_array_equal(out.points[:st.num_points], st.points)
+    roots = out.points[out.offsets[st.num_strands:-1]]
+    parent_roots = st.points[st.offsets[:-1]]
+    assert (np.abs(roots[:, None] - parent_roots[None]).max(-1).min(1) == 0).all()
+    a = asset_metrics(out)
+    assert a["valid_roots"] >= 0.995 and bust_sdf_reference(out.points).min() > 0

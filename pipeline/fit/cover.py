@@ -41,6 +41,8 @@ CONNECT_VOXELS = 14.0
 STRIDE = 2
 #: shortest upstream trace (voxels) worth a branch
 MIN_TRACE_VOXELS = 4.0
+#: trace steps (half voxels) between the upstream end and the branch's joint
+INSET_STEPS = 2
 
 
 def uncovered_columns(strands: Strands, occupancy: torch.Tensor, inputs, cols, grid: HairGrid
@@ -93,8 +95,11 @@ def cover_visible(strands: Strands, occupancy: torch.Tensor, orientation: torch.
     pts, offs = pts.cpu().numpy(), offs.cpu().numpy()
     if len(offs) < 2:
         return strands, info
-    start = pts[offs[:-1]]
-    second = pts[np.minimum(offs[:-1] + 1, offs[1:] - 1)]
+    # the branch joins the trace a voxel (two steps) inside its upstream end, where the
+    # field is whole (at the end itself it fades into the empty voxels next to it)
+    last = offs[1:] - 1
+    start = pts[np.minimum(offs[:-1] + INSET_STEPS, last)]
+    second = pts[np.minimum(offs[:-1] + INSET_STEPS + 1, last)]
     long_enough = (offs[1:] - offs[:-1]) * 0.5 >= MIN_TRACE_VOXELS
     tree = cKDTree(strands.points)
     dist, near = tree.query(start, distance_upper_bound=CONNECT_VOXELS * grid.voxel_size)
@@ -108,22 +113,23 @@ def cover_visible(strands: Strands, occupancy: torch.Tensor, orientation: torch.
                                      grower="trace", reach_m=reach_m, device=device, max_gap=grid.voxel_size)
     parents = near[ok][entered]
     sid = strands.strand_ids()
-    pieces, counts = [strands.points], [strands.counts]
     tangents = strands.tangents()
+    bridges = [_bridge(strands.points[p], tangents[p], tails.points[tails.offsets[k]:tails.offsets[k + 1]],
+                       0.5 * grid.voxel_size) for k, p in enumerate(parents)]
+    if bridges:  # a bridge may cut a corner of the body: out, as every grown point
+        flat = np.concatenate(bridges)
+        if len(flat):
+            flat = np.asarray(push_outside(flat, offset=COLLISION_OFFSET_M), np.float32)
+        cuts = np.cumsum([0] + [len(b) for b in bridges])
+        bridges = [flat[cuts[k]:cuts[k + 1]] for k in range(len(bridges))]
+    pieces, counts = [strands.points], [strands.counts]
     for k, p in enumerate(parents):
         lo = strands.offsets[sid[p]]
-        tail = tails.points[tails.offsets[k]:tails.offsets[k + 1]]
-        bridge = _bridge(strands.points[p], tangents[p], tail, 0.5 * grid.voxel_size)
-        piece = np.concatenate([strands.points[lo:p + 1], bridge, tail])
+        piece = np.concatenate([strands.points[lo:p + 1], bridges[k], tails.points[tails.offsets[k]:tails.offsets[k + 1]]])
         pieces.append(piece)
         counts.append(np.array([len(piece)], np.int64))
     info["branches"] = int(len(parents))
     c = np.concatenate(counts)
-    if len(pieces) > 1:  # bridges may cut a corner of the body: out, as every grown point
-        allp = np.concatenate(pieces)
-        n0 = strands.num_points
-        allp[n0:] = np.asarray(push_outside(allp[n0:], offset=COLLISION_OFFSET_M), np.float32)
-        pieces = [allp]
     return Strands(np.concatenate(pieces).astype(np.float32), np.concatenate([[0], np.cumsum(c)]).astype(np.int64)), info
 
 
