@@ -141,8 +141,8 @@ def main(argv=None):
                     help="reuse per-run rows already in the cache (rows/PHOTO.GROWER.ROOTING.json)")
     ap.add_argument("--json", type=pathlib.Path, default=None)
     args = ap.parse_args(argv)
-    from pipeline.photo.face import NoFaceError
     from pipeline.job.run import RunError
+    from pipeline.photo.face import NoFaceError
     from pipeline.photo.preprocess import PreprocessError
 
     args.cache.mkdir(parents=True, exist_ok=True)

@@ -51,12 +51,11 @@ os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp-cache"))
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from bench.common import comma_list, cpu_model  # noqa: E402
-
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
+from bench.common import comma_list, cpu_model  # noqa: E402
 from kernels.fill import fill_holes  # noqa: E402
 from kernels.grid import HairGrid  # noqa: E402
 from kernels.interop import init as warp_init  # noqa: E402
@@ -65,8 +64,8 @@ from kernels.strands import Strands  # noqa: E402
 from kernels.trace import trace_strands  # noqa: E402
 from kernels.voxelize import voxelize  # noqa: E402
 from nets.growingnet import GrowingNet, load_growingnet  # noqa: E402
-from pipeline.metrics.strands import strand_fidelity  # noqa: E402
 from pipeline.data.synth import STYLES, generate  # noqa: E402
+from pipeline.metrics.strands import strand_fidelity  # noqa: E402
 
 #: paper timings in seconds (10,000 strands, their GPU); key -> seconds
 PAPER_SECONDS = {"tracer": 10.57, "gn8": 1.21, "gn8_no_overlap": 0.25,

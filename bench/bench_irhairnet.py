@@ -26,8 +26,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from kernels.grid import HairGrid  # noqa: E402
-from nets.irhairnet import (IRHairNet, IRHairNetConfig, column_mask_for, encode_inputs,  # noqa: E402
-                            predict_fields)
+from nets.irhairnet import IRHairNet, IRHairNetConfig, column_mask_for, encode_inputs, predict_fields  # noqa: E402
 from nets.losses import irhairnet_loss  # noqa: E402
 
 

@@ -26,17 +26,17 @@ sys.path.insert(0, str(ROOT / "tests"))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
+from test_fill import reference_fill  # noqa: E402  (vectorised numpy fill)
+from test_trace import np_trilinear, numpy_trace  # noqa: E402  (vectorised numpy tracer)
 
-from kernels.fill import fill_holes  # noqa: E402
 from kernels.field import sample_field  # noqa: E402
+from kernels.fill import fill_holes  # noqa: E402
 from kernels.grid import HairGrid  # noqa: E402
 from kernels.prune import prune_strands  # noqa: E402
 from kernels.sampling import sample_points  # noqa: E402
 from kernels.strands import Strands  # noqa: E402
 from kernels.trace import trace_strands  # noqa: E402
 from kernels.voxelize import voxelize  # noqa: E402
-from test_fill import reference_fill  # noqa: E402  (vectorised numpy fill)
-from test_trace import np_trilinear, numpy_trace  # noqa: E402  (vectorised numpy tracer)
 
 
 def make_strands(grid: HairGrid, n: int, L: int, seed: int = 0) -> Strands:

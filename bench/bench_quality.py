@@ -52,19 +52,17 @@ os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp-cache"))
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from bench.common import comma_list, cpu_model  # noqa: E402
-
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from bench.common import comma_list, cpu_model  # noqa: E402
 from kernels.grid import HairGrid  # noqa: E402
 from kernels.interop import init as warp_init  # noqa: E402
 from kernels.strands import Strands  # noqa: E402
 from pipeline.data.dataset import build_dataset, load_sample, sample_meta, sample_path  # noqa: E402
 from pipeline.job.run import GROWERS, grow, predict  # noqa: E402
 from pipeline.metrics.export import export_check  # noqa: E402
-from pipeline.metrics.strands import (BENCH_STEP_M, STRAND_THRESHOLDS, StrandSamples,  # noqa: E402
-                                      strand_chamfer_mm, strand_f_score)
+from pipeline.metrics.strands import BENCH_STEP_M, STRAND_THRESHOLDS, StrandSamples, strand_chamfer_mm, strand_f_score  # noqa: E402
 from pipeline.metrics.views import front_surface_depth, invisible_f_score, silhouette_iou  # noqa: E402
 
 #: dataset seeds of the training sets: never a held-out set

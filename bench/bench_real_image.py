@@ -87,8 +87,8 @@ def run_bench(weights, image=None, variants=None, grower: str = "net", n_strands
     """Real-image metrics of every weight folder (and flip-average mode) on every variant
     -> JSON-ready dict."""
     from kernels.grid import HairGrid
-    from pipeline.photo.preprocess import preprocess
     from pipeline.job.run import EXAMPLE_IMAGE, _resolve_device, _weights_path, grow, make_report, predict
+    from pipeline.photo.preprocess import preprocess
 
     weights = [str(w) for w in weights]
     if not weights:

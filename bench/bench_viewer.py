@@ -59,10 +59,9 @@ os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp-cache"))
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from bench.common import cpu_model  # noqa: E402
-
 import numpy as np  # noqa: E402
 
+from bench.common import cpu_model  # noqa: E402
 from pipeline.viewer import headless  # noqa: E402
 from pipeline.viewer.page import DATA_MARK, build_page, decode_points  # noqa: E402
 

@@ -23,8 +23,6 @@ order and makes the result independent of the (atomic, unordered) list order.
 """
 from __future__ import annotations
 
-from typing import Tuple
-
 import numpy as np
 import torch
 import warp as wp

@@ -47,8 +47,15 @@ import numpy as np
 import torch
 import warp as wp
 
-from .field import (check_growth_fields, check_points, grid_args, nearest_u8, trilinear_u8, trilinear_vec3,
-                    world_to_voxel)
+from .field import (
+    check_growth_fields,
+    check_points,
+    grid_args,
+    nearest_u8,
+    trilinear_u8,
+    trilinear_vec3,
+    world_to_voxel,
+)
 from .grid import HairGrid
 from .interop import run_threads, to_warp, torch_stream_scope, warp_device
 from .strands import Strands

@@ -20,8 +20,7 @@ Outputs: occupancy logits and world-frame unit orientation (directed root->tip).
 from __future__ import annotations
 
 import dataclasses
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, Optional, Tuple
 
@@ -31,8 +30,7 @@ import torch.nn.functional as F
 
 from kernels.grid import HairGrid
 
-from .checkpoint import (atomic_torch_save, inference_state_dict, load_float_state, read_weights_file,
-                         unwrap)
+from .checkpoint import atomic_torch_save, inference_state_dict, load_float_state, read_weights_file, unwrap
 from .hourglass import StackedHourglass
 from .vifu import CoarseUNet
 

@@ -36,7 +36,6 @@ import argparse
 import csv
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -48,8 +47,17 @@ import torch
 import torch.nn.functional as F
 
 from .checkpoint import atomic_file, load_checkpoint, save_checkpoint
-from .hairseg import (MIN_PART, PAD_VALUE, HairSegConfig, HairSegNet, export_hairseg, hair_mask, letterbox,
-                      load_hairseg, segment_hair)
+from .hairseg import (
+    MIN_PART,
+    PAD_VALUE,
+    HairSegConfig,
+    HairSegNet,
+    export_hairseg,
+    hair_mask,
+    letterbox,
+    load_hairseg,
+    segment_hair,
+)
 
 __all__ = ["HairSegData", "list_pairs", "pack_hairseg", "augment_pair", "hairseg_loss", "train_hairseg",
            "evaluate_hairseg", "LOG_COLUMNS"]

@@ -30,10 +30,9 @@ import torch
 from kernels.grid import HairGrid
 
 from . import distributed as dist_utils
-from .checkpoint import (latest_checkpoint, load_checkpoint, resume as resume_ckpt, save_checkpoint,
-                         set_step_schedule, unwrap)
-from .irhairnet import (IRHairNet, IRHairNetConfig, encode_sample, export_weights, load_irhairnet,
-                        predict_fields)
+from .checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint, set_step_schedule, unwrap
+from .checkpoint import resume as resume_ckpt
+from .irhairnet import IRHairNet, IRHairNetConfig, encode_sample, export_weights, load_irhairnet, predict_fields
 from .losses import irhairnet_loss
 from .luminance_aug import blur_luminance, degrade_luminance, luminance_hair_mask
 from .metrics import field_metrics

@@ -7,11 +7,10 @@ os.environ.setdefault("WARP_CACHE_PATH", str(pathlib.Path(__file__).resolve().pa
 
 import pytest  # noqa: E402
 import warp as wp  # noqa: E402
+from extras import missing  # noqa: E402
 
 from kernels.interop import init  # noqa: E402
 from pipeline.io.errors import MissingExtraError  # noqa: E402
-
-from extras import missing  # noqa: E402
 
 init()
 

@@ -16,8 +16,10 @@ bq = load_script("bench/bench_quality.py")
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    from nets.growingnet import GrowingNet, export_weights as export_gn
-    from nets.irhairnet import IRHairNet, IRHairNetConfig, export_weights as export_irh
+    from nets.growingnet import GrowingNet
+    from nets.growingnet import export_weights as export_gn
+    from nets.irhairnet import IRHairNet, IRHairNetConfig
+    from nets.irhairnet import export_weights as export_irh
 
     wdir = tmp_path_factory.mktemp("weights")
     torch.manual_seed(0)

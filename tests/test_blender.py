@@ -18,13 +18,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from extras import need_interpreter, need_module
 from scipy.spatial import cKDTree
 
 from kernels.strands import Strands
-from pipeline.io.errors import StrandFileError
 from pipeline.io.formats import load_strands_file, save_strands
-
-from extras import need_interpreter, need_module
 
 SCRIPT = Path(__file__).with_name("blender_import.py")
 TOL = 1e-4  # metres: 0.1 mm

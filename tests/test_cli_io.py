@@ -3,12 +3,11 @@ import json
 
 import numpy as np
 import pytest
+from extras import need_module
 
 from kernels.strands import Strands
 from pipeline.cli import app as cli
 from pipeline.io.formats import load_strands, save_strands
-
-from extras import need_module
 
 #: the optional extra (module, extra) a format needs
 EXTRA = {".usda": ("pxr", "usd"), ".abc": ("alembic3d", "alembic")}

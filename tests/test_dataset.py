@@ -1,7 +1,5 @@
 """pipeline.data.dataset: determinism, flip consistency, GT consistency, files, resume, torch."""
-import json
 import os
-
 import time
 
 import numpy as np

@@ -5,7 +5,6 @@ every input gives a StrandFileError or valid strands with finite points and attr
 error). The 5 s limit per input is the bench's to measure, in its worker subprocess:
 ``python bench/fuzz_readers.py --counts N --formats F --json OUT``."""
 import pytest
-
 from extras import need_module, shared_data
 from script_loader import load_script
 

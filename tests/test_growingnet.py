@@ -6,7 +6,7 @@ import torch
 
 from kernels.grid import HairGrid
 from kernels.strands import Strands
-from nets.growingnet import GrowingNet, PatchEncoder, StepDecoder, export_weights, load_growingnet
+from nets.growingnet import GrowingNet, PatchEncoder, StepDecoder
 
 GRID = HairGrid.default()
 D, H, W = GRID.shape

@@ -6,12 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-from nets.hairseg import (HairSegConfig, HairSegNet, export_hairseg, hair_mask, letterbox, load_hairseg,
-                          segment_hair)
 from extras import shared_data
-from nets.train_hairseg import (HairSegData, augment_pair, evaluate_hairseg, hairseg_loss, pack_hairseg,
-                                train_hairseg)
+
+from nets.hairseg import HairSegConfig, HairSegNet, export_hairseg, hair_mask, letterbox, load_hairseg, segment_hair
+from nets.train_hairseg import HairSegData, augment_pair, evaluate_hairseg, hairseg_loss, pack_hairseg, train_hairseg
 
 DATA = shared_data("hairseg")
 needs_data = pytest.mark.skipif(not (DATA / "figaro1k" / "train").is_dir(),

@@ -2,11 +2,10 @@
 what its format holds, and load_strands_file gives the same values back."""
 import numpy as np
 import pytest
+from extras import need_module
 
 from kernels.strands import Strands
 from pipeline.io.formats import FORMATS, load_strands_file, save_strands
-
-from extras import need_module
 
 #: what each format holds of the four groom attributes
 HOLDS = {".data": set(), ".bin": set(), ".obj": set(), ".hair": {"widths", "color"},

@@ -7,13 +7,12 @@ import zipfile
 
 import numpy as np
 import pytest
+from extras import need_module
 
 from kernels.strands import Strands
 from pipeline.io import cem_hair
 from pipeline.io.errors import StrandFileError
 from pipeline.io.formats import load_strands_file, save_strands
-
-from extras import need_module
 
 MB = 1 << 20
 
@@ -223,7 +222,8 @@ def test_usd_non_finite_attributes(tmp_path, kw, match):
 def test_alembic_nan_widths(tmp_path):
     need_module("alembic3d", "alembic")
     import imath
-    from alembic3d import Abc, AbcGeom as G
+    from alembic3d import Abc
+    from alembic3d import AbcGeom as G
 
     p = tmp_path / "nan.abc"
     archive = Abc.OArchive(str(p))

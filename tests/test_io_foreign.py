@@ -4,13 +4,12 @@ import warnings
 
 import numpy as np
 import pytest
+from extras import need_module, shared_data
 
 from kernels.strands import Strands
 from pipeline.cli import app as cli
 from pipeline.io.errors import StrandFileError
 from pipeline.io.formats import load_strands_file
-
-from extras import shared_data, need_module
 
 #: hairutil's test files: ``../shared/data/peer-hair`` beside the repository (tests/extras.py)
 PEER = shared_data("peer-hair")
@@ -90,8 +89,9 @@ def test_info_says_which_unit_was_assumed(capsys):
 
 def _write_abc(path, xforms, pts, counts, ctype="kLinear", basis="kNoBasis", units=None):
     """An archive /x0/x1/.../curves with the given 4x4 row-vector matrices."""
-    from alembic3d import Abc, AbcGeom as G
     import imath
+    from alembic3d import Abc
+    from alembic3d import AbcGeom as G
 
     arch = Abc.OArchive(str(path))
     parent, keep = arch.getTop(), []

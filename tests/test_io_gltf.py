@@ -6,13 +6,12 @@ import struct
 
 import numpy as np
 import pytest
+from extras import need_module
 
 from kernels.strands import Strands
 from pipeline.io import ct2hair, gltf
 from pipeline.io.errors import StrandFileError
 from pipeline.io.formats import load_strands_file, save_strands
-
-from extras import need_module
 
 
 def _srgb_to_linear(c):

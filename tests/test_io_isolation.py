@@ -7,14 +7,13 @@ import time
 
 import numpy as np
 import pytest
+from extras import need_module, shared_data
+from test_io_budget import usda
 
 from kernels.strands import Strands
 from pipeline.io import native
 from pipeline.io.errors import StrandFileError
 from pipeline.io.formats import load_strands, load_strands_file, save_strands
-
-from extras import need_module, shared_data
-from test_io_budget import usda
 
 
 def _small():

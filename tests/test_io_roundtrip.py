@@ -5,14 +5,13 @@ import struct
 
 import numpy as np
 import pytest
+from extras import need_module
 
 from kernels.grid import HairGrid
 from kernels.strands import Strands
 from pipeline.io import cem_hair, npz, polyline, usc_data
 from pipeline.io.formats import FORMATS, load_strands, load_strands_file, save_strands
 from pipeline.io.info import describe
-
-from extras import need_module
 
 ALL_EXT = [".data", ".bin", ".glb", ".hair", ".ply", ".obj", ".npz", ".usda", ".usdc", ".usd", ".abc"]
 BINARY_EXACT = [".data", ".bin", ".glb", ".hair", ".ply", ".npz", ".usdc", ".usd"]
@@ -218,7 +217,8 @@ def test_usd_layout_and_widths(tmp_path, mixed):
 
 def test_alembic_groom_attributes(tmp_path, mixed):
     need_module("alembic3d", "alembic")
-    from alembic3d import Abc, AbcGeom as G
+    from alembic3d import Abc
+    from alembic3d import AbcGeom as G
 
     guide = np.zeros(mixed.num_strands, bool)
     guide[::5] = True

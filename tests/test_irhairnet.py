@@ -5,8 +5,7 @@ import torch
 import torch.nn.functional as F
 
 from kernels.grid import HairGrid
-from nets.irhairnet import (IRHairNet, IRHairNetConfig, encode_inputs, export_weights, load_irhairnet,
-                            predict_fields)
+from nets.irhairnet import IRHairNet, IRHairNetConfig, encode_inputs, export_weights, load_irhairnet, predict_fields
 from nets.losses import occupancy_loss, orientation_loss, visibility_weights
 from nets.metrics import field_metrics, occupancy_metrics, orientation_l2
 from nets.vifu import ToVoxel, theta_widths

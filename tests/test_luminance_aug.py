@@ -10,7 +10,6 @@ from nets.luminance_aug import blur_luminance, degrade_luminance, luminance_hair
 from pipeline.photo.preprocess import normalize_luminance
 
 
-
 @pytest.fixture(scope="module")
 def lum_and_mask():
     from skimage import data

@@ -2,9 +2,17 @@
 import numpy as np
 import pytest
 
-from pipeline.photo.orientation import (DOG_SIGMAS, GABOR_LAMBDA, dog, encode_orientation, gabor_bank,
-                                  orientation_map, orientation_to_rgb, pool_orientation,
-                                  pooled_orientation_map)
+from pipeline.photo.orientation import (
+    DOG_SIGMAS,
+    GABOR_LAMBDA,
+    dog,
+    encode_orientation,
+    gabor_bank,
+    orientation_map,
+    orientation_to_rgb,
+    pool_orientation,
+    pooled_orientation_map,
+)
 
 
 def _display_xy(n):

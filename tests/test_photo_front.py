@@ -12,10 +12,10 @@ import sys
 import cv2
 import numpy as np
 import pytest
+from extras import shared_data
 
 from pipeline.paths import EXAMPLE_IMAGE
 from pipeline.photo.checks import input_warnings, strict_json
-from extras import shared_data
 from pipeline.photo.face import FaceBox, alignment_transform, bust_eye_pixels, detect_faces, find_face
 from pipeline.photo.mask_align import mask_alignment_transform, measure_mask
 from pipeline.photo.preprocess import FaceNotFoundError, load_photo, preprocess
@@ -49,9 +49,9 @@ def _rotate(img: np.ndarray, deg: float):
 
 @pytest.fixture(scope="module")
 def segmenter_weights():
-    from nets.hairseg import DEFAULT_WEIGHTS
-
     from extras import missing
+
+    from nets.hairseg import DEFAULT_WEIGHTS
 
     if not DEFAULT_WEIGHTS.is_file():
         missing(f"the shipped hair segmenter {DEFAULT_WEIGHTS} is not there")

@@ -13,8 +13,15 @@ from pipeline.data.bust import bust_depth_map
 from pipeline.photo.debug_sheet import debug_sheet
 from pipeline.photo.face import NoFaceError, bust_eye_pixels, detect_faces
 from pipeline.photo.orientation import encode_orientation
-from pipeline.photo.preprocess import (FaceNotFoundError, ImageError, ImageSizeError, MaskError, PreprocessError,
-                                 _warp, preprocess)
+from pipeline.photo.preprocess import (
+    FaceNotFoundError,
+    ImageError,
+    ImageSizeError,
+    MaskError,
+    PreprocessError,
+    _warp,
+    preprocess,
+)
 
 
 @pytest.fixture(scope="module")
@@ -24,9 +31,9 @@ def photo():
 
 @pytest.fixture(scope="module")
 def inputs(photo):
-    from nets.hairseg import DEFAULT_WEIGHTS
-
     from extras import missing
+
+    from nets.hairseg import DEFAULT_WEIGHTS
 
     if not DEFAULT_WEIGHTS.is_file():
         missing(f"the shipped hair segmenter {DEFAULT_WEIGHTS} is not there")

@@ -9,10 +9,16 @@ from kernels.nearest import nearest_distances
 from kernels.strands import Strands
 from pipeline.data.bust import head_center
 from pipeline.metrics.export import _compare, export_check
-from pipeline.metrics.strands import (StrandSamples, strand_chamfer_mm, strand_f_score,
-                                      strand_fidelity)
-from pipeline.metrics.views import (front_surface_depth, hidden_points, invisible_f_score, mask_iou,
-                                    silhouette, silhouette_iou, yaw_matrix)
+from pipeline.metrics.strands import StrandSamples, strand_chamfer_mm, strand_f_score, strand_fidelity
+from pipeline.metrics.views import (
+    front_surface_depth,
+    hidden_points,
+    invisible_f_score,
+    mask_iou,
+    silhouette,
+    silhouette_iou,
+    yaw_matrix,
+)
 
 
 def random_strands(seed, n=25, m=30, step=0.003, spread=0.04, drop=0.0):

@@ -172,8 +172,8 @@ def test_growers_reach_the_length_of_long_hair(grower):
     80 % of the ground truth's length.)"""
     from kernels.fill import fill_holes
     from kernels.voxelize import voxelize
-    from pipeline.job.run import GROWTH_REACH_M, grow, growth_steps
     from pipeline.data.synth import generate
+    from pipeline.job.run import GROWTH_REACH_M, grow, growth_steps
 
     grid = HairGrid(1)
     gt = generate("long_straight", seed=0, n_strands=4000, points_per_strand=100)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from kernels.grid import HairGrid
-from pipeline.data import bust; from pipeline.data import synth
+from pipeline.data import bust, synth
 from pipeline.data import synth_ops as ops
 
 N_STRANDS, PPS, SEED = 800, 50, 11

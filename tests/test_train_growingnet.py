@@ -76,7 +76,7 @@ def test_train_resume_equals_uninterrupted(items, tmp_path):
     kw = dict(local_size=4, overlap=True, batch_points=64, lr=1e-3, lr_decay_every=4,
               log_every=2, ckpt_every=3, progress=False, seed=7)
     full = train_growingnet(items, tmp_path / "full", steps=8, **kw)
-    part = train_growingnet(items, tmp_path / "part", steps=5, **kw)
+    train_growingnet(items, tmp_path / "part", steps=5, **kw)
     assert (tmp_path / "part" / "step_0000003.pt").is_file()
     assert (tmp_path / "part" / "latest.pt").is_file()
     resumed = train_growingnet(items, tmp_path / "part", steps=8, **kw)

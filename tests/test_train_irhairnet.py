@@ -314,8 +314,8 @@ def test_init_distributed_rendezvous(monkeypatch):
 
 
 def test_cli_parses_and_runs(tmp_path, samples, monkeypatch):
-    import types
     import sys
+    import types
 
     from pipeline.cli import train as train_cli
 
@@ -353,7 +353,6 @@ def test_cli_parses_and_runs(tmp_path, samples, monkeypatch):
 
 def test_calibrate_threshold_and_export_round_trip(tmp_path, samples):
     from nets.irhairnet import export_weights
-    from nets.metrics import occupancy_metrics
     from nets.train_irhairnet import calibrate_threshold
 
     torch.manual_seed(0)

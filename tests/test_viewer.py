@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 import pytest
 import torch
-
 from extras import need_module, need_program
+
 from kernels.grid import HairGrid
 from kernels.strands import Strands
 from pipeline.cli.app import main as cli_main
@@ -255,7 +255,6 @@ def test_hdhair_view_on_an_abc_file_with_guides_and_colour(tmp_path):
 
 def test_run_outputs_write_the_viewer_only_with_previews(tmp_path, monkeypatch):
     from pipeline.job import preview, run
-
     from pipeline.photo import debug_sheet
 
     monkeypatch.setattr(preview, "write_previews", lambda result, out: {})

@@ -48,10 +48,10 @@ def _cmd_train(args) -> int:
 
 
 def _cmd_eval(args) -> int:
+    import torch
+
     from nets.irhairnet import load_irhairnet
     from nets.train_irhairnet import evaluate_irhairnet
-
-    import torch
 
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     model = load_irhairnet(args.weights, device)

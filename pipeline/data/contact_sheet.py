@@ -37,7 +37,6 @@ def _panels_from_sample(s: Dict[str, np.ndarray]):
 
 
 def _bust_shading(grid: HairGrid) -> np.ndarray:
-    import torch
 
     from kernels.raster import render_mesh_depth, shade_mesh
     from pipeline.data.bust import bust_warp_mesh

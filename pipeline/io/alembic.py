@@ -44,11 +44,18 @@ import numpy as np
 
 from kernels.strands import Strands
 
+from . import native
 from .atomic import atomic_path
 from .attrs import DEFAULT_WIDTH, groom_arrays
-from . import native
-from .checks import (check_budget, check_finite_values, check_writable, file_size, make_strands,
-                     max_read_bytes, reader_errors)
+from .checks import (
+    check_budget,
+    check_finite_values,
+    check_writable,
+    file_size,
+    make_strands,
+    max_read_bytes,
+    reader_errors,
+)
 from .errors import StrandFileError, require_module, require_spec
 
 SCALE = {"m": 1.0, "cm": 100.0, "mm": 1000.0}  # file units per metre

@@ -32,8 +32,8 @@ from kernels.strands import Strands
 from .atomic import atomic_write
 from .attrs import DEFAULT_COLOR, groom_arrays, per_strand_from_points
 from .checks import check_writable, make_strands, read_bytes, reader_errors
-from .polyline import chain_pairs
 from .errors import StrandFileError
+from .polyline import chain_pairs
 
 MAGIC = 0x46546C67  # "glTF"
 JSON_CHUNK, BIN_CHUNK = 0x4E4F534A, 0x004E4942

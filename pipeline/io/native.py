@@ -244,7 +244,8 @@ def _abc_kind_check(G, smp, name):
 
 
 def _abc_raw(path) -> dict:
-    from alembic3d import Abc, AbcGeom as G
+    from alembic3d import Abc
+    from alembic3d import AbcGeom as G
 
     try:
         archive = Abc.IArchive(path)

@@ -33,8 +33,15 @@ from kernels.strands import Strands
 
 from .atomic import atomic_write
 from .attrs import groom_arrays, per_strand_from_points, to_uchar
-from .checks import (check_budget, check_finite_values, check_strand_budget, check_writable, make_strands,
-                     read_bytes, reader_errors)
+from .checks import (
+    check_budget,
+    check_finite_values,
+    check_strand_budget,
+    check_writable,
+    make_strands,
+    read_bytes,
+    reader_errors,
+)
 
 #: memory a text reader may need per byte of text (Python lists of numbers)
 TEXT_BYTES_FACTOR = 12

@@ -178,8 +178,7 @@ def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True, fl
     to the shell around the bust where training hair lives (:func:`bust_prior`).
     ``flip_average``: average with the prediction from the mirrored photo
     (:func:`nets.irhairnet.predict_fields`; twice the network time)."""
-    from nets.irhairnet import (column_mask_for, direction_from_theta, encode_inputs, load_irhairnet,
-                                predict_fields)
+    from nets.irhairnet import column_mask_for, direction_from_theta, encode_inputs, load_irhairnet, predict_fields
 
     model = load_irhairnet(_weights_path(weights, "irhairnet.pt"), device)
     enc = encode_inputs(direction_from_theta(inputs.theta_256), inputs.bust_depth_256,

@@ -14,10 +14,8 @@ browser's processes used between two moments (``/proc``, Linux).
 from __future__ import annotations
 
 import base64
-import html
 import json
 import os
-import re
 import select
 import shutil
 import subprocess

@@ -42,7 +42,7 @@ import functools
 import json
 import zlib
 from pathlib import Path
-from typing import Dict, Optional, Tuple
+from typing import Dict, Tuple
 
 import numpy as np
 
