@@ -34,17 +34,27 @@ step 6 shared.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
 from kernels.curves import blend_guides
-from kernels.grid import HairGrid
 from kernels.strands import Strands
 from pipeline.data import bust
 from pipeline.data import synth_ops as ops
+from pipeline.data.synth_bust import (
+    Geometry,
+    collide,
+    final_collision,
+    geometry,
+    inside_bust,
+    resample_outside,
+    scalp_roots,
+    smooth_noise,
+    unit,
+)
+from pipeline.data.synth_tied import TIED_STYLES, generate_tied
 
 #: bump when the generator's output for a given (style, seed) changes
 GENERATOR_VERSION = 2
@@ -55,15 +65,11 @@ STYLES = ("buzz", "short", "bob", "shoulder", "long_straight", "long_wavy", "cur
 #: the families of dataset version 3 (the shipped weights' training data): the default
 #: mix of :func:`pipeline.data.dataset.build_dataset` and of ``generate(None, seed)``
 BASE_STYLES = STYLES[:7]
-#: tied-up families, gathered at a tie point (:mod:`pipeline.data.synth_tied`)
-TIED_STYLES = ("ponytail", "bun", "braids")
 PARTINGS = ("none", "side", "centre")
 
 _MAX_STRANDS = 200_000
 _MAX_POINTS = 10_000
-_BOX_MARGIN = 0.001  # strands end at least 1 mm inside the grid box
 _BASE_OFFSET = 0.003  # guide distance from the skin (m)
-_FINAL_OFFSET = 0.002  # child distance from the skin after the final pass (m)
 _GUIDE_EXTEND = 1.5  # guides grow this much past their own length (children may be longer)
 
 
@@ -294,84 +300,12 @@ def _sample_tied(style: str, rng: np.random.Generator, common: dict) -> StylePar
                        braid_end_cm=u(3.0, 8.0), gravity=u(60, 120), **hair)
 
 
-# ---------------------------------------------------------------------- bust geometry
-@dataclass(frozen=True)
-class _Geometry:
-    center: np.ndarray  # head centre (3,)
-    cx: float  # mid-plane x
-    face_top: float  # keep-out zone: below this height ...
-    face_yc: float  # ... an ellipse in (x, y) of centre (cx, face_yc)
-    face_hy: float
-    face_wx: float
-    face_z: float  # ... in front of this z
-    front_hairline_y: float
-    lo: np.ndarray  # grid box shrunk by the margin
-    hi: np.ndarray
-
-
-@functools.lru_cache(maxsize=1)
-def _geometry() -> _Geometry:
-    lm = bust.landmarks()
-    c = bust.head_center()
-    eyes = 0.5 * (lm["eye_image_left"] + lm["eye_image_right"])
-    eye_gap = abs(lm["eye_image_right"][0] - lm["eye_image_left"][0])
-    top = float(eyes[1] + 0.025)
-    bot = float(lm["chin"][1] - 0.015)
-    b = HairGrid.default().bounds
-    return _Geometry(center=c, cx=float(c[0]), face_top=top, face_yc=0.5 * (top + bot) + 0.005,
-                     face_hy=0.5 * (top - bot) + 0.012, face_wx=float(eye_gap), face_z=float(c[2] + 0.01),
-                     front_hairline_y=float(lm["forehead"][1]),
-                     lo=b[0] + _BOX_MARGIN, hi=b[1] - _BOX_MARGIN)
-
-
-def _face_push(p: np.ndarray, side: np.ndarray, geo: _Geometry) -> np.ndarray:
-    """Move points (N, 3) out of the keep-out zone over the face sideways, toward the
-    side ``side`` (N,) (+-1) of their strand, so no strand crosses the face (new array)."""
-    p = np.array(p, np.float32)
-    ry = (p[:, 1] - geo.face_yc) / geo.face_hy
-    hw = geo.face_wx * np.sqrt(np.clip(1.0 - ry * ry, 0.0, 1.0))
-    dx = p[:, 0] - geo.cx
-    m = (p[:, 1] < geo.face_top) & (p[:, 2] > geo.face_z) & (np.abs(dx) < hw)
-    if m.any():
-        p[m, 0] = geo.cx + side[m] * hw[m]
-    return p
-
-
-def _collide(p: np.ndarray, offset, side: np.ndarray, geo: _Geometry) -> np.ndarray:
-    """Push points (N, 3) ``offset`` (m) out of the bust and out of the face zone."""
-    grid = ops.bust_sdf_grid()
-    return grid.push(_face_push(grid.push(p, offset), side, geo), offset)
-
-
-@functools.lru_cache(maxsize=4)
-def _roots(n: int):
-    if n == 10000 or n > 10000:
-        r, nr = bust.scalp_roots(n, 0)
-        return r.astype(np.float64), nr.astype(np.float64)
-    r, nr = bust.scalp_roots(10000, 0)
-    top = int(np.argmax(r[:, 1]))
-    idx = np.sort(ops.farthest_point_sampling(r, n, start=top))
-    return r[idx].astype(np.float64), nr[idx].astype(np.float64)
-
-
 # ---------------------------------------------------------------------- fields on the scalp
-def _smooth_noise(dirs: np.ndarray, rng: np.random.Generator, terms: int = 4, freq: float = 3.0) -> np.ndarray:
-    """A smooth random function of unit directions (N, 3), roughly in [-1, 1]."""
-    k = rng.normal(size=(terms, 3)) * freq
-    ph = rng.uniform(0, 2 * np.pi, terms)
-    arg = dirs[:, 0:1] * k[:, 0] + dirs[:, 1:2] * k[:, 1] + dirs[:, 2:3] * k[:, 2]  # dirs @ k.T, no BLAS
-    return np.cos(arg + ph).sum(axis=1) / np.sqrt(terms / 2.0)
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-
-
-def _comb(p: np.ndarray, side: np.ndarray, bang: np.ndarray, prm: StyleParams, geo: _Geometry) -> np.ndarray:
+def _comb(p: np.ndarray, side: np.ndarray, bang: np.ndarray, prm: StyleParams, geo: Geometry) -> np.ndarray:
     """Unit combing directions (N, 3) tangent to the head at points ``p`` for strands on
     parting side ``side`` (N,) (+-1, 0 without a parting) and the bangs mask (N,)."""
     q = p - geo.center
-    out = _unit(q)
+    out = unit(q)
     t = np.zeros_like(p)
     t[:, 1] = -(1.0 - 0.6 * prm.comb_back)
     t[:, 2] = -prm.comb_back
@@ -382,7 +316,7 @@ def _comb(p: np.ndarray, side: np.ndarray, bang: np.ndarray, prm: StyleParams, g
         t[:, 0] += 1.5 * prm.comb_side * side * front
     if prm.comb_forward > 0:
         crown = np.array([0.0, 0.075, -0.06])
-        t += prm.comb_forward * 1.5 * _unit(q - crown)
+        t += prm.comb_forward * 1.5 * unit(q - crown)
     if bang.any():
         b = np.zeros((int(bang.sum()), 3))
         b[:, 0] = prm.bangs_sweep
@@ -394,19 +328,19 @@ def _comb(p: np.ndarray, side: np.ndarray, bang: np.ndarray, prm: StyleParams, g
     if weak.any():
         d = np.array([0.0, -1.0, 0.0]) - out[weak][:, 1:2] * out[weak]
         t[weak] = d + 1e-3 * out[weak]
-    return _unit(t)
+    return unit(t)
 
 
 # ---------------------------------------------------------------------- guides
 def _grow_guides(roots, normals, length, side, bang, face_side, offset, prm: StyleParams,
-                 geo: _Geometry, n_seg: int) -> np.ndarray:
+                 geo: Geometry, n_seg: int) -> np.ndarray:
     """Follow-the-leader growth of guide strands -> curves (G, n_seg+1, 3) covering
     ``_GUIDE_EXTEND * length`` (gravity acts on the weight of ``length``)."""
     G = len(roots)
     seg = _GUIDE_EXTEND * length / n_seg
     x = roots.astype(np.float64).copy()
     comb0 = _comb(x, side, bang, prm, geo)
-    d = _unit(prm.lift * normals + (1.0 - prm.lift) * comb0)
+    d = unit(prm.lift * normals + (1.0 - prm.lift) * comb0)
     down = np.array([0.0, -1.0, 0.0])
     out = np.empty((G, n_seg + 1, 3))
     out[:, 0] = x
@@ -414,7 +348,7 @@ def _grow_guides(roots, normals, length, side, bang, face_side, offset, prm: Sty
         s = k * seg
         beta = 0.35 * np.exp(-s / max(prm.comb_length, 1e-4))
         if beta.max() > 1e-3:
-            d = _unit(d + beta[:, None] * _comb(x, side, bang, prm, geo))
+            d = unit(d + beta[:, None] * _comb(x, side, bang, prm, geo))
         rem = np.maximum(length - s, 0.0)
         kappa = np.minimum(prm.gravity * (rem / prm.stiffness) ** 2, 400.0)
         cos_t = np.clip(d @ down, -1.0, 1.0)
@@ -423,12 +357,12 @@ def _grow_guides(roots, normals, length, side, bang, face_side, offset, prm: Sty
         gp = down[None, :] - cos_t[:, None] * d
         gn = np.linalg.norm(gp, axis=1, keepdims=True)
         gp = np.where(gn > 1e-9, gp / np.maximum(gn, 1e-12), 0.0)
-        d = _unit(np.cos(a)[:, None] * d + np.sin(a)[:, None] * gp)
+        d = unit(np.cos(a)[:, None] * d + np.sin(a)[:, None] * gp)
         xn = x + seg[:, None] * d
         for _ in range(2):
-            xn = _collide(xn, offset, face_side, geo).astype(np.float64)
-            xn = x + seg[:, None] * _unit(xn - x)
-        d = _unit(xn - x)
+            xn = collide(xn, offset, face_side, geo).astype(np.float64)
+            xn = x + seg[:, None] * unit(xn - x)
+        d = unit(xn - x)
         x = xn
         out[:, k + 1] = x
     return out
@@ -448,15 +382,13 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
         raise ValueError(f"points_per_strand must be in [2, {_MAX_POINTS}], got {pps}")
     prm = params
     if prm.style in TIED_STYLES:
-        from pipeline.data import synth_tied
-
-        return synth_tied.generate_tied(prm, seed, n_strands, pps)
+        return generate_tied(prm, seed, n_strands, pps)
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 7])
-    geo = _geometry()
-    roots, normals = _roots(n_strands)
+    geo = geometry()
+    roots, normals = scalp_roots(n_strands)
     S = len(roots)
     q = roots - geo.center
-    dirs = _unit(q)
+    dirs = unit(q)
 
     # regions: parting side, bangs patch
     if prm.parting == "none":
@@ -476,11 +408,11 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
         face_side[bang] = np.sign(prm.bangs_sweep)
 
     # lengths (m): smooth spatial variation, nape taper, per-strand jitter
-    t = np.clip(0.5 + 0.5 * prm.length_noise * _smooth_noise(dirs, rng), 0.0, 1.0)
+    t = np.clip(0.5 + 0.5 * prm.length_noise * smooth_noise(dirs, rng), 0.0, 1.0)
     length = 0.01 * (prm.length_min_cm + (prm.length_max_cm - prm.length_min_cm) * t)
     height = np.clip((roots[:, 1] - 1.66) / (1.82 - 1.66), 0.0, 1.0)
     length *= 1.0 - 0.6 * prm.nape_taper * (1.0 - height)
-    length[bang] = 0.01 * prm.bangs_length_cm * (1.0 + 0.15 * _smooth_noise(dirs[bang], rng)) if bang.any() else 0.0
+    length[bang] = 0.01 * prm.bangs_length_cm * (1.0 + 0.15 * smooth_noise(dirs[bang], rng)) if bang.any() else 0.0
     # curls shorten the drape: the centre line of a helix is shorter than the strand
     helix = np.sqrt(1.0 + (2 * np.pi * prm.curl_radius * (1 + 0.5 * prm.curl_growth) / prm.curl_period) ** 2)
     drape = length / helix
@@ -562,8 +494,8 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
         curves = curves + (amp[:, None] * tt ** 1.5)[..., None].astype(np.float32) * noise
 
     # final collision (roots stay on the scalp), smoothing out the kinks it makes
-    curves = _final_collision(curves, face_side, geo)
-    inside = _inside_bust(curves)
+    curves = final_collision(curves, face_side, geo)
+    inside = inside_bust(curves)
 
     # cut: own length (jittered), bob line, bust, grid box; then equal-spacing resample
     arc = ops.arc_lengths(curves)
@@ -574,62 +506,7 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
         keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, below))
     keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, inside))
     keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, ops.outside_box(curves, geo.lo, geo.hi)))
-    return _resample_outside(curves, keep, pps)
-
-
-def _final_collision(curves: np.ndarray, face_side: np.ndarray, geo: _Geometry) -> np.ndarray:
-    """Curves (S, M, 3) with every point but the root pushed ``_FINAL_OFFSET`` out of the
-    bust and the face zone (strand sides ``face_side`` (S,)), one smoothing pass between
-    two collisions (new float32 array)."""
-    S, M = curves.shape[:2]
-    curves = np.array(curves, np.float32)
-    pt_side = np.repeat(face_side, M - 1)
-    curves[:, 1:] = _collide(curves[:, 1:].reshape(-1, 3), _FINAL_OFFSET, pt_side, geo).reshape(S, M - 1, 3)
-    sm = curves.copy()
-    sm[:, 1:-1] = 0.5 * curves[:, 1:-1] + 0.25 * (curves[:, :-2] + curves[:, 2:])
-    curves = sm
-    curves[:, 1:] = _collide(curves[:, 1:].reshape(-1, 3), _FINAL_OFFSET, pt_side, geo).reshape(S, M - 1, 3)
-    return curves
-
-
-def _inside_bust(curves: np.ndarray) -> np.ndarray:
-    """(S, M) bool: points of the curves (S, M, 3), or the midpoints of the segments ending
-    there, inside the analytic bust (exact check where the SDF grid says "near the
-    skin"), so a strand cut before its first True point never jumps through the bust."""
-    S, M = curves.shape[:2]
-    grid = ops.bust_sdf_grid()
-    inside = np.zeros((S, M), bool)
-    for probe, sl in ((curves, slice(0, M)), (0.5 * (curves[:, 1:] + curves[:, :-1]), slice(1, M))):
-        flat = probe.reshape(-1, 3)
-        d_grid, _ = grid.query(flat, cutoff=0.004)
-        near = np.nonzero(d_grid < 0.004)[0]
-        hit = np.zeros(len(flat), bool)
-        if near.size:
-            hit[near] = bust.bust_sdf(flat[near].astype(np.float64)) < 0.0
-        inside[:, sl] |= hit.reshape(S, -1)
-    return inside
-
-
-def _resample_outside(curves: np.ndarray, keep: np.ndarray, pps: int) -> Strands:
-    """Cut the curves (S, M, 3) at arc length ``keep`` (S,) (floored at 0.1 mm), resample
-    each to ``pps`` equally spaced points and push the rare resampled point that dips
-    into a concave spot of the bust out to 0.2 mm -> Strands."""
-    S = len(curves)
-    grid = ops.bust_sdf_grid()
-    keep = np.maximum(keep, 1e-4)
-    out = ops.resample_curves(curves, keep, pps)
-
-    # resampled points lie on segments between outside points; fix the rare point that
-    # dips into a concave spot (moves well below a millimetre)
-    flat = out[:, 1:].reshape(-1, 3)
-    d_grid, _ = grid.query(flat, cutoff=0.003)
-    near = np.nonzero(d_grid < 0.003)[0]
-    if near.size:
-        bad = near[bust.bust_sdf(flat[near].astype(np.float64)) < 0.0]
-        if bad.size:
-            flat[bad] = bust.push_outside(flat[bad].astype(np.float64), offset=0.0002).astype(np.float32)
-            out[:, 1:] = flat.reshape(S, pps - 1, 3)
-    return Strands(out.reshape(-1, 3), np.arange(S + 1, dtype=np.int64) * pps)
+    return resample_outside(curves, keep, pps)
 
 
 def generate(style: Optional[str] = None, seed: int = 0, n_strands: int = 10000,

@@ -1,7 +1,7 @@
 """Tied-up hairstyles of the procedural generator: ``ponytail``, ``bun`` and ``braids``.
 
 :func:`generate_tied` is what :func:`pipeline.data.synth.generate_from_params` runs for
-the styles of ``synth.TIED_STYLES``; same output contract (world metres, root first,
+the styles of :data:`TIED_STYLES`; same output contract (world metres, root first,
 equal spacing, inside the grid, outside the bust). Method, vectorised over strands:
 
 1. Ties: one point (two, behind the ears, for twin braids) where the direction of
@@ -28,7 +28,7 @@ equal spacing, inside the grid, outside the bust). Method, vectorised over stran
    after the braid (``braid_end_cm`` before the tips) the bundles merge and fan out.
 5. Waves and frizz on the loose hair, the shared final collision, cut (own length past
    the tie + scalp part, bust, grid box), equal-spacing resample
-   (``synth._final_collision`` / ``_inside_bust`` / ``_resample_outside``).
+   (:mod:`pipeline.data.synth_bust`).
 """
 from __future__ import annotations
 
@@ -39,6 +39,18 @@ import numpy as np
 from kernels.strands import Strands
 from pipeline.data import bust
 from pipeline.data import synth_ops as ops
+from pipeline.data.synth_bust import (
+    final_collision,
+    geometry,
+    inside_bust,
+    resample_outside,
+    scalp_roots,
+    smooth_noise,
+    unit,
+)
+
+#: the tied-up families of :data:`pipeline.data.synth.STYLES`, gathered at a tie point
+TIED_STYLES = ("ponytail", "bun", "braids")
 
 _SCALP_POINTS = 40  # points of the scalp part (root to tie)
 _STEP = 0.002  # arc step of the free part's centreline (m) ...
@@ -46,10 +58,6 @@ _MAX_STEPS = 200  # ... longer free parts get fewer, longer steps (memory at 10k
 _HOLD = 0.03  # the elastic holds the tail straight over this length (m)
 _GATHER = 0.015  # braids: length over which the disk offsets turn into the three bundles (m)
 _BUNDLE_RADIUS = 0.4  # braids: bundle radius / braid half-width (centres stay >= 0.87 w apart)
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
 def _rotate_toward(d: np.ndarray, target: np.ndarray, angle: np.ndarray) -> np.ndarray:
@@ -60,7 +68,7 @@ def _rotate_toward(d: np.ndarray, target: np.ndarray, angle: np.ndarray) -> np.n
     gp = target[None, :] - cos_t[:, None] * d
     gn = np.linalg.norm(gp, axis=1, keepdims=True)
     gp = np.where(gn > 1e-9, gp / np.maximum(gn, 1e-12), 0.0)
-    return _unit(np.cos(a)[:, None] * d + np.sin(a)[:, None] * gp)
+    return unit(np.cos(a)[:, None] * d + np.sin(a)[:, None] * gp)
 
 
 def tie_points(prm) -> Tuple[np.ndarray, np.ndarray]:
@@ -81,7 +89,7 @@ def tie_points(prm) -> Tuple[np.ndarray, np.ndarray]:
         lift = float(prm.tie_radius) + 0.003
         t = grid.push(p[None], lift)[0].astype(np.float64)
         _, g = grid.query(t[None])
-        n = _unit(g[0].astype(np.float64)) if np.linalg.norm(g[0]) > 1e-6 else _unit(t - c)
+        n = unit(g[0].astype(np.float64)) if np.linalg.norm(g[0]) > 1e-6 else unit(t - c)
         centres.append(t)
         normals.append(n)
     return np.array(centres), np.array(normals)
@@ -96,7 +104,7 @@ def _fall(start: np.ndarray, d0: np.ndarray, length: float, prm, offset: float) 
     n = int(np.clip(np.ceil(length / _STEP), 2, _MAX_STEPS))
     seg = length / n
     down = np.array([0.0, -1.0, 0.0])
-    x, d = start.astype(np.float64).copy(), _unit(d0.astype(np.float64))
+    x, d = start.astype(np.float64).copy(), unit(d0.astype(np.float64))
     out = np.empty((len(x), n + 1, 3))
     out[:, 0] = x
     for k in range(n):
@@ -107,8 +115,8 @@ def _fall(start: np.ndarray, d0: np.ndarray, length: float, prm, offset: float) 
         xn = x + seg * d
         for _ in range(2):
             xn = grid.push(xn, offset).astype(np.float64)
-            xn = x + seg * _unit(xn - x)
-        d = _unit(xn - x)
+            xn = x + seg * unit(xn - x)
+        d = unit(xn - x)
         x = xn
         out[:, k + 1] = x
     return out
@@ -117,7 +125,7 @@ def _fall(start: np.ndarray, d0: np.ndarray, length: float, prm, offset: float) 
 def _coil(centre: np.ndarray, normal: np.ndarray, prm, length: float) -> np.ndarray:
     """Bun centreline (n+1, 3): from the tie ``centre`` out to the coil, then around the
     scalp ``normal`` in turns that shrink and rise (a dome), ``length`` (m) of arc."""
-    a1 = _unit(np.cross(normal, [0.0, 1.0, 0.0]) if abs(normal[1]) < 0.9 else np.cross(normal, [1.0, 0.0, 0.0]))
+    a1 = unit(np.cross(normal, [0.0, 1.0, 0.0]) if abs(normal[1]) < 0.9 else np.cross(normal, [1.0, 0.0, 0.0]))
     a2 = np.cross(normal, a1)
     r_out = max(float(prm.bun_radius) - float(prm.tie_radius), 0.5 * float(prm.bun_radius))
     rope = float(prm.tie_radius)
@@ -150,14 +158,14 @@ def _scalp_paths(roots: np.ndarray, ends: np.ndarray, layer: np.ndarray) -> np.n
     c = bust.head_center()
     S, M = len(roots), _SCALP_POINTS
     s = np.linspace(0.0, 1.0, M)[None, :, None]
-    u0, u1 = _unit(roots - c), _unit(ends - c)
+    u0, u1 = unit(roots - c), unit(ends - c)
     # directions: a quadratic Bezier on the sphere, control u0 + u1 + lam * up; far-apart
     # root and tie (front hairline -> nape: nearly opposite, the great circle is not
     # defined) go over the crown, never down past the face
     omega = np.arccos(np.clip(np.sum(u0 * u1, axis=1), -1.0, 1.0))
     lam = 1.5 * ops.smoothstep((omega - 1.2) / 0.8)[:, None, None]
     ctrl = u0[:, None] + u1[:, None] + lam * np.array([0.0, 1.0, 0.0])
-    dirs = _unit((1.0 - s) ** 2 * u0[:, None] + 2.0 * s * (1.0 - s) * ctrl + s ** 2 * u1[:, None])  # (S, M, 3)
+    dirs = unit((1.0 - s) ** 2 * u0[:, None] + 2.0 * s * (1.0 - s) * ctrl + s ** 2 * u1[:, None])  # (S, M, 3)
     r_lin = (1.0 - s[..., 0]) * np.linalg.norm(roots - c, axis=1)[:, None] \
         + s[..., 0] * np.linalg.norm(ends - c, axis=1)[:, None]
     r_skin = _surface_radius(c, dirs.reshape(-1, 3), r_lin.reshape(-1)).reshape(S, M)
@@ -204,17 +212,15 @@ def _thirds(ang: np.ndarray, group: np.ndarray) -> np.ndarray:
 
 def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
     """Strands (``n_strands`` x ``pps``) of the tied-up style ``prm`` (a
-    ``synth.StyleParams`` with ``style`` in ``synth.TIED_STYLES``); ``seed`` drives every
+    ``synth.StyleParams`` with ``style`` in :data:`TIED_STYLES`); ``seed`` drives every
     random choice. Called by ``synth.generate_from_params`` (which checks the sizes)."""
-    from pipeline.data import synth as SY
-
-    if prm.style not in SY.TIED_STYLES:
-        raise ValueError(f"generate_tied: {prm.style!r} is not one of {SY.TIED_STYLES}")
+    if prm.style not in TIED_STYLES:
+        raise ValueError(f"generate_tied: {prm.style!r} is not one of {TIED_STYLES}")
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x71E])
-    geo = SY._geometry()
-    roots, _ = SY._roots(n_strands)
+    geo = geometry()
+    roots, _ = scalp_roots(n_strands)
     S = len(roots)
-    dirs = _unit(roots - geo.center)
+    dirs = unit(roots - geo.center)
 
     # 1. ties, and the tie of every strand (twin braids: by side)
     ties, tie_n = tie_points(prm)
@@ -222,7 +228,7 @@ def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
     tie_of = np.zeros(S, np.int64) if K == 1 else (roots[:, 0] >= geo.cx).astype(np.int64)
 
     # lengths past the tie (m): smooth spatial variation, per-strand jitter
-    t = np.clip(0.5 + 0.5 * prm.length_noise * SY._smooth_noise(dirs, rng), 0.0, 1.0)
+    t = np.clip(0.5 + 0.5 * prm.length_noise * smooth_noise(dirs, rng), 0.0, 1.0)
     tail = 0.01 * (prm.length_min_cm + (prm.length_max_cm - prm.length_min_cm) * t)
     tail *= 1.0 - prm.length_jitter * rng.random(S)
     L = float(tail.max())
@@ -233,14 +239,14 @@ def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
         cl = np.stack([_coil(ties[k], tie_n[k], prm, L) for k in range(K)])
     else:
         down = np.array([0.0, -1.0, 0.0])
-        g_t = _unit(down - (tie_n @ down)[:, None] * tie_n)
+        g_t = unit(down - (tie_n @ down)[:, None] * tie_n)
         beta = 0.7 if prm.style == "ponytail" else 1.2  # initial angle from the scalp normal
-        d0 = _unit(np.cos(beta) * tie_n + np.sin(beta) * g_t)
+        d0 = unit(np.cos(beta) * tie_n + np.sin(beta) * g_t)
         radius = rope if prm.style == "ponytail" else float(prm.braid_width) * (1.0 + _BUNDLE_RADIUS)
         cl = _fall(ties, d0, L, prm, offset=radius + 0.004)
     M2 = cl.shape[1]
     # seed N with the sideways direction: the braid's figure eight lies across the back
-    side = _unit(np.cross(cl[:, 1] - cl[:, 0], tie_n))
+    side = unit(np.cross(cl[:, 1] - cl[:, 0], tie_n))
     _, Nc, Bc = ops.transport_frames(cl.astype(np.float32), side.astype(np.float32))  # float32
     cl_arc = ops.arc_lengths(cl)  # (K, M2)
 
@@ -302,11 +308,11 @@ def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
 
     curves = np.concatenate([scalp, free[:, 1:]], axis=1).astype(np.float32)
     face_side = np.where(roots[:, 0] >= geo.cx, 1.0, -1.0)
-    curves = SY._final_collision(curves, face_side, geo)
-    inside = SY._inside_bust(curves)
+    curves = final_collision(curves, face_side, geo)
+    inside = inside_bust(curves)
     arc = ops.arc_lengths(curves)
     keep = np.minimum(arc[:, _SCALP_POINTS - 1] + tail, arc[:, -1])
     keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, inside))
     keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, ops.outside_box(curves, geo.lo, geo.hi)))
-    return SY._resample_outside(curves, keep, pps)
+    return resample_outside(curves, keep, pps)
 
