@@ -1,6 +1,6 @@
 """HairGrid: the one object that holds the hair grid, its frames and every transform.
 
-Conventions (USC-HairSalon / NeuralHDHair world frame, see DESIGN.md section 2):
+Conventions (USC-HairSalon / NeuralHDHair world frame, docs/CONVENTIONS.md section 1):
 
 - World: metres, +y up, the face looks toward +z (camera on +z looking toward -z).
 - Voxel coordinates ``v = (vx, vy, vz)`` are continuous; voxel ``(ix, iy, iz)`` covers

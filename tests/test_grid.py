@@ -1,4 +1,4 @@
-"""HairGrid against hand-computed values from DESIGN.md section 2."""
+"""HairGrid against hand-computed values from docs/CONVENTIONS.md section 1."""
 import numpy as np
 import pytest
 import torch
@@ -14,7 +14,7 @@ def test_default_constants():
     assert g.shape == (96, 128, 128)
     assert g.voxel_size == S == BASE_VOXEL_SIZE
     np.testing.assert_allclose(g.origin, BASE_ORIGIN)
-    # world box from DESIGN.md: x in [-0.370, 0.356], y in [1.2235, 1.9495], z in [-0.261, 0.2835]
+    # world box from docs/CONVENTIONS.md: x in [-0.370, 0.356], y in [1.2235, 1.9495], z in [-0.261, 0.2835]
     np.testing.assert_allclose(g.bounds, [[-0.3700396, 1.22352, -0.261034],
                                           [-0.3700396 + 128 * S, 1.22352 + 128 * S, -0.261034 + 96 * S]])
     np.testing.assert_allclose(g.bounds, [[-0.370, 1.2235, -0.261], [0.356, 1.9495, 0.2835]], atol=6e-4)

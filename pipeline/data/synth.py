@@ -4,7 +4,7 @@
 face toward +z), root first, every strand with exactly ``points_per_strand`` points at
 equal spacing, every point inside ``HairGrid.default()`` and outside the bust.
 
-Method (DESIGN.md section 7), vectorised over all strands with numpy:
+Method (docs/CONVENTIONS.md section 4), vectorised over all strands with numpy:
 
 1. Roots: ``n_strands`` evenly spaced scalp points (a farthest-point subset of the
    bust's 10k shipped roots, or ``bust.scalp_roots(n)`` above 10k).

@@ -1,4 +1,4 @@
-"""Metrics of strands against the photo's 2-D orientation map (DESIGN.md section 8).
+"""Metrics of strands against the photo's 2-D orientation map (docs/CONVENTIONS.md section 5).
 
 - :func:`image_orientation_l1`: the paper's real-image metric: mean L1 distance between the
   unit 2-D projection of each strand point's growth direction and the unit 2-D direction

@@ -1,4 +1,4 @@
-"""Strand-against-strand metrics (DESIGN.md section 8; the strand part of HairBench-3D).
+"""Strand-against-strand metrics (docs/CONVENTIONS.md section 5; the strand part of HairBench-3D).
 
 Both sets are first resampled at a common arc-length step (:class:`StrandSamples`: points
 and unit tangents, metres) so that point counts measure length, not sampling.

@@ -5,7 +5,7 @@ measured counter-clockwise from the image's +x axis **as displayed** (rows grow
 downward, so a direction ``(dx, dy_rows)`` has ``theta = atan2(-dy_rows, dx) mod pi``;
 a strand running bottom-left -> top-right has ``theta = pi/4``).
 
-Filter bank (DESIGN.md section 5): ``n_orient`` orientations over ``[0, pi)``, real Gabor
+Filter bank (docs/CONVENTIONS.md section 3): ``n_orient`` orientations over ``[0, pi)``, real Gabor
 kernels 17x17 from ``cv2.getGaborKernel`` with sigma 1.8 (across the strand), gamma 0.75
 (so sigma 2.4 along the strand), lambda 4, psi 0, applied after a DoG(0.4, 10) band-pass.
 OpenCV's ``theta_cv`` is the wave *normal* measured in the row-down frame; the strand

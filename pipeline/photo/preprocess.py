@@ -1,5 +1,5 @@
 """Photo -> network inputs: align into the grid image frame, hair mask, Gabor orientation,
-luminance and bust depth (DESIGN.md section 5).
+luminance and bust depth (docs/CONVENTIONS.md section 3).
 
 Pixel convention: continuous pixel coordinates, pixel ``j`` covers ``[j, j+1)`` (centre
 ``j + 0.5``), x = column, y = row, in the photo and in the grid image frame alike (this
