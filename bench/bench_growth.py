@@ -66,6 +66,7 @@ from kernels.voxelize import voxelize  # noqa: E402
 from nets.growingnet import GrowingNet, load_growingnet  # noqa: E402
 from pipeline.data.synth import STYLES, generate  # noqa: E402
 from pipeline.metrics.strands import strand_fidelity  # noqa: E402
+from pipeline.paths import WEIGHTS_DIR  # noqa: E402
 
 #: paper timings in seconds (10,000 strands, their GPU); key -> seconds
 PAPER_SECONDS = {"tracer": 10.57, "gn8": 1.21, "gn8_no_overlap": 0.25,
@@ -400,7 +401,7 @@ def parse_args(argv=None):
     ap.add_argument("--steps", type=int, default=None, help="growth steps per direction")
     ap.add_argument("--fixed-runs", type=int, default=None,
                     help="timed runs of the fixed-work GrowingNet timing (0 = skip; default min(runs, 2))")
-    ap.add_argument("--weights", default=str(ROOT / "weights"), help="folder with growingnet*.pt, irhairnet.pt")
+    ap.add_argument("--weights", default=str(WEIGHTS_DIR), help="folder with growingnet*.pt, irhairnet.pt")
     ap.add_argument("--growers", type=_growers, default=list(GROWERS))
     ap.add_argument("--style", default="shoulder", choices=list(STYLES))
     ap.add_argument("--seed", type=int, default=0)

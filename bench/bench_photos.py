@@ -304,9 +304,9 @@ def run_bench(folders, *, weights=None, limit=None, masks_only=False, grabcut=Fa
     rows: List[Dict] = resumable_rows(checkpoint, settings) if (resume and checkpoint) else []
     done = {(r["folder"], r["photo"]) for r in rows}
     model = load_segmenter(weights)
-    from nets.hairseg import DEFAULT_WEIGHTS
+    from pipeline.paths import HAIRSEG_WEIGHTS
 
-    wpath = pathlib.Path(weights) if weights else DEFAULT_WEIGHTS
+    wpath = pathlib.Path(weights) if weights else HAIRSEG_WEIGHTS
     md5 = hashlib.md5((wpath / "hairseg.pt" if wpath.is_dir() else wpath).read_bytes()).hexdigest()
     tiles = [] if sheet else None
     t_all = time.perf_counter()

@@ -175,6 +175,8 @@ def _write_text(path: pathlib.Path, text: str) -> None:
 
 
 def main(argv=None) -> int:
+    from pipeline.paths import WEIGHTS_DIR
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--weights", action="append", default=None,
                    help="weights folder (irhairnet.pt + growingnet.pt); repeat to compare; the first "
@@ -192,7 +194,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if a.strands < 1:
         p.error(f"--strands must be >= 1, got {a.strands}")
-    weights = a.weights or [str(ROOT / "weights")]
+    weights = a.weights or [str(WEIGHTS_DIR)]
     variants = None if a.variants is None else [v.strip() for v in a.variants.split(",") if v.strip()]
     try:
         res = run_bench(weights, a.image, variants, a.grower, a.strands, a.seed, a.device,

@@ -38,10 +38,8 @@ import torch.nn.functional as F
 from .checkpoint import atomic_torch_save, inference_state_dict, load_float_state, read_weights_file
 
 __all__ = ["HairSegConfig", "HairSegNet", "segment_hair", "hair_mask", "load_hairseg", "export_hairseg",
-           "letterbox", "DEFAULT_WEIGHTS", "PAD_VALUE", "MIN_PART"]
+           "letterbox", "PAD_VALUE", "MIN_PART"]
 
-#: the shipped weights file
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent.parent / "weights" / "hairseg.pt"
 #: uint8 grey used for the letterbox padding (training pads with the same value)
 PAD_VALUE = 128
 #: connected hair parts smaller than this fraction of the photo's area are dropped (specks on
@@ -262,12 +260,12 @@ def export_hairseg(model: HairSegNet, path) -> Path:
     return atomic_torch_save(obj, path)
 
 
-def load_hairseg(path=None, device="cpu") -> HairSegNet:
-    """Load exported weights (default: the shipped ``weights/hairseg.pt``) with
+def load_hairseg(path, device="cpu") -> HairSegNet:
+    """Load exported weights (the shipped file is ``pipeline.paths.HAIRSEG_WEIGHTS``) with
     ``torch.load(..., weights_only=True)``; the model is float32, in eval mode, on
     ``device``. A missing file is a FileNotFoundError, a corrupt or foreign one a
     ValueError; both name the file."""
-    path = Path(path) if path is not None else DEFAULT_WEIGHTS
+    path = Path(path)
     obj = read_weights_file(path, "hairseg")
     if obj.get("format") != _FORMAT or "config" not in obj or "state" not in obj:
         raise ValueError(f"{path} is not a hairseg weights file (format {obj.get('format')!r})")

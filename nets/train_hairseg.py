@@ -623,7 +623,7 @@ def main(argv=None) -> int:
     e = sub.add_parser("eval", help="IoU / precision / recall on a split")
     e.add_argument("--data", required=True)
     e.add_argument("--split", default="test")
-    e.add_argument("--weights", default=None)
+    e.add_argument("--weights", required=True, help="exported hairseg weights (the shipped: weights/hairseg.pt)")
     e.add_argument("--device", default="cpu")
     e.add_argument("--threads", type=int, default=2)
     e.add_argument("--flip", action="store_true")
@@ -638,7 +638,7 @@ def main(argv=None) -> int:
     p.add_argument("--quality", type=int, default=75)
     p.add_argument("--codec", choices=["webp", "jpeg"], default="webp")
     tm = sub.add_parser("time", help="CPU time of segment_hair on one photo")
-    tm.add_argument("--weights", default=None)
+    tm.add_argument("--weights", required=True, help="exported hairseg weights (the shipped: weights/hairseg.pt)")
     tm.add_argument("--image", default=None, help="photo (default: skimage astronaut at 512 px)")
     tm.add_argument("--threads", type=int, default=2)
     tm.add_argument("--repeats", type=int, default=11)
@@ -656,7 +656,7 @@ def main(argv=None) -> int:
         torch.set_num_threads(a.threads)
         r = evaluate_hairseg(load_hairseg(a.weights, a.device), a.data, split=a.split, device=a.device, flip=a.flip,
                              min_part=a.min_part)
-        r["weights"] = str(a.weights or "weights/hairseg.pt")
+        r["weights"] = str(a.weights)
         r["data"], r["split"] = str(a.data), a.split
         print(json.dumps(r, indent=1))
         if a.json:

@@ -51,6 +51,7 @@ from nets.irhairnet import load_irhairnet, predict_fields  # noqa: E402
 from nets.train_irhairnet import _MAP_KEYS, _sample_columns, _t, encode_sample  # noqa: E402
 from pipeline.data.dataset import load_sample, sample_meta  # noqa: E402
 from pipeline.metrics.image import angle_between_maps  # noqa: E402
+from pipeline.paths import WEIGHTS_DIR  # noqa: E402
 
 
 def half_split_l2(points, offsets, grid: HairGrid) -> float:
@@ -142,7 +143,7 @@ def breakdown(model, sample, grid: HairGrid, tau: float = 5.0, flip_average: boo
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="folder of sample_*.npz files")
-    ap.add_argument("--weights", default=str(ROOT / "weights" / "irhairnet.pt"))
+    ap.add_argument("--weights", default=str(WEIGHTS_DIR / "irhairnet.pt"))
     ap.add_argument("--json", default=None)
     ap.add_argument("--flip-average", action="store_true",
                     help="average with the mirrored inputs' prediction (pipeline.job.run --flip-average)")

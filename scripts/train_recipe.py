@@ -219,6 +219,8 @@ def cmd_export(a) -> None:
 
 
 def main(argv=None) -> int:
+    from pipeline.paths import WEIGHTS_DIR
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="stage", required=True)
     d = sub.add_parser("data")
@@ -299,7 +301,7 @@ def main(argv=None) -> int:
                    help="calibrate mirrored-photo-averaged probabilities (pipeline.job.run --flip-average)")
     x = sub.add_parser("export")
     x.add_argument("--run", required=True)
-    x.add_argument("--out", default=str(ROOT / "weights"))
+    x.add_argument("--out", default=str(WEIGHTS_DIR))
     a = p.parse_args(argv)
     if getattr(a, "time_limit", None) is not None and not a.time_limit > 0:
         p.error(f"--time-limit must be > 0 seconds, got {a.time_limit}")

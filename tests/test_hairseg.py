@@ -1,8 +1,6 @@
 """HairSegNet: shapes, loss, photo-size mapping, training on real photos, weights files."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
@@ -63,9 +61,10 @@ def test_config_round_trip_and_presets():
 
 
 def test_shipped_weights_are_the_default_preset():
-    from nets.hairseg import DEFAULT_WEIGHTS, load_hairseg
+    from nets.hairseg import load_hairseg
+    from pipeline.paths import HAIRSEG_WEIGHTS
 
-    assert load_hairseg(DEFAULT_WEIGHTS).config == HairSegConfig.wide()
+    assert load_hairseg(HAIRSEG_WEIGHTS).config == HairSegConfig.wide()
 
 
 @pytest.mark.parametrize("hw", [(37, 91), (301, 123), (64, 64), (517, 389)])
@@ -188,11 +187,10 @@ def test_bad_weights_files_name_the_file(tmp_path):
 
 
 def test_shipped_weights_load():
-    path = Path(__file__).resolve().parent.parent / "weights" / "hairseg.pt"
-    if not path.is_file():
-        pytest.skip("weights/hairseg.pt not shipped in this checkout")
-    assert path.stat().st_size <= 10 * 1024 * 1024
-    net = load_hairseg()
+    from pipeline.paths import HAIRSEG_WEIGHTS
+
+    assert HAIRSEG_WEIGHTS.stat().st_size <= 10 * 1024 * 1024
+    net = load_hairseg(HAIRSEG_WEIGHTS)
     assert net.config.size % 32 == 0
     p = segment_hair(net, np.full((100, 80, 3), 90, np.uint8))
     assert p.shape == (100, 80)

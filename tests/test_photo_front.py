@@ -51,11 +51,11 @@ def _rotate(img: np.ndarray, deg: float):
 def segmenter_weights():
     from extras import missing
 
-    from nets.hairseg import DEFAULT_WEIGHTS
+    from pipeline.paths import HAIRSEG_WEIGHTS
 
-    if not DEFAULT_WEIGHTS.is_file():
-        missing(f"the shipped hair segmenter {DEFAULT_WEIGHTS} is not there")
-    return DEFAULT_WEIGHTS
+    if not HAIRSEG_WEIGHTS.is_file():
+        missing(f"the shipped hair segmenter {HAIRSEG_WEIGHTS} is not there")
+    return HAIRSEG_WEIGHTS
 
 
 # ---------------------------------------------------------------- landmarks and alignment

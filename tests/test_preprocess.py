@@ -33,10 +33,10 @@ def photo():
 def inputs(photo):
     from extras import missing
 
-    from nets.hairseg import DEFAULT_WEIGHTS
+    from pipeline.paths import HAIRSEG_WEIGHTS
 
-    if not DEFAULT_WEIGHTS.is_file():
-        missing(f"the shipped hair segmenter {DEFAULT_WEIGHTS} is not there")
+    if not HAIRSEG_WEIGHTS.is_file():
+        missing(f"the shipped hair segmenter {HAIRSEG_WEIGHTS} is not there")
     return preprocess(photo, fine_size=512)
 
 

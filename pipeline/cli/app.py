@@ -9,6 +9,7 @@ Errors (StrandFileError, missing extras, bad values, OS errors) print
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import sys
 from typing import Callable, List, Optional
 
@@ -40,8 +41,17 @@ class _UsageError(Exception):
     pass
 
 
+def package_version() -> str:
+    """The installed ``hdhair`` distribution's version (package metadata)."""
+    try:
+        return importlib.metadata.version("hdhair")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser(registrars: Optional[List[Callable]] = None) -> argparse.ArgumentParser:
     parser = _Parser(prog="hdhair", description="NeuralHDHair: single-image 3D hair strands.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for reg in (REGISTRARS if registrars is None else registrars):
         reg(sub)

@@ -198,17 +198,18 @@ def _cmd_train_hairseg(args) -> int:
 def _cmd_eval_hairseg(args) -> int:
     from nets.hairseg import MIN_PART, load_hairseg
     from nets.train_hairseg import evaluate_hairseg
+    from pipeline.paths import HAIRSEG_WEIGHTS
 
     if not Path(args.data).exists():
         raise ValueError(f"--data {args.data}: no such folder or file")
     try:
-        model = load_hairseg(args.weights, args.device or "cpu")
+        model = load_hairseg(args.weights or HAIRSEG_WEIGHTS, args.device or "cpu")
     except FileNotFoundError as e:
         raise ValueError(str(e)) from None
     min_part = MIN_PART if args.min_part is None else args.min_part
     res = evaluate_hairseg(model, args.data, split=args.split, device=args.device or "cpu", flip=args.flip,
                            min_part=min_part)
-    res["weights"] = str(args.weights or "weights/hairseg.pt")
+    res["weights"] = str(args.weights or HAIRSEG_WEIGHTS)
     res["data"] = str(args.data)
     if args.json:
         _write_json_file(args.json, res)

@@ -55,9 +55,10 @@ class SegmenterError(RuntimeError):
 def load_segmenter(weights=None, device="cpu"):
     """The :class:`nets.hairseg.HairSegNet` of ``weights`` (a ``hairseg.pt`` file, a folder
     holding one, or None for the shipped file), cached per file and modification time."""
-    from nets.hairseg import DEFAULT_WEIGHTS, load_hairseg
+    from nets.hairseg import load_hairseg
+    from pipeline.paths import HAIRSEG_WEIGHTS
 
-    p = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+    p = Path(weights) if weights is not None else HAIRSEG_WEIGHTS
     if p.is_dir():
         p = p / "hairseg.pt"
     try:
