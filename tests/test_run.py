@@ -124,12 +124,44 @@ def test_cli_run_rooting_flag(tmp_path, capsys, trace_run):
     code = cli_main(["run", "--grower", "trace", "--strands", "400", "--rooting", "volume", "--no-previews",
                      "--format", "npz", "-o", str(out)])
     assert code == 0
+    cap = capsys.readouterr()
+    from pipeline.job.run import STAGES
+
+    n = len(STAGES)  # the progress counter counts the job's own stages
+    assert f"[1/{n}] preprocess" in cap.err and f"[3/{n}] grow_trace" in cap.err and f"[{n}/{n}] write" in cap.err
     rep = json.loads((out / "report.json").read_text())
     assert rep["asset"]["rooting"] == "volume" and "roots_placed" not in rep["asset"]
     scalp_rep = trace_run[0].report["asset"]  # the same photo and strands through run(), default rooting
     assert scalp_rep["rooting"] == "scalp" and scalp_rep["valid_roots"] >= 0.995
     assert rep["asset"]["valid_roots"] < 0.5
-    assert f"roots on the scalp {100 * rep['asset']['valid_roots']:.1f} %" in capsys.readouterr().out
+    assert f"roots on the scalp {100 * rep['asset']['valid_roots']:.1f} %" in cap.out
+
+
+def test_cli_options_are_the_jobs(capsys):
+    """``hdhair run``'s choices and defaults are the job's constants, which are ``run()``'s
+    own defaults (one source: pipeline.job.run); ``hdhair --version`` is the package's."""
+    import argparse
+    import importlib.metadata
+    import inspect
+
+    from pipeline.cli.app import build_parser
+    from pipeline.job import run as job
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices["run"]
+    opts = {a.dest: a for a in sub._actions}
+    sig = {k: v.default for k, v in inspect.signature(job.run).parameters.items()}
+    assert tuple(opts["grower"].choices) == job.GROWERS and opts["grower"].default == job.DEFAULT_GROWER
+    assert tuple(opts["rooting"].choices) == job.ROOTINGS and opts["rooting"].default == job.DEFAULT_ROOTING
+    assert tuple(opts["resolution"].choices) == job.RESOLUTIONS
+    assert opts["strands"].default == job.DEFAULT_STRANDS
+    assert tuple(opts["format"].default.split(",")) == job.DEFAULT_FORMATS
+    assert all(f in opts["format"].help for f in job.KNOWN_FORMATS)
+    assert (sig["grower"], sig["rooting"], sig["n_strands"], sig["resolution"], tuple(sig["formats"])) == (
+        job.DEFAULT_GROWER, job.DEFAULT_ROOTING, job.DEFAULT_STRANDS, opts["resolution"].default,
+        job.DEFAULT_FORMATS)
+    assert cli_main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"hdhair {importlib.metadata.version('hdhair')}"
 
 
 def test_orient_roots_puts_the_scalp_end_first():

@@ -1,15 +1,18 @@
-"""``hdhair run``: the main job on the command line."""
+"""``hdhair run``: the main job on the command line (its choices and defaults are the job's:
+:mod:`pipeline.job.run`)."""
 from __future__ import annotations
 
 import sys
 import time
+
+from pipeline.job import run as job
 
 
 def _cmd_run(args) -> int:
     from pipeline.job.run import EXAMPLE_IMAGE, run
 
     image = args.image or str(EXAMPLE_IMAGE)
-    stages = ["preprocess", "irhairnet", f"grow_{args.grower}", "groom", "metrics", "write"]
+    stages = [f"grow_{args.grower}" if s == "grow" else s for s in job.STAGES]
     t0 = [time.perf_counter()]
     seen = []
 
@@ -58,20 +61,21 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--out", default="out", help="output folder (default: ./out)")
     p.add_argument("--mask", help="hair mask image in the photo's pixels (default: automatic, from the "
                                  "hair segmenter; every run writes the mask it used as OUT/mask.png)")
-    p.add_argument("--grower", choices=("net", "trace"), default="net",
-                   help="GrowingNet ('net', default) or the traditional Warp tracer ('trace')")
-    p.add_argument("--rooting", choices=("scalp", "volume"), default="scalp",
-                   help="'scalp' (default): --strands roots spread over the covered scalp, grown root to tip "
+    p.add_argument("--grower", choices=job.GROWERS, default=job.DEFAULT_GROWER,
+                   help="GrowingNet ('net') or the traditional Warp tracer ('trace') "
+                        f"(default: {job.DEFAULT_GROWER})")
+    p.add_argument("--rooting", choices=job.ROOTINGS, default=job.DEFAULT_ROOTING,
+                   help="'scalp': --strands roots spread over the covered scalp, grown root to tip "
                         "with head collisions; 'volume': seeds in the predicted volume grown both ways "
-                        "(strands not attached to the scalp)")
-    from pipeline.io.formats import FORMATS  # every writer (the main job checks the same list)
-
-    p.add_argument("--format", default="data,hair,ply,npz",
-                   help="comma-separated strand formats: " + ",".join(e.lstrip(".") for e in FORMATS))
+                        f"(strands not attached to the scalp) (default: {job.DEFAULT_ROOTING})")
+    p.add_argument("--format", default=",".join(job.DEFAULT_FORMATS),
+                   help="comma-separated strand formats: " + ",".join(job.KNOWN_FORMATS)
+                        + f" (default: {','.join(job.DEFAULT_FORMATS)})")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
-    p.add_argument("--strands", type=int, default=10000,
-                   help="number of strands: roots on the scalp, or seeds with --rooting volume (default 10000)")
-    p.add_argument("--resolution", type=int, choices=(1, 2, 4), default=1,
+    p.add_argument("--strands", type=int, default=job.DEFAULT_STRANDS,
+                   help="number of strands: roots on the scalp, or seeds with --rooting volume "
+                        f"(default {job.DEFAULT_STRANDS}, at most {job.MAX_STRANDS})")
+    p.add_argument("--resolution", type=int, choices=job.RESOLUTIONS, default=job.RESOLUTIONS[0],
                    help="field resolution multiplier (default 1: 96x128x128)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--weights", help="folder with irhairnet.pt and growingnet.pt (default: shipped)")

@@ -40,6 +40,14 @@ DEFAULT_FORMATS = ("data", "hair", "ply", "npz")
 KNOWN_FORMATS = tuple(ext.lstrip(".") for ext in STRAND_FORMATS)  # every writer of pipeline.io
 GROWERS = ("net", "trace")
 ROOTINGS = ("scalp", "volume")
+#: the choices and defaults of :func:`run` (the CLI builds its options from these)
+DEFAULT_GROWER = "net"
+DEFAULT_ROOTING = "scalp"
+DEFAULT_STRANDS = 10000
+MAX_STRANDS = 1_000_000
+RESOLUTIONS = (1, 2, 4)  # field resolution multipliers (1: 96x128x128)
+#: the stages :func:`run` reports to ``progress``, in order ("grow" is reported as "grow_<grower>")
+STAGES = ("preprocess", "irhairnet", "grow", "groom", "metrics", "write")
 
 
 class RunError(ValueError):
@@ -108,10 +116,10 @@ def _resolve_device(device) -> torch.device:
 def _check_params(grower, n_strands, resolution, formats):
     if grower not in GROWERS:
         raise RunError(f"grower must be one of {GROWERS}, got {grower!r}")
-    if not (isinstance(n_strands, (int, np.integer)) and 1 <= n_strands <= 1_000_000):
-        raise RunError(f"n_strands must be an integer in [1, 1000000], got {n_strands!r}")
-    if resolution not in (1, 2, 4):
-        raise RunError(f"resolution must be 1, 2 or 4, got {resolution!r}")
+    if not (isinstance(n_strands, (int, np.integer)) and 1 <= n_strands <= MAX_STRANDS):
+        raise RunError(f"n_strands must be an integer in [1, {MAX_STRANDS}], got {n_strands!r}")
+    if resolution not in RESOLUTIONS:
+        raise RunError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
     fmts = []
     for f in formats:
         f = str(f).lower().lstrip(".")
