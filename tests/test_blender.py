@@ -8,7 +8,7 @@ where Blender reads them.
 Blender is Z-up: its Alembic, USD, OBJ and glTF importers turn the files' +y up into +z
 up, ``(x, y, z) -> (x, -z, y)``; PLY has no up axis and comes in as it is unless the
 importer is told Up Axis Y, Forward Axis -Z (both are checked). Alembic files
-are in centimetres and are imported with Scale 0.01 (the import setting the README
+are in centimetres and are imported with Scale 0.01 (the import setting docs/outputs.md
 names); USD records metersPerUnit = 1.
 """
 import json
