@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -372,7 +372,10 @@ def _grow_guides(roots, normals, length, side, bang, face_side, offset, prm: Sty
 def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10000,
                          points_per_strand: int = 100) -> Strands:
     """Strands (``n_strands`` x ``points_per_strand``, world metres, root first, equal
-    spacing) of the hairstyle ``params``; ``seed`` drives every random choice."""
+    spacing) of the hairstyle ``params``; ``seed`` drives every random choice.
+
+    The stages of the module docstring, one function each, in the order they draw from
+    the one random generator."""
     if not isinstance(params, StyleParams):
         raise TypeError(f"generate_from_params: params must be StyleParams, got {type(params).__name__}")
     n_strands, pps = int(n_strands), int(points_per_strand)
@@ -386,11 +389,35 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 7])
     geo = geometry()
     roots, normals = scalp_roots(n_strands)
+    reg = _regions(prm, roots, geo)
+    drape = _drape_lengths(prm, roots, reg.bang, geo, rng)
+    curves = _children(prm, roots, normals, drape, reg, geo, rng, pps)
+    arc, tt = _arc_fraction(curves)  # of the blended children: every later stage's parameter
+    clumps = _clumps(prm, roots, reg.label, rng)
+    curves = _curl_and_waves(prm, curves, normals, arc, tt, clumps, rng)
+    curves = _clump_pull(prm, curves, tt, clumps, rng)
+    curves = _frizz(prm, curves, arc, tt, rng)
+    # final collision (roots stay on the scalp), smoothing out the kinks it makes
+    curves = final_collision(curves, reg.face_side, geo)
+    return _cut(prm, curves, reg.bang, geo, rng, pps)
+
+
+@dataclass(frozen=True)
+class _Regions:
+    """Per-strand regions (S,): parting side (+-1, 0 without a parting), the bangs patch,
+    the guide-sharing label, and the side of the face the strand keeps to (+-1)."""
+
+    side: np.ndarray
+    bang: np.ndarray
+    label: np.ndarray
+    face_side: np.ndarray
+
+
+def _regions(prm: StyleParams, roots: np.ndarray, geo: Geometry) -> _Regions:
+    """Parting side and bangs patch of every root (S, 3); strands only borrow shape from
+    guides of their own region (``label``)."""
     S = len(roots)
     q = roots - geo.center
-    dirs = unit(q)
-
-    # regions: parting side, bangs patch
     if prm.parting == "none":
         side = np.zeros(S)
     else:
@@ -406,8 +433,14 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
         face_side = side.copy()
     if prm.bangs and prm.bangs_sweep != 0:
         face_side[bang] = np.sign(prm.bangs_sweep)
+    return _Regions(side, bang, label, face_side)
 
-    # lengths (m): smooth spatial variation, nape taper, per-strand jitter
+
+def _drape_lengths(prm: StyleParams, roots: np.ndarray, bang: np.ndarray, geo: Geometry,
+                   rng: np.random.Generator) -> np.ndarray:
+    """Drape length (S,) (m) of every strand: its length (smooth spatial variation, nape
+    taper, the bangs' own length) shortened by the helix of its curl."""
+    dirs = unit(roots - geo.center)
     t = np.clip(0.5 + 0.5 * prm.length_noise * smooth_noise(dirs, rng), 0.0, 1.0)
     length = 0.01 * (prm.length_min_cm + (prm.length_max_cm - prm.length_min_cm) * t)
     height = np.clip((roots[:, 1] - 1.66) / (1.82 - 1.66), 0.0, 1.0)
@@ -415,9 +448,17 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
     length[bang] = 0.01 * prm.bangs_length_cm * (1.0 + 0.15 * smooth_noise(dirs[bang], rng)) if bang.any() else 0.0
     # curls shorten the drape: the centre line of a helix is shorter than the strand
     helix = np.sqrt(1.0 + (2 * np.pi * prm.curl_radius * (1 + 0.5 * prm.curl_growth) / prm.curl_period) ** 2)
-    drape = length / helix
+    return length / helix
 
-    # guides
+
+def _children(prm: StyleParams, roots: np.ndarray, normals: np.ndarray, drape: np.ndarray, reg: _Regions,
+              geo: Geometry, rng: np.random.Generator, pps: int) -> np.ndarray:
+    """Guides grown on a farthest-point subset of the roots (every region gets a few),
+    then every strand as the root-relative blend of its 4 nearest guides of its region,
+    sampled at its own arc length (guides grow ``_GUIDE_EXTEND`` x longer for this)
+    -> curves (S, M, 3) float32."""
+    S = len(roots)
+    label = reg.label
     G = min(int(prm.n_guides), S)
     top = int(np.argmax(roots[:, 1]))
     gidx = ops.farthest_point_sampling(roots, G, start=top)
@@ -429,11 +470,9 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
             gidx = np.unique(np.concatenate([gidx, extra]))
     g_off = _BASE_OFFSET + prm.volume * np.sqrt(rng.random(len(gidx)))
     n_seg = 64 if drape.max() > 0.12 else 32
-    guides = _grow_guides(roots[gidx], normals[gidx], drape[gidx], side[gidx], bang[gidx],
-                          face_side[gidx], g_off, prm, geo, n_seg)
+    guides = _grow_guides(roots[gidx], normals[gidx], drape[gidx], reg.side[gidx], reg.bang[gidx],
+                          reg.face_side[gidx], g_off, prm, geo, n_seg)
 
-    # children: root-relative blend of the nearest guides sampled at the child's own
-    # arc length (guides are grown 1.5x longer than their own length for this)
     M_base = 32 if drape.max() < 0.06 else max(64, min(pps, 128))
     M = int(np.clip(max(M_base, int(np.ceil(drape.max() / prm.curl_period * 10)) if prm.curl_radius > 0 else 0),
                     2, 300))
@@ -441,65 +480,102 @@ def generate_from_params(params: StyleParams, seed: int = 0, n_strands: int = 10
     rel = np.ascontiguousarray((guides - guides[:, :1]).astype(np.float32))  # (G, n_seg+1, 3)
     seg_g = _GUIDE_EXTEND * drape[gidx] / n_seg
     scale = (drape[:, None] / seg_g[idx]).astype(np.float32)  # (S, k) guide points per unit t
-    curves = blend_guides(roots.astype(np.float32), rel, idx, w, scale, M).numpy()
+    return blend_guides(roots.astype(np.float32), rel, idx, w, scale, M).numpy()
 
-    arc = ops.arc_lengths(curves)  # (S, M)
-    total = np.maximum(arc[:, -1], 1e-6)
-    tt = arc / total[:, None]  # 0..1 along the strand
 
-    # clumps: centre strands and per-clump phases
+@dataclass(frozen=True)
+class _Clumps:
+    """Clump centre strands ``centre`` (C,), every strand's clump ``of`` (S,), and the
+    per-clump curl phase and frame rotation (C,) (radians)."""
+
+    centre: np.ndarray
+    of: np.ndarray
+    phase: np.ndarray
+    rot: np.ndarray
+
+
+def _clumps(prm: StyleParams, roots: np.ndarray, label: np.ndarray, rng: np.random.Generator) -> _Clumps:
+    """Clump centres (farthest-point subset of the roots) and every strand's nearest one
+    of its region."""
+    S = len(roots)
     C = min(int(prm.clump_count), S)
     cidx = ops.farthest_point_sampling(roots, C, start=int(rng.integers(S)))
     cl_of, _ = ops.nearest_weighted(roots, roots[cidx], 1, label, label[cidx])
     cl_of = cl_of[:, 0]
     clump_phase = rng.uniform(0, 2 * np.pi, C)
     clump_rot = rng.uniform(0, 2 * np.pi, C)
+    return _Clumps(cidx, cl_of, clump_phase, clump_rot)
 
-    # curl and waves, in a twist-free frame along each strand
-    if prm.curl_radius > 0 or prm.wave_amplitude > 0:
-        _, N, B = ops.transport_frames(curves, normals)
-        rot = (clump_rot[cl_of] + rng.normal(0, 0.3, S))[:, None]
-        if prm.curl_radius > 0:
-            period = prm.curl_period * np.exp(rng.normal(0, 0.08, C))[cl_of][:, None]
-            radius = prm.curl_radius * np.exp(rng.normal(0, 0.15, C))[cl_of][:, None]
-            r = radius * ops.smoothstep(arc / max(prm.curl_onset, 1e-4)) * (1 + prm.curl_growth * tt)
-            phi = 2 * np.pi * arc / period + clump_phase[cl_of][:, None] + rng.normal(0, 0.4, S)[:, None] + rot
-            curves = curves + (r * np.cos(phi))[..., None] * N + (r * np.sin(phi))[..., None] * B
-        if prm.wave_amplitude > 0:
-            per = prm.wave_period * np.exp(rng.normal(0, 0.1, C))[cl_of][:, None]
-            amp = prm.wave_amplitude * np.exp(rng.normal(0, 0.2, C))[cl_of][:, None]
-            a = amp * ops.smoothstep(arc / 0.05)
-            phi = 2 * np.pi * arc / per + clump_phase[cl_of][:, None] + rng.normal(0, 0.3, S)[:, None]
-            lat = np.cos(rot)[..., None] * N + np.sin(rot)[..., None] * B
-            curves = curves + (a * np.sin(phi))[..., None] * lat
-        curves = curves.astype(np.float32)
 
-    # clumping toward the clump centre strand
-    if prm.clump_strength > 0:
-        cs = cidx[cl_of]
-        pull = prm.clump_strength * np.clip(rng.normal(1.0, 0.2, S), 0.3, 1.5)[:, None] * tt ** prm.clump_power
-        curves = curves + pull[..., None].astype(np.float32) * (curves[cs] - curves)
+def _arc_fraction(curves: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Arc length (S, M) along the curves and its fraction of each strand's total (0..1)."""
+    arc = ops.arc_lengths(curves)  # (S, M)
+    total = np.maximum(arc[:, -1], 1e-6)
+    return arc, arc / total[:, None]
 
-    # frizz: smooth per-strand noise growing toward the tip, stronger on fly-aways
-    if prm.frizz > 0 or prm.flyaway_fraction > 0:
-        amp = np.full(S, prm.frizz)
-        fly = rng.random(S) < prm.flyaway_fraction
-        amp[fly] = amp[fly] * 4.0 + 0.004
-        noise = np.zeros_like(curves)
-        for _ in range(3):
-            freq = rng.uniform(1 / 0.08, 1 / 0.02, S)[:, None]
-            ph = rng.uniform(0, 2 * np.pi, S)[:, None]
-            vec = rng.normal(size=(S, 3)).astype(np.float32) / np.sqrt(3.0)
-            noise += np.sin(2 * np.pi * freq * arc + ph)[..., None].astype(np.float32) * vec[:, None, :]
-        curves = curves + (amp[:, None] * tt ** 1.5)[..., None].astype(np.float32) * noise
 
-    # final collision (roots stay on the scalp), smoothing out the kinks it makes
-    curves = final_collision(curves, face_side, geo)
+def _curl_and_waves(prm: StyleParams, curves: np.ndarray, normals: np.ndarray, arc: np.ndarray, tt: np.ndarray,
+                    clumps: _Clumps, rng: np.random.Generator) -> np.ndarray:
+    """Curl (a helix about the strand whose radius ramps up toward the tip) and waves, in a
+    twist-free frame along each strand, with per-clump periods and phases; ``arc``, ``tt``
+    (S, M): arc length and its fraction along the uncurled strands."""
+    if not (prm.curl_radius > 0 or prm.wave_amplitude > 0):
+        return curves
+    S, C, cl_of = len(curves), len(clumps.centre), clumps.of
+    _, N, B = ops.transport_frames(curves, normals)
+    rot = (clumps.rot[cl_of] + rng.normal(0, 0.3, S))[:, None]
+    if prm.curl_radius > 0:
+        period = prm.curl_period * np.exp(rng.normal(0, 0.08, C))[cl_of][:, None]
+        radius = prm.curl_radius * np.exp(rng.normal(0, 0.15, C))[cl_of][:, None]
+        r = radius * ops.smoothstep(arc / max(prm.curl_onset, 1e-4)) * (1 + prm.curl_growth * tt)
+        phi = 2 * np.pi * arc / period + clumps.phase[cl_of][:, None] + rng.normal(0, 0.4, S)[:, None] + rot
+        curves = curves + (r * np.cos(phi))[..., None] * N + (r * np.sin(phi))[..., None] * B
+    if prm.wave_amplitude > 0:
+        per = prm.wave_period * np.exp(rng.normal(0, 0.1, C))[cl_of][:, None]
+        amp = prm.wave_amplitude * np.exp(rng.normal(0, 0.2, C))[cl_of][:, None]
+        a = amp * ops.smoothstep(arc / 0.05)
+        phi = 2 * np.pi * arc / per + clumps.phase[cl_of][:, None] + rng.normal(0, 0.3, S)[:, None]
+        lat = np.cos(rot)[..., None] * N + np.sin(rot)[..., None] * B
+        curves = curves + (a * np.sin(phi))[..., None] * lat
+    return curves.astype(np.float32)
+
+
+def _clump_pull(prm: StyleParams, curves: np.ndarray, tt: np.ndarray, clumps: _Clumps,
+                rng: np.random.Generator) -> np.ndarray:
+    """Every strand pulled toward its clump's centre strand, more toward the tip (``tt``)."""
+    if not prm.clump_strength > 0:
+        return curves
+    cs = clumps.centre[clumps.of]
+    pull = prm.clump_strength * np.clip(rng.normal(1.0, 0.2, len(curves)), 0.3, 1.5)[:, None] * tt ** prm.clump_power
+    return curves + pull[..., None].astype(np.float32) * (curves[cs] - curves)
+
+
+def _frizz(prm: StyleParams, curves: np.ndarray, arc: np.ndarray, tt: np.ndarray,
+           rng: np.random.Generator) -> np.ndarray:
+    """Smooth per-strand noise along ``arc`` growing toward the tip (``tt``), stronger on
+    fly-aways."""
+    if not (prm.frizz > 0 or prm.flyaway_fraction > 0):
+        return curves
+    S = len(curves)
+    amp = np.full(S, prm.frizz)
+    fly = rng.random(S) < prm.flyaway_fraction
+    amp[fly] = amp[fly] * 4.0 + 0.004
+    noise = np.zeros_like(curves)
+    for _ in range(3):
+        freq = rng.uniform(1 / 0.08, 1 / 0.02, S)[:, None]
+        ph = rng.uniform(0, 2 * np.pi, S)[:, None]
+        vec = rng.normal(size=(S, 3)).astype(np.float32) / np.sqrt(3.0)
+        noise += np.sin(2 * np.pi * freq * arc + ph)[..., None].astype(np.float32) * vec[:, None, :]
+    return curves + (amp[:, None] * tt ** 1.5)[..., None].astype(np.float32) * noise
+
+
+def _cut(prm: StyleParams, curves: np.ndarray, bang: np.ndarray, geo: Geometry, rng: np.random.Generator,
+         pps: int) -> Strands:
+    """Cut at the strand's own length (jittered), the bob line, the bust and the grid box,
+    then resample to ``pps`` equally spaced points."""
     inside = inside_bust(curves)
-
-    # cut: own length (jittered), bob line, bust, grid box; then equal-spacing resample
     arc = ops.arc_lengths(curves)
-    keep = arc[:, -1] * (1.0 - prm.length_jitter * rng.random(S))
+    keep = arc[:, -1] * (1.0 - prm.length_jitter * rng.random(len(curves)))
     if prm.cut_y > 0:
         cut = prm.cut_y - prm.cut_tilt * (curves[..., 2] - geo.center[2])
         below = (curves[..., 1] < cut) & ~bang[:, None]
