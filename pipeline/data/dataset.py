@@ -20,6 +20,7 @@ from __future__ import annotations
 import io
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, Iterable, List, Optional, Sequence, Tuple, Union
 
@@ -174,12 +175,8 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
     functions; meta gains ``render`` and ``appearance``; fields and masks do not change).
     ``timings`` (optional dict) receives seconds per stage."""
     from kernels.fill import fill_holes
-    from kernels.raster import rasterize_strands
-    from kernels.sampling import sample_points
     from kernels.voxelize import voxelize
-    from pipeline.data.bust import BUST_VERSION, bust_depth_map, head_center
     from pipeline.photo.orientation import pooled_orientation_map
-    from pipeline.photo.preprocess import luminance_map, normalize_luminance
 
     grid = HairGrid.default() if grid is None else grid
     dev = torch.device("cpu") if device is None else torch.device(device)
@@ -207,9 +204,44 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
     vf = voxelize((pts, off), grid)
     ori, occ = fill_holes(vf.orientation, vf.occupancy)
     lap("voxelize_fill")
+    maps = _render_maps(pts, off, grid, seed, light_dir, render)
+    lap("raster")
+    theta, conf = pooled_orientation_map(maps.r512.luminance.cpu().numpy() if maps.photo is None else maps.photo,
+                                         maps.mask256, maps.r512.mask.cpu().numpy(), n_orient=n_orient)
+    lap("gabor")
+    q_pts, q_occ, q_ori = _query_points(pts, off, grid, ori, occ, maps.mask256, n_near, n_uniform, sigma,
+                                        n_column, seed)
+    lap("sample_points")
+    meta = _sample_meta(strands, grid, seed, aug, style=style, source=source, extra_meta=extra_meta,
+                        n_near=n_near, n_uniform=n_uniform, n_column=n_column, sigma=sigma, n_orient=n_orient,
+                        light=light, light_dir=light_dir, render=render, appearance=maps.appearance)
+    sample = _pack(strands, ori, occ, maps, theta, conf, q_pts, q_occ, q_ori, meta)
+    lap("pack")
+    return sample
+
+
+@dataclass
+class _Maps:
+    """The 2-D renders of one sample: strands at 256 and 512 px (``StrandRender``), the
+    bust depth at 256 px, the 256 px hair mask, and with ``render="photo"`` the photo-like
+    picture (512 px RGB) and its appearance parameters."""
+
+    r256: object
+    r512: object
+    bust_depth: np.ndarray
+    mask256: np.ndarray
+    photo: Optional[np.ndarray] = None
+    appearance: Optional[Dict] = None
+
+
+def _render_maps(pts, off, grid: HairGrid, seed: int, light_dir, render: str) -> _Maps:
+    """Strand renders at 256 and 512 px, hair hidden behind the bust left out as in a photo
+    (``render="photo"``: the 512 px one is the photo-like picture's)."""
+    from kernels.raster import rasterize_strands
+    from pipeline.data.bust import bust_depth_map
+
     bust_depth, _ = bust_depth_map(256, grid)
     bust_depth_512, _ = bust_depth_map(512, grid)
-    # hair hidden behind the bust is not seen, as in a photo
     r256 = rasterize_strands(pts, off, grid, 256, seed=seed, occluder_depth=bust_depth,
                              light_dir=light_dir)
     photo = appearance = None
@@ -221,22 +253,36 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
     else:
         r512 = rasterize_strands(pts, off, grid, 512, seed=seed, occluder_depth=bust_depth_512,
                                  light_dir=light_dir)
-    lap("raster")
-    mask256 = r256.mask.cpu().numpy()
-    theta, conf = pooled_orientation_map(r512.luminance.cpu().numpy() if photo is None else photo, mask256,
-                                         r512.mask.cpu().numpy(), n_orient=n_orient)
-    lap("gabor")
+    return _Maps(r256, r512, bust_depth, r256.mask.cpu().numpy(), photo, appearance)
+
+
+def _query_points(pts, off, grid: HairGrid, ori, occ, mask256: np.ndarray, n_near: int, n_uniform: int,
+                  sigma: float, n_column: int, seed: int):
+    """The query points with their ground truth -> ``(points (N, 3), occupancy (N,),
+    orientation (N, 3))`` tensors: Gaussian-decayed around the strands and uniform in the
+    box (:func:`kernels.sampling.sample_points`), then ``n_column`` along random hair-mask
+    pixel columns (:func:`column_points`, nearest-voxel ground truth)."""
+    from kernels.sampling import sample_points
+
     sp = sample_points((pts, off), grid, n_near, n_uniform, sigma, seed, orientation=ori, occupancy=occ)
     q_pts, q_occ, q_ori = sp.points, sp.occupancy, sp.orientation
     if n_column > 0 and mask256.any():
-        c_pts = column_points(mask256, grid, n_column, seed)
         from kernels.field import nearest_field
 
+        c_pts = column_points(mask256, grid, n_column, seed)
         c_t = torch.as_tensor(c_pts, device=occ.device)
         q_pts = torch.cat([q_pts, c_t.to(q_pts.device)])
         q_occ = torch.cat([q_occ, nearest_field(occ, c_t, grid).round().to(q_occ.dtype).to(q_occ.device)])
         q_ori = torch.cat([q_ori, nearest_field(ori, c_t, grid).to(q_ori.dtype).to(q_ori.device)])
-    lap("sample_points")
+    return q_pts, q_occ, q_ori
+
+
+def _sample_meta(strands: Strands, grid: HairGrid, seed: int, aug: Dict, *, style, source, extra_meta,
+                 n_near, n_uniform, n_column, sigma, n_orient, light, light_dir, render, appearance) -> Dict:
+    """The sample's ``meta`` (style, seed, versions, augmentation, sampling and light
+    parameters; ``render`` and ``appearance`` for other than plain renders)."""
+    from pipeline.data.bust import BUST_VERSION, head_center
+
     c = head_center()
     meta = {"style": style, "seed": int(seed), "source": source,
             "dataset_version": DATASET_VERSION, "bust_version": BUST_VERSION,
@@ -253,18 +299,26 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
         meta["appearance"] = appearance
     if extra_meta:
         meta.update(extra_meta)
+    return meta
+
+
+def _pack(strands: Strands, ori, occ, maps: _Maps, theta, conf, q_pts, q_occ, q_ori, meta: Dict) -> Dict:
+    """The sample's arrays in their stored dtypes (:data:`SAMPLE_KEYS`)."""
+    from pipeline.photo.preprocess import luminance_map, normalize_luminance
+
     f16 = np.float16
-    sample = {
+    r256, r512 = maps.r256, maps.r512
+    return {
         "occupancy": occ.cpu().numpy().astype(np.uint8),
         "orientation": ori.cpu().numpy().astype(f16),
-        "mask_256": mask256.astype(np.uint8),
+        "mask_256": maps.mask256.astype(np.uint8),
         "dir2d_256": r256.dir2d.cpu().numpy().astype(f16),
         "gabor_theta_256": theta.astype(f16),
         "gabor_conf_256": conf.astype(f16),
         "depth_256": r256.depth.cpu().numpy().astype(f16),
-        "bust_depth_256": bust_depth.astype(f16),
+        "bust_depth_256": maps.bust_depth.astype(f16),
         "luminance_512": (normalize_luminance(r512.luminance.cpu().numpy(), r512.mask.cpu().numpy())
-                          if photo is None else luminance_map(photo, r512.mask.cpu().numpy())).astype(f16),
+                          if maps.photo is None else luminance_map(maps.photo, r512.mask.cpu().numpy())).astype(f16),
         "mask_512": r512.mask.cpu().numpy().astype(np.uint8),
         "points": q_pts.cpu().numpy().astype(np.float32),
         "points_occ": q_occ.cpu().numpy().astype(np.uint8),
@@ -273,8 +327,6 @@ def build_sample(strands: Strands, *, grid: Optional[HairGrid] = None, seed: int
         "strands_offsets": strands.offsets.astype(np.int64),
         "meta": np.array(json.dumps(meta, sort_keys=True)),
     }
-    lap("pack")
-    return sample
 
 
 def column_points(mask: np.ndarray, grid: HairGrid, n: int, seed: int) -> np.ndarray:
