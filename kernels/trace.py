@@ -222,64 +222,31 @@ def trace_strands(orientation, occupancy, seeds, grid: HairGrid, step: Optional[
                    blend_angle=blend_angle, align_sign=align_sign, min_length_ratio=min_length_ratio)
     if step is not None:
         cfg["step_m"] = None
-    h = cfg["step_m"] if cfg["step_m"] is not None else float(cfg["step"]) * grid.voxel_size
-    if not (np.isfinite(h) and h > 0):
+    step_m = cfg["step_m"] if cfg["step_m"] is not None else float(cfg["step"]) * grid.voxel_size
+    if not (np.isfinite(step_m) and step_m > 0):
         raise ValueError(f"step must be a positive number, got {step}")
-    M = int(cfg["max_steps"])
-    if not 0 <= M <= 100000:
-        raise ValueError(f"max_steps must be in [0, 100000], got {M}")
-    min_pts = int(cfg["min_points"])
+    max_steps = int(cfg["max_steps"])
+    if not 0 <= max_steps <= 100000:
+        raise ValueError(f"max_steps must be in [0, 100000], got {max_steps}")
     cos_stop = math.cos(math.radians(float(cfg["stop_angle"])))
     cos_blend = -2.0 if cfg["blend_angle"] is None else math.cos(math.radians(float(cfg["blend_angle"])))
 
     ori, occ = check_growth_fields(orientation, occupancy, grid)
     dev = ori.device
-    sd = check_points(seeds, dev, "seeds")
-    wdev = warp_device(dev)
-    K = sd.shape[0]
+    seed_pts = check_points(seeds, dev, "seeds")
     origin, inv_s, D, H, W = grid_args(grid)
-    L = 2 * M + 1
-
-    per_chunk = max(1, CHUNK_BYTES // (L * 12))
-    n_chunks = max(1, -(-K // per_chunk))
-    if dev.type == "cpu" and K >= 64:
-        n_chunks = max(n_chunks, 2)
-        n_chunks += n_chunks % 2
-    bounds = np.linspace(0, K, n_chunks + 1).round().astype(np.int64)
-    w_ori, w_occ = to_warp(ori, wp.vec3), to_warp(occ, wp.uint8)
-    scalars = [float(h), M, float(cos_stop), float(cos_blend), int(bool(cfg["align_sign"])),
+    scalars = [float(step_m), max_steps, float(cos_stop), float(cos_blend), int(bool(cfg["align_sign"])),
                int(integrator == "rk2"), int(occupancy_test == "trilinear"), origin, inv_s, D, H, W]
+    fields = (to_warp(ori, wp.vec3), to_warp(occ, wp.uint8))
+    min_pts = max(int(cfg["min_points"]), 1)
 
-    def run_chunk(a, b):
-        n = int(b - a)
-        buf = torch.empty((n, L, 3), dtype=torch.float32, device=dev)
-        half = torch.empty(2 * n, dtype=torch.int32, device=dev)
-        with torch_stream_scope(dev):
-            wp.launch(_trace_kernel, dim=2 * n, inputs=[w_ori, w_occ, to_warp(sd[a:b], wp.vec3)] + scalars,
-                      outputs=[to_warp(buf, wp.vec3), to_warp(half)], device=wdev)
-        nb, nf = half[:n], half[n:]
-        start = (M - nb).to(torch.int32)
-        count = torch.where(nb >= 0, nb + 1 + nf, torch.zeros_like(nb))
-        keep = count >= max(min_pts, 1)
-        cnt = torch.where(keep, count.to(torch.int64), torch.zeros_like(count, dtype=torch.int64))
-        ends = torch.cumsum(cnt, 0)
-        dst = torch.where(keep, ends - cnt, torch.full_like(cnt, -1))
-        total = int(ends[-1]) if n else 0
-        pts = torch.empty((total, 3), dtype=torch.float32, device=dev)
-        if total:
-            with torch_stream_scope(dev):
-                wp.launch(_gather_kernel, dim=n, inputs=[to_warp(buf, wp.vec3), to_warp(start), to_warp(count),
-                                                         to_warp(dst)],
-                          outputs=[to_warp(pts, wp.vec3)], device=wdev)
-        idx = torch.nonzero(keep).reshape(-1) + int(a)
-        return pts, cnt[keep], idx
-
-    chunks = [(int(bounds[c]), int(bounds[c + 1])) for c in range(n_chunks) if bounds[c + 1] > bounds[c]]
+    chunks = _seed_chunks(seed_pts.shape[0], 2 * max_steps + 1, dev)
     if dev.type == "cpu" and len(chunks) > 1:
-        wp.load_module(sys.modules[__name__], device=wdev)  # compile once before threading
-        results = run_threads([lambda ab=ab: run_chunk(*ab) for ab in chunks], max_workers=2)
+        wp.load_module(sys.modules[__name__], device=warp_device(dev))  # compile once before threading
+        results = run_threads([lambda ab=ab: _trace_chunk(fields, seed_pts, *ab, scalars, max_steps, min_pts)
+                               for ab in chunks], max_workers=2)
     else:
-        results = [run_chunk(a, b) for a, b in chunks]
+        results = [_trace_chunk(fields, seed_pts, a, b, scalars, max_steps, min_pts) for a, b in chunks]
     if results:
         pts = torch.cat([r[0] for r in results])
         counts = torch.cat([r[1] for r in results])
@@ -288,17 +255,65 @@ def trace_strands(orientation, occupancy, seeds, grid: HairGrid, step: Optional[
         pts = torch.zeros((0, 3), dtype=torch.float32, device=dev)
         counts = torch.zeros(0, dtype=torch.int64, device=dev)
         seed_idx = torch.zeros(0, dtype=torch.int64, device=dev)
-
-    ratio = float(cfg["min_length_ratio"])
-    if ratio > 0 and counts.numel():
-        lengths = (counts - 1).to(torch.float64) * h  # fixed step: exact polyline length
-        keep = lengths >= ratio * lengths.mean()
-        if not bool(keep.all()):
-            point_keep = torch.repeat_interleave(keep, counts)
-            pts, counts, seed_idx = pts[point_keep], counts[keep], seed_idx[keep]
+    pts, counts, seed_idx = _drop_short(pts, counts, seed_idx, float(cfg["min_length_ratio"]), step_m)
     offsets = torch.zeros(counts.numel() + 1, dtype=torch.int64, device=dev)
     if counts.numel():
         offsets[1:] = torch.cumsum(counts, 0)
     if return_tensors:
         return pts, offsets, seed_idx
     return Strands(pts.cpu().numpy(), offsets.cpu().numpy())
+
+
+def _seed_chunks(n_seeds: int, length: int, dev: torch.device):
+    """Seed ranges ``[(a, b), ...]`` traced one launch each: at most ``CHUNK_BYTES`` of
+    ``(seeds, length, 3)`` float32 buffer per launch; on CPU an even number of chunks (at
+    least two from 64 seeds) for the two-core split."""
+    per_chunk = max(1, CHUNK_BYTES // (length * 12))
+    n_chunks = max(1, -(-n_seeds // per_chunk))
+    if dev.type == "cpu" and n_seeds >= 64:
+        n_chunks = max(n_chunks, 2)
+        n_chunks += n_chunks % 2
+    bounds = np.linspace(0, n_seeds, n_chunks + 1).round().astype(np.int64)
+    return [(int(bounds[c]), int(bounds[c + 1])) for c in range(n_chunks) if bounds[c + 1] > bounds[c]]
+
+
+def _trace_chunk(fields, seed_pts: torch.Tensor, a: int, b: int, scalars, max_steps: int, min_pts: int):
+    """Trace seeds ``a:b`` both ways (one thread per seed and direction into a
+    ``(n, 2 max_steps + 1, 3)`` buffer), then gather the strands of at least ``min_pts``
+    points -> ``(points (P, 3), counts (S,) int64, seed index (S,))`` on the seeds' device."""
+    dev, wdev = seed_pts.device, warp_device(seed_pts.device)
+    n, L = int(b - a), 2 * max_steps + 1
+    buf = torch.empty((n, L, 3), dtype=torch.float32, device=dev)
+    half = torch.empty(2 * n, dtype=torch.int32, device=dev)
+    with torch_stream_scope(dev):
+        wp.launch(_trace_kernel, dim=2 * n, inputs=list(fields) + [to_warp(seed_pts[a:b], wp.vec3)] + scalars,
+                  outputs=[to_warp(buf, wp.vec3), to_warp(half)], device=wdev)
+    nb, nf = half[:n], half[n:]
+    start = (max_steps - nb).to(torch.int32)
+    count = torch.where(nb >= 0, nb + 1 + nf, torch.zeros_like(nb))
+    keep = count >= min_pts
+    cnt = torch.where(keep, count.to(torch.int64), torch.zeros_like(count, dtype=torch.int64))
+    ends = torch.cumsum(cnt, 0)
+    dst = torch.where(keep, ends - cnt, torch.full_like(cnt, -1))
+    total = int(ends[-1]) if n else 0
+    pts = torch.empty((total, 3), dtype=torch.float32, device=dev)
+    if total:
+        with torch_stream_scope(dev):
+            wp.launch(_gather_kernel, dim=n, inputs=[to_warp(buf, wp.vec3), to_warp(start), to_warp(count),
+                                                     to_warp(dst)],
+                      outputs=[to_warp(pts, wp.vec3)], device=wdev)
+    idx = torch.nonzero(keep).reshape(-1) + int(a)
+    return pts, cnt[keep], idx
+
+
+def _drop_short(pts, counts, seed_idx, ratio: float, step_m: float):
+    """Strands shorter than ``ratio`` x the mean length dropped (fixed step: a strand's
+    length is ``(count - 1) * step_m``, exact) -> ``(pts, counts, seed_idx)``."""
+    if not (ratio > 0 and counts.numel()):
+        return pts, counts, seed_idx
+    lengths = (counts - 1).to(torch.float64) * step_m
+    keep = lengths >= ratio * lengths.mean()
+    if bool(keep.all()):
+        return pts, counts, seed_idx
+    point_keep = torch.repeat_interleave(keep, counts)
+    return pts[point_keep], counts[keep], seed_idx[keep]
