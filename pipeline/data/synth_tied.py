@@ -32,6 +32,7 @@ equal spacing, inside the grid, outside the bust). Method, vectorised over stran
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Tuple
 
 import numpy as np
@@ -213,7 +214,8 @@ def _thirds(ang: np.ndarray, group: np.ndarray) -> np.ndarray:
 def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
     """Strands (``n_strands`` x ``pps``) of the tied-up style ``prm`` (a
     ``synth.StyleParams`` with ``style`` in :data:`TIED_STYLES`); ``seed`` drives every
-    random choice. Called by ``synth.generate_from_params`` (which checks the sizes)."""
+    random choice. Called by ``synth.generate_from_params`` (which checks the sizes).
+    The steps of the module docstring, in the order they draw from the one generator."""
     if prm.style not in TIED_STYLES:
         raise ValueError(f"generate_tied: {prm.style!r} is not one of {TIED_STYLES}")
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x71E])
@@ -224,87 +226,21 @@ def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
 
     # 1. ties, and the tie of every strand (twin braids: by side)
     ties, tie_n = tie_points(prm)
-    K = len(ties)
-    tie_of = np.zeros(S, np.int64) if K == 1 else (roots[:, 0] >= geo.cx).astype(np.int64)
+    tie_of = np.zeros(S, np.int64) if len(ties) == 1 else (roots[:, 0] >= geo.cx).astype(np.int64)
 
     # lengths past the tie (m): smooth spatial variation, per-strand jitter
     t = np.clip(0.5 + 0.5 * prm.length_noise * smooth_noise(dirs, rng), 0.0, 1.0)
     tail = 0.01 * (prm.length_min_cm + (prm.length_max_cm - prm.length_min_cm) * t)
     tail *= 1.0 - prm.length_jitter * rng.random(S)
-    L = float(tail.max())
 
-    # 2. centrelines of the free part and their frames
-    rope = float(prm.tie_radius)
-    if prm.style == "bun":
-        cl = np.stack([_coil(ties[k], tie_n[k], prm, L) for k in range(K)])
-    else:
-        down = np.array([0.0, -1.0, 0.0])
-        g_t = unit(down - (tie_n @ down)[:, None] * tie_n)
-        beta = 0.7 if prm.style == "ponytail" else 1.2  # initial angle from the scalp normal
-        d0 = unit(np.cos(beta) * tie_n + np.sin(beta) * g_t)
-        radius = rope if prm.style == "ponytail" else float(prm.braid_width) * (1.0 + _BUNDLE_RADIUS)
-        cl = _fall(ties, d0, L, prm, offset=radius + 0.004)
-    M2 = cl.shape[1]
-    # seed N with the sideways direction: the braid's figure eight lies across the back
-    side = unit(np.cross(cl[:, 1] - cl[:, 0], tie_n))
-    _, Nc, Bc = ops.transport_frames(cl.astype(np.float32), side.astype(np.float32))  # float32
-    cl_arc = ops.arc_lengths(cl)  # (K, M2)
-
-    # 3. every strand's place in the tie's disk (its root's angle about the tie)
-    rel = roots - ties[tie_of]
-    ang = np.arctan2(np.sum(rel * Bc[tie_of, 0], axis=1), np.sum(rel * Nc[tie_of, 0], axis=1))
-    rho = rope * np.sqrt(rng.uniform(0.02, 1.0, S))
-    disk = rho[:, None] * np.cos(ang)[:, None]  # coefficients on (N, B)
-    disk = np.concatenate([disk, (rho * np.sin(ang))[:, None]], axis=1)  # (S, 2)
-    ends = cl[tie_of, 0] + disk[:, :1] * Nc[tie_of, 0] + disk[:, 1:] * Bc[tie_of, 0]
-    layer = 0.002 + 0.003 * rng.random(S)
-    scalp = _scalp_paths(roots, ends, layer)
-
-    # 4. the free part: offsets (S, M2, 2) in the centreline's (N, B) frame
-    # (S, M2, ...) arrays in float32: ~40% less memory at 10k strands of long hair
-    ta = cl_arc[tie_of].astype(np.float32)  # (S, M2) arc along the strand's centreline
-    off = np.repeat(disk[:, None, :].astype(np.float32), M2, axis=1)
-    if prm.style == "ponytail":
-        off = off * (1.0 + prm.tail_spread * (ta / max(L, 1e-6)) ** 1.5)[..., None]
-    elif prm.style == "braids":
-        w = float(prm.braid_width)
-        k3 = _thirds(ang, tie_of)
-        inner = _BUNDLE_RADIUS * w * np.sqrt(rng.uniform(0.0, 1.0, S))
-        a_in = rng.uniform(0.0, 2 * np.pi, S)
-        in_off = np.stack([inner * np.cos(a_in), inner * np.sin(a_in)], axis=1).astype(np.float32)  # (S, 2)
-        # the braid ends where the median strand has braid_end_cm left (strands weave,
-        # so they are longer than the braid: factor from the figure eight's speed)
-        om = 2 * np.pi / float(prm.braid_period)
-        ph = np.linspace(0.0, 2 * np.pi, 721)
-        weave = float(np.mean(np.sqrt(1.0 + (om * w) ** 2 * (np.cos(ph) ** 2 + np.cos(2 * ph) ** 2))))
-        t_end = max((np.median(tail) - 0.01 * prm.braid_end_cm) / weave, 2 * _GATHER)
-        amp = w * ops.smoothstep(ta / _GATHER) * (1.0 - ops.smoothstep((ta - t_end) / 0.01))
-        phi = om * ta + (2 * np.pi * k3 / 3.0).astype(np.float32)[:, None]
-        bundle = np.stack([np.sin(phi), 0.5 * np.sin(2 * phi)], axis=-1) * amp[..., None]
-        g = ops.smoothstep(ta / _GATHER)[..., None]
-        fan = 1.0 + 1.5 * np.clip((ta - t_end) / max(0.01 * prm.braid_end_cm, 0.01), 0.0, 1.0)
-        off = (1.0 - g) * off + g * (bundle + in_off[:, None, :] * fan[..., None])
-        # tied at the end of the braid: strands of a bundle meet the braid's centre
-        knot = np.exp(-((ta - t_end) / 0.006) ** 2)[..., None]
-        off = off * (1.0 - 0.6 * knot)
-    free = cl.astype(np.float32)[tie_of] + off[..., :1] * Nc[tie_of] + off[..., 1:] * Bc[tie_of]
-
-    # 5. waves and frizz on the loose hair
-    loose = np.ones_like(ta)
-    if prm.style == "ponytail":
-        loose = ops.smoothstep((ta - _HOLD) / 0.05)
-    elif prm.style == "braids":
-        loose = ops.smoothstep((ta - t_end) / 0.02)
-    if prm.wave_amplitude > 0:
-        per = (prm.wave_period * np.exp(rng.normal(0, 0.1, S))).astype(np.float32)[:, None]
-        wph = rng.uniform(0, 2 * np.pi, S).astype(np.float32)[:, None]
-        wa = rng.uniform(0, 2 * np.pi, S).astype(np.float32)[:, None]
-        lat = np.cos(wa)[..., None] * Nc[tie_of] + np.sin(wa)[..., None] * Bc[tie_of]
-        free = free + (prm.wave_amplitude * loose * np.sin(2 * np.pi * ta / per + wph))[..., None] * lat
-    amp = np.full(S, prm.frizz, np.float32)
-    fly = rng.random(S) < prm.flyaway_fraction
-    amp[fly] = amp[fly] * 4.0 + 0.003
-    free = free + (amp[:, None] * loose * np.clip(ta / max(L, 1e-6), 0, 1))[..., None] * _smooth_noise_1d(ta, rng)
+    line = _centrelines(prm, ties, tie_n, float(tail.max()))  # 2.
+    ang, disk, scalp = _scalp_part(prm, roots, ties[tie_of], line.points[tie_of, 0], line, tie_of, rng)  # 3.
+    # 4. the free part; (S, M2, ...) arrays in float32: ~40% less memory at 10k strands of long hair
+    arc = line.arc[tie_of].astype(np.float32)  # (S, M2) arc along the strand's centreline
+    off, t_end = _free_offsets(prm, arc, disk, ang, tie_of, tail, rng)
+    Nc, Bc = line.N[tie_of], line.B[tie_of]
+    free = line.points.astype(np.float32)[tie_of] + off[..., :1] * Nc + off[..., 1:] * Bc
+    free = _loose_hair(prm, free, arc, t_end, float(tail.max()), Nc, Bc, rng)  # 5.
 
     curves = np.concatenate([scalp, free[:, 1:]], axis=1).astype(np.float32)
     face_side = np.where(roots[:, 0] >= geo.cx, 1.0, -1.0)
@@ -315,4 +251,109 @@ def generate_tied(prm, seed: int, n_strands: int, pps: int) -> Strands:
     keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, inside))
     keep = np.minimum(keep, ops.first_crossing_arc(curves, arc, ops.outside_box(curves, geo.lo, geo.hi)))
     return resample_outside(curves, keep, pps)
+
+
+@dataclass(frozen=True)
+class _Centrelines:
+    """The bundles' centrelines from their ties, ``points (K, M2, 3)``, with parallel-
+    transport frames ``N``, ``B`` (K, M2, 3) float32 and arc lengths ``arc`` (K, M2)."""
+
+    points: np.ndarray
+    N: np.ndarray
+    B: np.ndarray
+    arc: np.ndarray
+
+
+def _centrelines(prm, ties: np.ndarray, tie_n: np.ndarray, length: float) -> _Centrelines:
+    """Step 2: the free part's centreline of every tie: a coil (bun) or a fall under gravity
+    (ponytail, braids), ``length`` (m) long, and its frames."""
+    rope = float(prm.tie_radius)
+    if prm.style == "bun":
+        cl = np.stack([_coil(ties[k], tie_n[k], prm, length) for k in range(len(ties))])
+    else:
+        down = np.array([0.0, -1.0, 0.0])
+        g_t = unit(down - (tie_n @ down)[:, None] * tie_n)
+        beta = 0.7 if prm.style == "ponytail" else 1.2  # initial angle from the scalp normal
+        d0 = unit(np.cos(beta) * tie_n + np.sin(beta) * g_t)
+        radius = rope if prm.style == "ponytail" else float(prm.braid_width) * (1.0 + _BUNDLE_RADIUS)
+        cl = _fall(ties, d0, length, prm, offset=radius + 0.004)
+    # seed N with the sideways direction: the braid's figure eight lies across the back
+    side = unit(np.cross(cl[:, 1] - cl[:, 0], tie_n))
+    _, Nc, Bc = ops.transport_frames(cl.astype(np.float32), side.astype(np.float32))  # float32
+    return _Centrelines(cl, Nc, Bc, ops.arc_lengths(cl))
+
+
+def _scalp_part(prm, roots: np.ndarray, tie: np.ndarray, start: np.ndarray, line: _Centrelines,
+                tie_of: np.ndarray, rng: np.random.Generator):
+    """Step 3: every strand's place in its tie's disk (its root's angle about its tie point
+    ``tie`` (S, 3)) and its path over the scalp to that place about the centreline's start
+    ``start`` (S, 3) -> ``(angle (S,), disk offset (S, 2) on (N, B), scalp curves
+    (S, _SCALP_POINTS, 3))``."""
+    S = len(roots)
+    rope = float(prm.tie_radius)
+    N0, B0 = line.N[tie_of, 0], line.B[tie_of, 0]
+    rel = roots - tie
+    ang = np.arctan2(np.sum(rel * B0, axis=1), np.sum(rel * N0, axis=1))
+    rho = rope * np.sqrt(rng.uniform(0.02, 1.0, S))
+    disk = rho[:, None] * np.cos(ang)[:, None]  # coefficients on (N, B)
+    disk = np.concatenate([disk, (rho * np.sin(ang))[:, None]], axis=1)  # (S, 2)
+    ends = start + disk[:, :1] * N0 + disk[:, 1:] * B0
+    layer = 0.002 + 0.003 * rng.random(S)
+    return ang, disk, _scalp_paths(roots, ends, layer)
+
+
+def _free_offsets(prm, arc: np.ndarray, disk: np.ndarray, ang: np.ndarray, tie_of: np.ndarray,
+                  tail: np.ndarray, rng: np.random.Generator):
+    """Step 4: every strand's offset (S, M2, 2) from the centreline in its (N, B) frame
+    along the centreline's arc ``arc`` (S, M2): the disk offset, spread toward the tips
+    (ponytail) or on one of the three braided bundles -> ``(offsets, t_end)`` (``t_end``:
+    the arc where the braid ends, None for other styles)."""
+    S, M2 = arc.shape
+    off = np.repeat(disk[:, None, :].astype(np.float32), M2, axis=1)
+    t_end = None
+    if prm.style == "ponytail":
+        off = off * (1.0 + prm.tail_spread * (arc / max(float(tail.max()), 1e-6)) ** 1.5)[..., None]
+    elif prm.style == "braids":
+        w = float(prm.braid_width)
+        bundle_of = _thirds(ang, tie_of)
+        inner = _BUNDLE_RADIUS * w * np.sqrt(rng.uniform(0.0, 1.0, S))
+        a_in = rng.uniform(0.0, 2 * np.pi, S)
+        in_off = np.stack([inner * np.cos(a_in), inner * np.sin(a_in)], axis=1).astype(np.float32)  # (S, 2)
+        # the braid ends where the median strand has braid_end_cm left (strands weave,
+        # so they are longer than the braid: factor from the figure eight's speed)
+        om = 2 * np.pi / float(prm.braid_period)
+        ph = np.linspace(0.0, 2 * np.pi, 721)
+        weave = float(np.mean(np.sqrt(1.0 + (om * w) ** 2 * (np.cos(ph) ** 2 + np.cos(2 * ph) ** 2))))
+        t_end = max((np.median(tail) - 0.01 * prm.braid_end_cm) / weave, 2 * _GATHER)
+        amp = w * ops.smoothstep(arc / _GATHER) * (1.0 - ops.smoothstep((arc - t_end) / 0.01))
+        phi = om * arc + (2 * np.pi * bundle_of / 3.0).astype(np.float32)[:, None]
+        bundle = np.stack([np.sin(phi), 0.5 * np.sin(2 * phi)], axis=-1) * amp[..., None]
+        g = ops.smoothstep(arc / _GATHER)[..., None]
+        fan = 1.0 + 1.5 * np.clip((arc - t_end) / max(0.01 * prm.braid_end_cm, 0.01), 0.0, 1.0)
+        off = (1.0 - g) * off + g * (bundle + in_off[:, None, :] * fan[..., None])
+        # tied at the end of the braid: strands of a bundle meet the braid's centre
+        knot = np.exp(-((arc - t_end) / 0.006) ** 2)[..., None]
+        off = off * (1.0 - 0.6 * knot)
+    return off, t_end
+
+
+def _loose_hair(prm, free: np.ndarray, arc: np.ndarray, t_end, length: float, Nc: np.ndarray, Bc: np.ndarray,
+                rng: np.random.Generator) -> np.ndarray:
+    """Step 5: waves and frizz on the loose hair (past the elastic, or past the braid)."""
+    S = len(free)
+    loose = np.ones_like(arc)
+    if prm.style == "ponytail":
+        loose = ops.smoothstep((arc - _HOLD) / 0.05)
+    elif prm.style == "braids":
+        loose = ops.smoothstep((arc - t_end) / 0.02)
+    if prm.wave_amplitude > 0:
+        per = (prm.wave_period * np.exp(rng.normal(0, 0.1, S))).astype(np.float32)[:, None]
+        wph = rng.uniform(0, 2 * np.pi, S).astype(np.float32)[:, None]
+        wa = rng.uniform(0, 2 * np.pi, S).astype(np.float32)[:, None]
+        lat = np.cos(wa)[..., None] * Nc + np.sin(wa)[..., None] * Bc
+        free = free + (prm.wave_amplitude * loose * np.sin(2 * np.pi * arc / per + wph))[..., None] * lat
+    amp = np.full(S, prm.frizz, np.float32)
+    fly = rng.random(S) < prm.flyaway_fraction
+    amp[fly] = amp[fly] * 4.0 + 0.003
+    return free + (amp[:, None] * loose * np.clip(arc / max(length, 1e-6), 0, 1))[..., None] * _smooth_noise_1d(arc, rng)
 
