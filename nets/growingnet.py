@@ -365,16 +365,42 @@ class GrowingNet(nn.Module):
         Returns:
             :class:`kernels.Strands` in world metres.
         """
+        dev = self.encoder.convs[0].weight.device
+        o, occ, s, steps, step = self._check_grow_inputs(orientation, occupancy, seeds, grid, steps, step_size,
+                                                         both_ways, dev)
+        if s.shape[0] == 0:
+            return Strands.empty()
+        check_every = max(1, int(check_every))
+        inside = _occupied_test(occ, grid)
+        scale = step / self.step_size
+        with torch.no_grad():
+            lat_z, lat = self.encode_field(o)
+            tf, wf, tb, wb = self._tables(lat_z, lat)
+            x0 = grid.world_to_voxel(s).float()
+            branches = [(tf, wf, self.G)] + ([(tb, wb, self.G_inv)] if both_ways else [])
+            bufs, counts = [], []
+            for table, wu, dec in branches:
+                buf, n = self._grow_branch(x0, table, wu, dec, lat, inside, steps, scale, check_every)
+                bufs.append(buf)
+                counts.append(n)
+            strands = _assemble(bufs, counts, grid)
+        if prune:
+            strands = _prune(strands, occupancy, grid, min_points)
+        elif min_points > 1:
+            strands = strands.filter_by_length(min_points=min_points)
+        return strands
+
+    def _check_grow_inputs(self, orientation, occupancy, seeds, grid, steps, step_size, both_ways, dev):
+        """:meth:`grow`'s arguments checked -> ``(orientation (D,H,W,3), occupancy (D,H,W),
+        seeds (K,3))`` float tensors on ``dev``, ``steps`` and the step in voxels."""
         if not isinstance(grid, HairGrid):
             raise ValueError(f"grid must be a HairGrid, got {type(grid).__name__}")
         steps = int(steps)
         if steps < 0:
             raise ValueError(f"steps must be >= 0, got {steps}")
-        check_every = max(1, int(check_every))
         step = self.step_size if step_size is None else float(step_size)
         if not (math.isfinite(step) and step > 0):
             raise ValueError(f"step_size must be a positive number of voxels, got {step_size}")
-        dev = self.encoder.convs[0].weight.device
         o = _as_float_tensor(orientation, dev, "orientation")
         if tuple(o.shape) != tuple(grid.shape) + (3,):
             raise ValueError(f"orientation must be {tuple(grid.shape) + (3,)} for {grid}, got {tuple(o.shape)}")
@@ -389,53 +415,49 @@ class GrowingNet(nn.Module):
         K = s.shape[0]
         if (steps + 1) * K * 3 * 4 * (2 if both_ways else 1) > _MAX_GROW_BYTES:
             raise ValueError(f"{K} seeds x {steps} steps exceed the growth buffer bound; grow in chunks")
-        if K == 0:
-            return Strands.empty()
+        return o, occ, s, steps, step
 
-        occ_flat = (occ > 0.5).reshape(-1)
-        D, H, W = grid.shape
-        dims = torch.tensor([W, H, D], device=dev)
+    def _grow_branch(self, x0, table, wu, dec, lat, inside, steps: int, scale: float, check_every: int):
+        """One growth direction from the seeds ``x0`` (K, 3) (voxel coords) with decoder
+        ``dec`` -> ``(buffer (steps+1, K, 3), valid steps (K,))``; a strand stops at its
+        first point outside the occupancy, and live strands are compacted every
+        ``check_every`` steps (the loop's only host syncs)."""
+        K, dev = x0.shape[0], x0.device
+        buf = torch.empty(steps + 1, K, 3, device=dev)
+        buf[0] = x0
+        pos = x0.clone()
+        alive = torch.ones(K, dtype=torch.bool, device=dev)
+        n = torch.zeros(K, dtype=torch.long, device=dev)
+        live = torch.arange(K, device=dev)
+        for t in range(1, steps + 1):
+            xl = pos[live]
+            xn = xl + scale * self._decode(xl, table, wu, dec, lat)
+            ok = alive[live] & inside(xn)
+            alive[live] = ok
+            n[live] += ok.long()
+            pos[live] = xn
+            buf[t, live] = xn
+            if t % check_every == 0 or t == steps:
+                live = live[alive[live]]
+                if live.numel() == 0:
+                    break
+        return buf, n
 
-        def inside(x):
-            i = torch.floor(x).long()
-            ok = ((i >= 0) & (i < dims)).all(-1)
-            i = torch.minimum(torch.clamp(i, min=0), dims - 1)
-            return ok & occ_flat[(i[:, 2] * H + i[:, 1]) * W + i[:, 0]]
 
-        scale = step / self.step_size
-        with torch.no_grad():
-            lat_z, lat = self.encode_field(o)
-            tf, wf, tb, wb = self._tables(lat_z, lat)
-            x0 = grid.world_to_voxel(s).float()
-            branches = [(tf, wf, self.G)] + ([(tb, wb, self.G_inv)] if both_ways else [])
-            bufs, counts = [], []
-            for table, wu, dec in branches:
-                buf = torch.empty(steps + 1, K, 3, device=dev)
-                buf[0] = x0
-                pos = x0.clone()
-                alive = torch.ones(K, dtype=torch.bool, device=dev)
-                n = torch.zeros(K, dtype=torch.long, device=dev)
-                live = torch.arange(K, device=dev)
-                for t in range(1, steps + 1):
-                    xl = pos[live]
-                    xn = xl + scale * self._decode(xl, table, wu, dec, lat)
-                    ok = alive[live] & inside(xn)
-                    alive[live] = ok
-                    n[live] += ok.long()
-                    pos[live] = xn
-                    buf[t, live] = xn
-                    if t % check_every == 0 or t == steps:
-                        live = live[alive[live]]
-                        if live.numel() == 0:
-                            break
-                bufs.append(buf)
-                counts.append(n)
-            strands = _assemble(bufs, counts, grid)
-        if prune:
-            strands = _prune(strands, occupancy, grid, min_points)
-        elif min_points > 1:
-            strands = strands.filter_by_length(min_points=min_points)
-        return strands
+def _occupied_test(occ: torch.Tensor, grid: HairGrid):
+    """``inside(x)``: (N,) bool, voxel coords ``x`` (N, 3) whose nearest voxel is in the
+    grid and occupied (``occ > 0.5``)."""
+    occ_flat = (occ > 0.5).reshape(-1)
+    D, H, W = grid.shape
+    dims = torch.tensor([W, H, D], device=occ.device)
+
+    def inside(x):
+        i = torch.floor(x).long()
+        ok = ((i >= 0) & (i < dims)).all(-1)
+        i = torch.minimum(torch.clamp(i, min=0), dims - 1)
+        return ok & occ_flat[(i[:, 2] * H + i[:, 1]) * W + i[:, 0]]
+
+    return inside
 
 
 def _assemble(bufs, counts, grid: HairGrid) -> Strands:
