@@ -233,6 +233,51 @@ def normalize_luminance(L: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- main entry
+def _alignment(photo: np.ndarray, user_mask, transform, aligned: bool, face_index: int, grid: HairGrid):
+    """The photo -> 256-frame transform -> ``(M (2, 3), aligned_by, face or None)``:
+    ``aligned`` (the photo is the frame), a given ``transform``, the detected face's eyes,
+    or, with a user mask and no face found, the mask alone (``aligned_by="mask"``). A face
+    is looked for whenever the transform or the mask is missing (the segmenter needs it)."""
+    from pipeline.photo.mask_align import mask_alignment_transform
+
+    H, W = photo.shape[:2]
+    face = None
+    if aligned:
+        if H != W:
+            raise ImageError(f"aligned=True needs a square image in the grid frame, got {W}x{H}")
+        M, aligned_by = np.array([[FRAME_SIZE / W, 0.0, 0.0], [0.0, FRAME_SIZE / H, 0.0]]), "aligned"
+    elif transform is not None:
+        M, aligned_by = _check_transform(transform), "transform"
+    else:
+        M, aligned_by = None, "face"
+    if M is None or user_mask is None:  # a transform and a mask need no face
+        try:
+            face = find_face(photo, face_index)
+        except NoFaceError as e:
+            if (M is None and user_mask is None) or "face_index" in str(e):
+                raise FaceNotFoundError(str(e)) from None
+    if M is None:
+        if face is not None:
+            M = alignment_transform(face, FRAME_SIZE, grid)
+        else:
+            M, aligned_by = mask_alignment_transform(user_mask, FRAME_SIZE), "mask"
+    return M, aligned_by, face
+
+
+def _automatic_mask(photo: np.ndarray, face, hairseg_weights) -> np.ndarray:
+    """The segmenter's hair mask in the photo's pixels (:func:`pipeline.photo.segment.auto_hair_mask`);
+    MaskError when the weights fail or it finds no hair."""
+    from pipeline.photo.segment import SegmenterError, auto_hair_mask
+
+    try:
+        mask = auto_hair_mask(photo, face, weights=hairseg_weights)
+    except SegmenterError as e:
+        raise MaskError(f"{e}") from None
+    if not mask.any():
+        raise MaskError("the automatic hair mask found no hair; draw one and pass it with --mask (mask=)")
+    return mask
+
+
 def preprocess(image, mask=None, *, transform=None, aligned: bool = False, face_index: int = 0,
                fine_size: int = 512, device=None, hairseg_weights=None) -> HairInputs:
     """Photo -> :class:`HairInputs`.
@@ -294,47 +339,3 @@ def preprocess(image, mask=None, *, transform=None, aligned: bool = False, face_
         transform=M, face=face, photo=photo, mask_photo=user_mask, mask_source=mask_source,
         aligned_by=aligned_by, warnings=warnings)
 
-
-def _alignment(photo: np.ndarray, user_mask, transform, aligned: bool, face_index: int, grid: HairGrid):
-    """The photo -> 256-frame transform -> ``(M (2, 3), aligned_by, face or None)``:
-    ``aligned`` (the photo is the frame), a given ``transform``, the detected face's eyes,
-    or, with a user mask and no face found, the mask alone (``aligned_by="mask"``). A face
-    is looked for whenever the transform or the mask is missing (the segmenter needs it)."""
-    from pipeline.photo.mask_align import mask_alignment_transform
-
-    H, W = photo.shape[:2]
-    face = None
-    if aligned:
-        if H != W:
-            raise ImageError(f"aligned=True needs a square image in the grid frame, got {W}x{H}")
-        M, aligned_by = np.array([[FRAME_SIZE / W, 0.0, 0.0], [0.0, FRAME_SIZE / H, 0.0]]), "aligned"
-    elif transform is not None:
-        M, aligned_by = _check_transform(transform), "transform"
-    else:
-        M, aligned_by = None, "face"
-    if M is None or user_mask is None:  # a transform and a mask need no face
-        try:
-            face = find_face(photo, face_index)
-        except NoFaceError as e:
-            if (M is None and user_mask is None) or "face_index" in str(e):
-                raise FaceNotFoundError(str(e)) from None
-    if M is None:
-        if face is not None:
-            M = alignment_transform(face, FRAME_SIZE, grid)
-        else:
-            M, aligned_by = mask_alignment_transform(user_mask, FRAME_SIZE), "mask"
-    return M, aligned_by, face
-
-
-def _automatic_mask(photo: np.ndarray, face, hairseg_weights) -> np.ndarray:
-    """The segmenter's hair mask in the photo's pixels (:func:`pipeline.photo.segment.auto_hair_mask`);
-    MaskError when the weights fail or it finds no hair."""
-    from pipeline.photo.segment import SegmenterError, auto_hair_mask
-
-    try:
-        mask = auto_hair_mask(photo, face, weights=hairseg_weights)
-    except SegmenterError as e:
-        raise MaskError(f"{e}") from None
-    if not mask.any():
-        raise MaskError("the automatic hair mask found no hair; draw one and pass it with --mask (mask=)")
-    return mask
