@@ -338,4 +338,3 @@ def preprocess(image, mask=None, *, transform=None, aligned: bool = False, face_
         luminance_fine=luminance_map(image_fine, mask_fine), bust_depth_256=depth, bust_mask_256=bmask,
         transform=M, face=face, photo=photo, mask_photo=user_mask, mask_source=mask_source,
         aligned_by=aligned_by, warnings=warnings)
-
