@@ -9,7 +9,6 @@ Errors (StrandFileError, missing extras, bad values, OS errors) print
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import sys
 from typing import Callable, List, Optional
 
@@ -41,14 +40,6 @@ class _UsageError(Exception):
     pass
 
 
-def package_version() -> str:
-    """The installed ``hdhair`` distribution's version (package metadata)."""
-    try:
-        return importlib.metadata.version("hdhair")
-    except importlib.metadata.PackageNotFoundError:
-        return "unknown (not installed)"
-
-
 def build_parser(registrars: Optional[List[Callable]] = None) -> argparse.ArgumentParser:
     parser = _Parser(prog="hdhair", description="NeuralHDHair: single-image 3D hair strands.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
@@ -72,6 +63,16 @@ def main(argv: Optional[List[str]] = None) -> int:
     except (_UsageError, StrandFileError, MissingExtraError, ValueError, OSError) as exc:
         print(f"hdhair: error: {exc}", file=sys.stderr)
         return 2
+
+
+def package_version() -> str:
+    """The installed ``hdhair`` distribution's version (package metadata)."""
+    import importlib.metadata
+
+    try:
+        return importlib.metadata.version("hdhair")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 if __name__ == "__main__":  # pragma: no cover
