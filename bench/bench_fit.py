@@ -32,10 +32,10 @@ os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp-cache"))
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from bench.common import comma_list, cpu_model  # noqa: E402
-
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+
+from bench.common import comma_list, cpu_model  # noqa: E402
 
 
 def _digest(strands) -> str:

@@ -8,7 +8,7 @@ where Blender reads them.
 Blender is Z-up: its Alembic, USD, OBJ and glTF importers turn the files' +y up into +z
 up, ``(x, y, z) -> (x, -z, y)``; PLY has no up axis and comes in as it is unless the
 importer is told Up Axis Y, Forward Axis -Z (both are checked). Alembic files
-are in centimetres and are imported with Scale 0.01 (the import setting the README
+are in centimetres and are imported with Scale 0.01 (the import setting docs/outputs.md
 names); USD records metersPerUnit = 1.
 """
 import json
@@ -18,13 +18,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from extras import need_interpreter, need_module
 from scipy.spatial import cKDTree
 
 from kernels.strands import Strands
-from pipeline.io.errors import StrandFileError
 from pipeline.io.formats import load_strands_file, save_strands
-
-from extras import need_interpreter, need_module
 
 SCRIPT = Path(__file__).with_name("blender_import.py")
 TOL = 1e-4  # metres: 0.1 mm

@@ -7,8 +7,14 @@ import pytest
 import torch
 
 from kernels.grid import HairGrid
-from kernels.photo_fit import (contain_directions, diffuse_correction, edit_outline, extend_orientation,
-                               lift_directions, visible_span)
+from kernels.photo_fit import (
+    contain_directions,
+    diffuse_correction,
+    edit_outline,
+    extend_orientation,
+    lift_directions,
+    visible_span,
+)
 
 
 def _unit(v):

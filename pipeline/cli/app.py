@@ -42,6 +42,7 @@ class _UsageError(Exception):
 
 def build_parser(registrars: Optional[List[Callable]] = None) -> argparse.ArgumentParser:
     parser = _Parser(prog="hdhair", description="NeuralHDHair: single-image 3D hair strands.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for reg in (REGISTRARS if registrars is None else registrars):
         reg(sub)
@@ -62,6 +63,16 @@ def main(argv: Optional[List[str]] = None) -> int:
     except (_UsageError, StrandFileError, MissingExtraError, ValueError, OSError) as exc:
         print(f"hdhair: error: {exc}", file=sys.stderr)
         return 2
+
+
+def package_version() -> str:
+    """The installed ``hdhair`` distribution's version (package metadata)."""
+    import importlib.metadata
+
+    try:
+        return importlib.metadata.version("hdhair")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -40,6 +40,24 @@ DEFAULT_FORMATS = ("data", "hair", "ply", "npz")
 KNOWN_FORMATS = tuple(ext.lstrip(".") for ext in STRAND_FORMATS)  # every writer of pipeline.io
 GROWERS = ("net", "trace")
 ROOTINGS = ("scalp", "volume")
+#: the choices and defaults of :func:`run` (the CLI builds its options from these)
+DEFAULT_GROWER = "net"
+DEFAULT_ROOTING = "scalp"
+DEFAULT_STRANDS = 10000
+MAX_STRANDS = 1_000_000
+RESOLUTIONS = (1, 2, 4)  # field resolution multipliers (1: 96x128x128)
+DEFAULT_FIT = True  # the photo fit (pipeline.fit) runs unless turned off
+#: the stages :func:`run` reports to ``progress``, in order ("grow" is reported as "grow_<grower>";
+#: "fit" and "fit_cover" run with the photo fit, "fit_cover" with scalp rooting only)
+STAGES = ("preprocess", "irhairnet", "fit", "grow", "fit_cover", "groom", "metrics", "write")
+
+
+def stages_for(grower: str, fit: bool = DEFAULT_FIT, rooting: str = DEFAULT_ROOTING) -> list:
+    """The stage names :func:`run` reports for these options, in order."""
+    skip = set() if fit else {"fit", "fit_cover"}
+    if rooting != "scalp":
+        skip.add("fit_cover")
+    return [f"grow_{grower}" if s == "grow" else s for s in STAGES if s not in skip]
 
 
 class RunError(ValueError):
@@ -108,10 +126,10 @@ def _resolve_device(device) -> torch.device:
 def _check_params(grower, n_strands, resolution, formats):
     if grower not in GROWERS:
         raise RunError(f"grower must be one of {GROWERS}, got {grower!r}")
-    if not (isinstance(n_strands, (int, np.integer)) and 1 <= n_strands <= 1_000_000):
-        raise RunError(f"n_strands must be an integer in [1, 1000000], got {n_strands!r}")
-    if resolution not in (1, 2, 4):
-        raise RunError(f"resolution must be 1, 2 or 4, got {resolution!r}")
+    if not (isinstance(n_strands, (int, np.integer)) and 1 <= n_strands <= MAX_STRANDS):
+        raise RunError(f"n_strands must be an integer in [1, {MAX_STRANDS}], got {n_strands!r}")
+    if resolution not in RESOLUTIONS:
+        raise RunError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
     fmts = []
     for f in formats:
         f = str(f).lower().lstrip(".")
@@ -177,8 +195,7 @@ def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True, fl
     to the shell around the bust where training hair lives (:func:`bust_prior`).
     ``flip_average``: average with the prediction from the mirrored photo
     (:func:`nets.irhairnet.predict_fields`; twice the network time)."""
-    from nets.irhairnet import (column_mask_for, direction_from_theta, encode_inputs, load_irhairnet,
-                                predict_fields)
+    from nets.irhairnet import column_mask_for, direction_from_theta, encode_inputs, load_irhairnet, predict_fields
 
     model = load_irhairnet(_weights_path(weights, "irhairnet.pt"), device)
     enc = encode_inputs(direction_from_theta(inputs.theta_256), inputs.bust_depth_256,
@@ -353,7 +370,7 @@ def _check_mask(image, mask) -> None:
 def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         formats: Sequence[str] = DEFAULT_FORMATS, device=None, seed: int = 0,
         n_strands: int = 10000, resolution: int = 1, weights=None, previews: bool = True,
-        progress=None, flip_average: bool = False, rooting: str = "scalp", fit: bool = True,
+        progress=None, flip_average: bool = False, rooting: str = "scalp", fit: bool = DEFAULT_FIT,
         **preprocess_opts) -> RunResult:
     """Portrait photo -> strands, fields, report and previews.
 
