@@ -3,4 +3,5 @@ import sys
 
 from .app import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when a spawned worker process imports it (hdhair serve)
+    sys.exit(main())

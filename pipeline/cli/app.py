@@ -27,7 +27,8 @@ def _lazy(module: str) -> Callable:
 
 
 #: Functions that register subcommands, in help order.
-REGISTRARS: List[Callable] = [_lazy("run"), _lazy("files"), _lazy("view"), _lazy("synth"), _lazy("train")]
+REGISTRARS: List[Callable] = [_lazy("run"), _lazy("files"), _lazy("view"), _lazy("synth"), _lazy("train"),
+                            _lazy("serve")]
 
 
 class _Parser(argparse.ArgumentParser):

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import time
 from contextlib import contextmanager
@@ -129,6 +130,25 @@ def _weights_path(weights, name: str) -> Path:
     return p
 
 
+_model_cache: Dict = {}
+
+
+def load_model(loader, path: Path, device):
+    """``loader(path, device)`` (``load_irhairnet`` / ``load_growingnet``), cached per loader,
+    file (path, modification time, size) and device: a long-lived process (``hdhair serve``'s
+    workers) loads each network once. The model is in eval mode and never changed by a run."""
+    st = os.stat(path)
+    key = (getattr(loader, "__qualname__", str(loader)), str(Path(path).resolve()), st.st_mtime_ns, st.st_size,
+           str(device))
+    model = _model_cache.get(key)
+    if model is None:
+        model = loader(path, device)
+        for k in [k for k in _model_cache if k[0] == key[0]]:  # one model per loader kept
+            del _model_cache[k]
+        _model_cache[key] = model
+    return model
+
+
 def orient_roots(strands: Strands) -> Strands:
     """Reverse strands whose tip lies closer to the bust surface than their root, so every
     strand starts at the end nearest the scalp."""
@@ -181,7 +201,7 @@ def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True, fl
     from nets.irhairnet import (column_mask_for, direction_from_theta, encode_inputs, load_irhairnet,
                                 predict_fields)
 
-    model = load_irhairnet(_weights_path(weights, "irhairnet.pt"), device)
+    model = load_model(load_irhairnet, _weights_path(weights, "irhairnet.pt"), device)
     enc = encode_inputs(direction_from_theta(inputs.theta_256), inputs.bust_depth_256,
                         mask=inputs.mask_256, luminance=inputs.luminance_fine)
     enc = {k: v.to(device) for k, v in enc.items()}
@@ -249,7 +269,7 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
     if grower == "net":
         from nets.growingnet import load_growingnet
 
-        net = load_growingnet(_weights_path(weights, "growingnet.pt"), device)
+        net = load_model(load_growingnet, _weights_path(weights, "growingnet.pt"), device)
         strands = net.grow(orientation, occupancy, seeds, grid, steps=growth_steps(grid, net.step_size))
     else:
         from kernels.trace import RULES, trace_strands
@@ -272,7 +292,7 @@ def _grow_rooted(orientation, occupancy, grid: HairGrid, *, grower, n_strands, s
     if grower == "net":
         from nets.growingnet import load_growingnet
 
-        net = load_growingnet(_weights_path(weights, "growingnet.pt"), device)
+        net = load_model(load_growingnet, _weights_path(weights, "growingnet.pt"), device)
     # one-way growth from the root: twice the both-ways reach of a volume seed
     strands, reached = grow_from_roots(orientation, occupancy, grid, roots, normals, grower=grower,
                                        reach_m=2 * GROWTH_REACH_M, net=net, device=device, max_gap=gap)
@@ -354,7 +374,8 @@ def _check_mask(image, mask) -> None:
 def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         formats: Sequence[str] = DEFAULT_FORMATS, device=None, seed: int = 0,
         n_strands: int = 10000, resolution: int = 1, weights=None, previews: bool = True,
-        progress=None, flip_average: bool = False, rooting: str = "scalp", **preprocess_opts) -> RunResult:
+        progress=None, flip_average: bool = False, rooting: str = "scalp", inputs_ready=None,
+        **preprocess_opts) -> RunResult:
     """Portrait photo -> strands, fields, report and previews.
 
     Args:
@@ -376,6 +397,8 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
             photo (twice the network time; see ``weights/README.md`` for what it gives).
         rooting: "scalp" (strands rooted on the scalp, collisions during growth) or
             "volume" (seeds in the volume, no rooting: the earlier behaviour).
+        inputs_ready: optional callable(HairInputs) called once preprocessing is done (the
+            mask and the debug sheet can be shown before the networks run; ``hdhair serve``).
         **preprocess_opts: passed to :func:`pipeline.photo.preprocess.preprocess`.
     """
     from pipeline.photo.preprocess import preprocess
@@ -388,6 +411,8 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         image = EXAMPLE_IMAGE
     with timer.stage("preprocess"):
         inputs = preprocess(image, mask=mask, **preprocess_opts)
+    if inputs_ready is not None:
+        inputs_ready(inputs)
     with timer.stage("irhairnet"):
         occ, ori = predict(inputs, grid, dev, weights, flip_average=flip_average)
     info = []
