@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import ipaddress
 import re
+import signal
 import socket
 import sys
 from pathlib import Path
@@ -44,7 +45,7 @@ def serve(host: str = "127.0.0.1", port: int = 8765, workers: int = 1, queue: in
 
     require_module("starlette", "hdhair serve", "serve")
     uvicorn = require_module("uvicorn", "hdhair serve", "serve")
-    require_module("multipart", "hdhair serve", "serve")
+    require_module("python_multipart", "hdhair serve", "serve")
 
     from .app import create_app
     from .service import Service
@@ -76,6 +77,11 @@ def serve(host: str = "127.0.0.1", port: int = 8765, workers: int = 1, queue: in
               "authentication: anyone who can reach it can run jobs and read the runs", file=sys.stderr, flush=True)
     config = uvicorn.Config(app, log_level=log_level, access_log=False, lifespan="off",
                             timeout_graceful_shutdown=5)
+    def _exit(signum, frame):  # uvicorn re-raises the signal it stopped on: leave through the finally
+        raise SystemExit(0)
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, _exit)
     try:
         uvicorn.Server(config).run(sockets=[sock])
     finally:

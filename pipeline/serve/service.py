@@ -95,7 +95,7 @@ class Service:
         from .workers import worker_main
 
         threads = self.threads or max(1, (os.cpu_count() or 1) // self.n_workers)
-        p = self._ctx.Process(target=worker_main, args=(i, self._jobs, self._events, self.device, threads),
+        p = self._ctx.Process(target=worker_main, args=(i, self._jobs, self._events, self.device, threads, os.getpid()),
                               name=f"hdhair-worker-{i}", daemon=True)
         p.start()
         self._procs[i] = p

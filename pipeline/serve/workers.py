@@ -21,8 +21,9 @@ import traceback
 from pathlib import Path
 
 
-def _die_with_parent() -> None:
-    """Ask Linux to SIGKILL this process when its parent exits (no-op elsewhere)."""
+def _die_with_parent(parent: int) -> None:
+    """Ask Linux to SIGKILL this process when its parent exits (no-op elsewhere), and exit
+    now when the parent (pid ``parent``) is already gone (it died while we started)."""
     try:
         import ctypes
 
@@ -30,6 +31,8 @@ def _die_with_parent() -> None:
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
+    if os.getppid() != parent:
+        os._exit(0)
 
 
 def preload(device=None) -> None:
@@ -74,9 +77,10 @@ def user_message(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
-def worker_main(index: int, jobs, events, device, threads: int) -> None:
-    """Body of worker process ``index``: load, then serve ``jobs`` until a None arrives."""
-    _die_with_parent()
+def worker_main(index: int, jobs, events, device, threads: int, parent: int) -> None:
+    """Body of worker process ``index`` of the server process ``parent``: load, then serve
+    ``jobs`` until a None arrives."""
+    _die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the server, which stops us
     import torch
 
