@@ -30,6 +30,30 @@ def test_shipped_weights_load_weights_only():
     assert g.local_size in (4, 8, 16, 32)
 
 
+def test_networks_are_loaded_once_per_file_and_reloaded_when_it_changes(tmp_path):
+    """``load_model`` (the cache behind ``predict`` and the growers: ``hdhair serve``'s
+    workers load each network once): the same object while the file is unchanged, a fresh
+    load with the file's new weights once it is rewritten."""
+    import shutil
+
+    from nets.growingnet import export_weights, load_growingnet
+    from pipeline.job.run import load_model
+
+    p = tmp_path / "growingnet.pt"
+    shutil.copy(SHIPPED[1], p)
+    a = load_model(load_growingnet, p, torch.device("cpu"))
+    assert load_model(load_growingnet, p, torch.device("cpu")) is a
+    g = load_growingnet(p, "cpu")
+    with torch.no_grad():
+        for t in g.parameters():
+            t.mul_(0.5)
+    export_weights(g, p)
+    b = load_model(load_growingnet, p, torch.device("cpu"))
+    assert b is not a
+    pa, pb = next(a.parameters()), next(b.parameters())
+    torch.testing.assert_close(pb, 0.5 * pa, rtol=2e-3, atol=1e-6)  # the new file's weights (fp16 export)
+
+
 @pytest.fixture(scope="module")
 def trace_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run_trace")
