@@ -153,6 +153,38 @@ def bomb_png(side: int = 12000) -> bytes:
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
 
 
+# ---------------------------------------------------------------- without a server
+
+
+@pytest.mark.parametrize("ext", [".png", ".jpg", ".webp"])
+def test_image_size_is_read_from_the_header_of_real_encoders(ext):
+    """Width and height from the header (what the pixel limit is checked on, before any
+    decoding) agree with OpenCV's encoders and decoder, for odd sizes and lossless WebP."""
+    from pipeline.serve.uploads import check_header, sniff
+
+    rng = np.random.default_rng(0)
+    for w, h in ((123, 77), (640, 481), (1, 3000)):
+        img = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+        for params in ([], [cv2.IMWRITE_WEBP_QUALITY, 101]) if ext == ".webp" else ([],):
+            data = cv2.imencode(ext, img, params)[1].tobytes()
+            kind, w2, h2 = check_header(data, "photo")
+            assert kind == sniff(data) == {".png": "png", ".jpg": "jpeg", ".webp": "webp"}[ext]
+            dec = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+            assert (w2, h2) == (w, h) == (dec.shape[1], dec.shape[0])
+
+
+def test_cli_serve_refuses_bad_options(capsys):
+    from pipeline.cli.app import main as cli_main
+
+    assert cli_main(["serve", "--ttl", "soon"]) == 2
+    assert "--ttl must be a duration" in capsys.readouterr().err
+    assert cli_main(["serve", "--queue", "-1"]) == 2
+    for m in ("starlette", "uvicorn", "python_multipart"):
+        need_module(m, "serve")
+    assert cli_main(["serve", "--max-upload-mb", "0", "--port", "0"]) == 2
+    assert "--max-upload-mb must be > 0" in capsys.readouterr().err
+
+
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     """One server for the upload checks and the concurrent uploads: one worker, --queue 4,
