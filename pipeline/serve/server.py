@@ -55,7 +55,7 @@ def serve(host: str = "127.0.0.1", port: int = 8765, workers: int = 1, queue: in
         raise ValueError(f"--max-upload-mb must be > 0, got {max_upload_mb}")
     store = RunStore(runs_dir if runs_dir is not None else default_runs_dir())
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)  # asyncio sets TCP_NODELAY on TCP sockets only
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         sock.bind((host.strip("[]"), port))
