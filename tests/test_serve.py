@@ -439,7 +439,8 @@ def test_runs_older_than_the_ttl_are_removed(server, burst, tmp_path):
 def test_chromium_upload_the_example_view_and_download_the_abc(tmp_path):
     """The page in real headless Chromium: "use the example" (the Warp tracer, 400 strands,
     .abc and .npz), the mask as soon as it exists, done, the embedded viewer draws the strands
-    where they project, and the .abc downloaded reads back with pipeline.io as the .npz."""
+    where they project, the .abc downloaded reads back with pipeline.io as the .npz; and the
+    fix-the-mask step: a corrected mask chosen in the page starts a run that uses it."""
     need_program("chromium", "chromium")
     need_module("alembic3d", "alembic")
     from pipeline.io import load_strands
@@ -487,6 +488,32 @@ def test_chromium_upload_the_example_view_and_download_the_abc(tmp_path):
             box = b.evaluate("(() => { const r = document.getElementById('viewer').getBoundingClientRect();"
                              "return [r.left, r.top, r.width, r.height]; })()", session)
             shot = b.screenshot(session)
+
+            # fix the mask in the page: the run's mask with its top fifth cleared, chosen in the
+            # file input, "Run again with this mask": a new run of the same photo with that mask
+            mask = cv2.imdecode(np.frombuffer(request(f"{s.url}/api/runs/{rid}/files/mask.png")[2], np.uint8),
+                                cv2.IMREAD_GRAYSCALE)
+            ys = np.nonzero(mask.max(axis=1))[0]
+            fixed = mask.copy()
+            fixed[: ys[0] + (ys[-1] - ys[0]) // 5] = 0
+            cv2.imwrite(str(tmp_path / "fixed mask.png"), fixed)
+            doc = b.call("DOM.getDocument", {}, session)["root"]["nodeId"]
+            node = b.call("DOM.querySelector", {"nodeId": doc, "selector": "#mask-file"}, session)["nodeId"]
+            b.call("DOM.setFileInputFiles", {"files": [str(tmp_path / "fixed mask.png")], "nodeId": node}, session)
+            b.evaluate("document.getElementById('mask-file').dispatchEvent(new Event('change'))", session)
+            b.evaluate("document.getElementById('rerun').click()", session)
+            while True:
+                st2 = json.loads(b.evaluate("JSON.stringify(window.hdhairServe.last)", session) or "null")
+                if st2 and st2["id"] != rid and "mask.png" in st2["files"]:
+                    break
+                assert not (st2 and st2["id"] != rid and st2["status"] == "failed"), st2
+                assert time.monotonic() - t0 < 2 * RUN_TIMEOUT, st2
+                time.sleep(0.25)
+            assert st2["mask_given"] and st2["options"] == st["options"]
+            assert b.evaluate("location.pathname", session) == f"/runs/{st2['id']}"
+            used = cv2.imdecode(np.frombuffer(request(f"{s.url}/api/runs/{st2['id']}/files/mask.png")[2], np.uint8),
+                                cv2.IMREAD_GRAYSCALE)
+            np.testing.assert_array_equal(used > 127, fixed > 127)  # the rerun uses the corrected mask
         img = cv2.imdecode(np.frombuffer(shot, np.uint8), cv2.IMREAD_COLOR)
         x, y, w, h = (int(round(v)) for v in box)
         assert y + h <= img.shape[0], "the viewer is outside the window"
