@@ -26,7 +26,7 @@ from extras import need_module, need_program
 from pipeline.paths import EXAMPLE_IMAGE
 
 REPO = Path(__file__).resolve().parents[1]
-FAST = {"grower": "trace", "strands": "300", "formats": "data,npz", "previews": "0"}
+FAST = {"grower": "trace", "strands": "300", "formats": "data,npz", "previews": "0", "fit": "0"}
 RUN_TIMEOUT = 600
 
 
@@ -222,7 +222,8 @@ def test_bad_uploads_get_a_4xx_with_a_message_and_leave_nothing(server):
         assert status == code, (what, status, body)
         assert msg in body["error"], (what, body)
     for fields, msg in (({"grower": "magic"}, "grower must be one of"), ({"strands": "0"}, "strands must be in"),
-                        ({"formats": "exe"}, "unknown format"), ({"strands": "1e9"}, "whole number")):
+                        ({"formats": "exe"}, "unknown format"), ({"strands": "1e9"}, "whole number"),
+                        ({"fit": "maybe"}, "fit must be 1 or 0")):
         status, _, body = post_run(server, {**FAST, **fields}.items(), [("photo", "p.png", example_png())])
         assert status == 400 and msg in body["error"], (fields, body)
     status, _, body = post_run(server, FAST.items())
@@ -471,6 +472,8 @@ def test_chromium_upload_the_example_view_and_download_the_abc(tmp_path):
                 assert time.monotonic() - t0 < RUN_TIMEOUT, st
                 time.sleep(0.25)
             assert st["status"] == "done", st
+            assert [x["name"] for x in st["stages"]] == ["preprocess", "irhairnet", "fit", "grow_trace", "fit_cover",
+                                                         "groom", "metrics", "write"]  # the page's default: fit on
             assert seen_mask_while_running  # the mask was shown before the run was done
             rid = st["id"]
             assert b.evaluate("location.pathname", session) == f"/runs/{rid}"

@@ -5,7 +5,7 @@
 | ``GET /``, ``GET /runs/{id}`` | the page (``static/index.html``; a run's page for an id) |
 | ``GET /static/{name}`` | the page's script and style, shipped in this package |
 | ``GET /api/info`` | options, their defaults and limits, formats this install can write |
-| ``POST /api/runs`` | multipart ``photo`` (or ``example=1``, or ``from_run=ID`` for that run's photo), optional ``mask``, options ``grower``, ``strands``, ``formats``, ``seed``, ``previews`` -> 202 ``{"id"}`` |
+| ``POST /api/runs`` | multipart ``photo`` (or ``example=1``, or ``from_run=ID`` for that run's photo), optional ``mask``, options ``grower``, ``strands``, ``formats``, ``seed``, ``previews``, ``fit`` -> 202 ``{"id"}`` |
 | ``GET /api/runs/{id}`` | ``{"status": queued/running/done/failed, "stage", "progress", "error", "files", ...}`` |
 | ``GET /api/runs/{id}/files/{name}`` | one of the run's ``files`` (names looked up, never joined) |
 | ``GET /api/runs/{id}/zip`` | every file of a done run in one zip |
@@ -90,9 +90,14 @@ def parse_options(form) -> Dict:
         formats.append(f)
     if not formats:
         raise UploadError("no strand format chosen")
-    previews = str(form.get("previews", "1")).lower() not in ("0", "false", "no", "off")
+    def flag(name):
+        v = str(form.get(name, "1")).strip().lower()
+        if v not in ("0", "1", "true", "false", "on", "off", "yes", "no"):
+            raise UploadError(f"{name} must be 1 or 0, got {v[:20]!r}")
+        return v in ("1", "true", "on", "yes")
+
     return {"grower": grower, "n_strands": integer("strands", 10000, 1, MAX_STRANDS), "formats": formats,
-            "seed": integer("seed", 0, 0, 2**31 - 1), "previews": previews}
+            "seed": integer("seed", 0, 0, 2**31 - 1), "previews": flag("previews"), "fit": flag("fit")}
 
 
 def _error(message: str, status: int, headers: Optional[Dict] = None):
@@ -153,7 +158,7 @@ def create_app(service: Service, max_upload_bytes: int = 20_000_000, loopback: b
 
         return JSONResponse({"growers": list(GROWERS), "formats": available_formats(),
                              "defaults": {"grower": "net", "strands": 10000, "formats": list(DEFAULT_FORMATS),
-                                          "seed": 0, "previews": True},
+                                          "seed": 0, "previews": True, "fit": True},
                              "limits": {"max_upload_bytes": max_upload_bytes, "max_pixels": max_pixels,
                                         "max_strands": MAX_STRANDS, "queue": service.queue_limit,
                                         "workers": service.n_workers, "ttl_s": service.ttl_s}})

@@ -20,9 +20,10 @@ from typing import Dict, List, Optional
 
 from .store import RunState, RunStore
 
-#: the stages of pipeline.run in order, with their share of a typical run's time (CPU)
-STAGE_WEIGHTS = {"preprocess": 0.15, "irhairnet": 0.55, "grow": 0.15, "groom": 0.02, "metrics": 0.05,
-                 "write": 0.08}
+#: the stages of pipeline.run in order, with their share of a typical run's time (CPU); a
+#: stage a run skips (``fit``, ``fit_cover`` with fit=False) is simply never begun
+STAGE_WEIGHTS = {"preprocess": 0.12, "irhairnet": 0.50, "fit": 0.05, "grow": 0.15, "fit_cover": 0.05,
+                 "groom": 0.03, "metrics": 0.04, "write": 0.06}
 
 
 class QueueFull(RuntimeError):
@@ -44,9 +45,10 @@ def progress_of(st: RunState) -> float:
     if not st.stages:
         return 0.0
     keys = list(STAGE_WEIGHTS)
-    cur = _stage_key(st.stages[-1]["name"])
-    i = keys.index(cur) if cur in keys else len(keys) - 1
-    return round(sum(STAGE_WEIGHTS[k] for k in keys[:i]), 3)
+    known = [_stage_key(x["name"]) for x in st.stages if _stage_key(x["name"]) in keys]
+    if not known:
+        return 0.0
+    return round(sum(STAGE_WEIGHTS[k] for k in keys[:keys.index(known[-1])]), 3)
 
 
 class Service:

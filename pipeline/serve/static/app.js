@@ -6,7 +6,9 @@
   const state = { runId: null, status: null, last: null, photo: null, example: false, info: null };
   window.hdhairServe = state;
   const STAGES = [["preprocess", "photo: face, mask, orientation"], ["irhairnet", "3-D fields (IRHairNet)"],
-                  ["grow", "strands"], ["groom", "groom"], ["metrics", "report"], ["write", "files"]];
+                  ["fit", "fit to the photo"], ["grow", "strands"], ["fit_cover", "cover the visible hair"],
+                  ["groom", "groom"], ["metrics", "report"], ["write", "files"]];
+  const OPTIONAL = ["fit", "fit_cover"];  // stages a run may skip (fit off; fit_cover with volume rooting)
   const key = (name) => (name && name.startsWith("grow_") ? "grow" : name);
 
   async function api(url, opts) {
@@ -46,6 +48,7 @@
     fd.append("formats", opts ? opts.formats.join(",")
       : [...document.querySelectorAll("#formats input:checked")].map((x) => x.value).join(","));
     fd.append("previews", (opts ? opts.previews : $("previews").checked) ? "1" : "0");
+    fd.append("fit", (opts ? opts.fit !== false : $("fit").checked) ? "1" : "0");
     if (opts) fd.append("seed", opts.seed);
     return fd;
   }
@@ -104,8 +107,9 @@
     const begun = s.stages.map((x) => key(x.name));
     $("stages").innerHTML = "";
     for (const [k, label] of STAGES) {
-      const li = document.createElement("li");
       const i = begun.indexOf(k);
+      if (i < 0 && OPTIONAL.includes(k) && (s.options.fit === false || s.status === "done")) continue;
+      const li = document.createElement("li");
       const active = s.status === "running" && i === begun.length - 1;
       li.className = i < 0 ? "todo" : active ? "active" : s.status === "failed" && i === begun.length - 1 ? "todo" : "done";
       const secs = i >= 0 && s.stages[i].seconds != null ? ` ${s.stages[i].seconds.toFixed(1)} s` : "";
