@@ -311,7 +311,7 @@ def summarize(rows: List[Dict]) -> Dict:
     keys = list(SUMMARY_KEYS) + [f"{v}.{k}" for v in variants for k in RUN_KEYS]
     for k in dict.fromkeys(keys):
         vals = [_get(r, k) for r in rows]
-        vals = [float(v) for v in vals if v is not None]
+        vals = [float(v) for v in vals if v is not None and np.isfinite(v)]
         if vals:
             out[k] = {"mean": float(np.mean(vals)), "median": float(np.median(vals)), "n": len(vals)}
     return out
