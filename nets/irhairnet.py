@@ -269,12 +269,15 @@ class IRHairNet(nn.Module):
         return x if x.shape[-1] == size else F.interpolate(x, size=(size, size), mode="bilinear",
                                                             align_corners=False, antialias=True)
 
-    def encode(self, inputs: Dict[str, torch.Tensor], fine: Optional[bool] = None) -> Dict[str, torch.Tensor]:
-        """Inputs from :func:`encode_inputs` (maps are resized to the config sizes)."""
+    def encode(self, inputs: Dict[str, torch.Tensor], fine: Optional[bool] = None,
+               lazy_latent: bool = False) -> Dict[str, torch.Tensor]:
+        """Inputs from :func:`encode_inputs` (maps are resized to the config sizes).
+        ``lazy_latent``: ``"lazy"`` (:class:`nets.vifu.LazyLatent`, evaluated per voxel)
+        instead of the dense ``"latent"`` volume (inference; see :meth:`decode_voxels`)."""
         fine = self.uses_fine if fine is None else fine
         x = self._resize(inputs["coarse"], self.config.image_size)
         with torch.set_grad_enabled(torch.is_grad_enabled() and self.stage == "coarse"):
-            feats = {"latent": self.coarse(x)}
+            feats = {"lazy": self.coarse.forward_lazy(x)} if lazy_latent else {"latent": self.coarse(x)}
         if fine:
             if not self.config.fine:
                 raise ValueError("this model has no fine module (fine=False)")
@@ -317,6 +320,42 @@ class IRHairNet(nn.Module):
     def forward(self, inputs: Dict[str, torch.Tensor], points: torch.Tensor,
                 grid: Optional[HairGrid] = None) -> Dict[str, torch.Tensor]:
         return self.query(self.encode(inputs), points, grid)
+
+    def decode_voxels(self, feats: Dict[str, torch.Tensor], idx: torch.Tensor, grid: HairGrid,
+                      occupancy: bool = True, orientation: bool = True) -> Dict[str, torch.Tensor]:
+        """The final prediction of :meth:`query` at voxel centres ``idx`` (N, 3) int64
+        ``(iz, iy, ix)`` of ``grid``, batch item 0, computing only what is asked:
+        ``occ_logit (N,)`` and/or ``orientation (N, 3)``. With ``feats["lazy"]`` (the grid
+        must be the latent's, HairGrid x1) the latent is evaluated at those voxels only."""
+        iz, iy, ix = idx[:, 0], idx[:, 1], idx[:, 2]
+        v = torch.stack([ix, iy, iz], -1).float() + 0.5
+        n = grid.world_to_normalized(grid.voxel_to_world(v))  # as query(): the same float path
+        z = (n[:, 2:3] + 1.0) * 0.5
+        if "lazy" in feats:
+            lazy = feats["lazy"]
+            if tuple(lazy.shape) != tuple(grid.shape):
+                raise ValueError(f"a lazy latent of shape {lazy.shape} serves only a grid of that shape, not {grid}")
+            lat = lazy.at(idx)
+        else:
+            latent = feats["latent"]
+            lat = F.grid_sample(latent[:1], n.view(1, -1, 1, 1, 3), mode="bilinear", padding_mode="zeros",
+                                align_corners=False).view(latent.shape[1], -1).t()
+        x = torch.cat([lat, z], -1)
+        loc = None
+        if "local" in feats:
+            loc = F.grid_sample(feats["local"][:1], n[:, :2].view(1, -1, 1, 2), mode="bilinear",
+                                padding_mode="border", align_corners=False)
+            loc = loc.view(loc.shape[1], -1).t()
+        slope, out = self.config.slope, {}
+        for key, want, dec, fin in (("occ_logit", occupancy, self.dec_occ, "fine_occ"),
+                                    ("orientation", orientation, self.dec_ori, "fine_ori")):
+            if not want:
+                continue
+            y, h1 = _run_mlp(dec, x, slope, keep_first=True)
+            if loc is not None:
+                y = _run_mlp(getattr(self, fin), torch.cat([h1, loc, z], -1), slope)
+            out[key] = y[:, 0] if key == "occ_logit" else _unit(y)
+        return out
 
 
 def _unit(v: torch.Tensor) -> torch.Tensor:
@@ -409,12 +448,91 @@ def _query_voxels(model: IRHairNet, ins: Dict[str, torch.Tensor], grid: HairGrid
     return occ.view(d, h, w), ori.view(d, h, w, 3)
 
 
+#: Occupancy pruning of :func:`predict_fields` (``method="pruned"``): blocks of
+#: ``PRUNE_STRIDE^3`` voxels are probed at one voxel each; the voxels within
+#: ``PRUNE_RADIUS`` blocks of a probe whose probability is >= ``PRUNE_BAND_THRESHOLD`` are
+#: decoded at full resolution, the rest of the hull is empty (:mod:`kernels.query_prune`).
+PRUNE_STRIDE = 2
+PRUNE_RADIUS = 1
+PRUNE_BAND_THRESHOLD = 0.05
+
+
+def _chunked(fn, idx: torch.Tensor, chunk: int, width: int, dev) -> torch.Tensor:
+    """``fn(idx[a:b])`` over chunks of ``chunk`` rows, concatenated into (N, width) / (N,)."""
+    out = torch.empty((idx.shape[0], width) if width > 1 else (idx.shape[0],), dtype=torch.float32, device=dev)
+    for s in range(0, idx.shape[0], chunk):
+        out[s:s + chunk] = fn(idx[s:s + chunk]).float()
+    return out
+
+
+def _query_pruned(model: IRHairNet, passes, grid: HairGrid, chunk: int, dev, fine: bool,
+                  sel: Optional[torch.Tensor], threshold: float, mask_orientation: bool):
+    """:func:`predict_fields` with occupancy pruning: ``passes`` are the encoded inputs of
+    the plain photo and (flip averaging) of the mirrored one, whose voxel ``ix`` is read
+    at ``W - 1 - ix`` and whose orientation x component changes sign (:func:`mirror_fields`).
+    Returns the averaged occupancy probability (D, H, W) (zero outside the band) and the
+    orientation (D, H, W, 3), combined as the dense path does."""
+    from kernels.query_prune import active_blocks, block_samples, blocks_shape, refine_band, visual_hull
+
+    d, h, w = grid.shape
+    lazy = grid.scale == 1 and model.coarse.supports_lazy and tuple(model.coarse.latent_shape) == (d, h, w)
+    feats = [model.encode(ins, fine=fine, lazy_latent=lazy) for ins in passes]
+
+    def flip(idx, k):
+        if k == 0:
+            return idx
+        return torch.stack([idx[:, 0], idx[:, 1], w - 1 - idx[:, 2]], -1)
+
+    def occ_at(idx):
+        p = [_chunked(lambda q: torch.sigmoid(model.decode_voxels(f, flip(q, k), grid, orientation=False)["occ_logit"]),
+                      idx, chunk, 1, dev) for k, f in enumerate(feats)]
+        return p[0] if len(p) == 1 else 0.5 * (p[0] + p[1])
+
+    hull = (sel.to(torch.uint8).contiguous() if sel is not None
+            else torch.ones((d, h, w), dtype=torch.uint8, device=dev))
+    blocks = active_blocks(hull, PRUNE_STRIDE)
+    probe = block_samples(blocks, PRUNE_STRIDE, (d, h, w))
+    block_prob = torch.zeros(blocks_shape((d, h, w), PRUNE_STRIDE), dtype=torch.float32, device=dev)
+    block_prob[blocks != 0] = occ_at(probe)
+    band = refine_band(block_prob, hull, PRUNE_STRIDE, PRUNE_BAND_THRESHOLD, PRUNE_RADIUS)
+    idx = torch.nonzero(band)
+    occ_v = occ_at(idx)
+    occ = torch.zeros((d, h, w), dtype=torch.float32, device=dev)
+    ori = torch.zeros((d, h, w, 3), dtype=torch.float32, device=dev)
+    occ[idx[:, 0], idx[:, 1], idx[:, 2]] = occ_v
+    if mask_orientation:
+        idx = idx[occ_v >= threshold]
+    o = []
+    for k, f in enumerate(feats):
+        ok = _chunked(lambda q: model.decode_voxels(f, flip(q, k), grid, occupancy=False)["orientation"],
+                      idx, chunk, 3, dev)
+        if k == 1:
+            ok[:, 0] = -ok[:, 0]
+        o.append(ok)
+    if len(o) == 2:
+        both = o[0] + o[1]
+        n = both.norm(dim=-1, keepdim=True)
+        o[0] = torch.where(n > 1e-6, both / n.clamp_min(1e-6), o[0])
+    ori[idx[:, 0], idx[:, 1], idx[:, 2]] = o[0]
+    return occ, ori
+
+
 @torch.no_grad()
 def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: HairGrid, chunk: Optional[int] = None,
                    device=None, fine: Optional[bool] = None, mask_orientation: bool = True,
                    threshold: Optional[float] = None, column_mask=None,
-                   voxel_mask=None, flip_average: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
-    """Dense fields at the voxel centres of ``grid`` (any HairGrid scale: x1, x2, x4).
+                   voxel_mask=None, flip_average: bool = False,
+                   method: str = "dense") -> Tuple[torch.Tensor, torch.Tensor]:
+    """Fields at the voxel centres of ``grid`` (any HairGrid scale: x1, x2, x4).
+
+    ``method="dense"`` decodes every selected voxel. ``method="pruned"`` (the main job's)
+    decodes coarse to fine: one voxel per block of :data:`PRUNE_STRIDE`^3 first, then at
+    full resolution only the voxels near blocks that may hold hair (:data:`PRUNE_RADIUS`,
+    :data:`PRUNE_BAND_THRESHOLD`), the occupancy decoders everywhere there and the
+    orientation decoders only where the voxel is occupied; at HairGrid x1 the latent's
+    last (largest) level is evaluated at those voxels only (:class:`nets.vifu.LazyLatent`).
+    Voxels outside the band are empty (probability 0); every decoded voxel has the dense
+    path's values. With ``mask_orientation=False`` the orientation is decoded at the band.
 
     Queries run in chunks of ``chunk`` points, so memory is bounded by the features plus
     one chunk (default :data:`CHUNK_CUDA` on CUDA, :data:`CHUNK_CPU` on CPU, where
@@ -441,6 +559,8 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
         chunk = CHUNK_CUDA if dev.type == "cuda" else CHUNK_CPU
     if chunk <= 0:
         raise ValueError(f"chunk must be positive, got {chunk}")
+    if method not in ("dense", "pruned"):
+        raise ValueError(f"method must be 'dense' or 'pruned', got {method!r}")
     fine = model.uses_fine if fine is None else bool(fine)
     threshold = float(getattr(model, "occupancy_threshold", 0.5) if threshold is None else threshold)
     was_training = model.training
@@ -461,6 +581,14 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
             if tuple(vm.shape) != (d, h, w):
                 raise ValueError(f"voxel_mask must be {(d, h, w)} for {grid}, got {tuple(vm.shape)}")
             sel = vm if sel is None else sel & vm
+        if method == "pruned":
+            if column_mask is not None:  # the mask's visual hull (Warp), within voxel_mask
+                from kernels.query_prune import visual_hull
+
+                sel = visual_hull(cm, d, vm if voxel_mask is not None else None)
+            passes = [ins, mirror_inputs(ins)] if flip_average else [ins]
+            return tuple(t.contiguous() for t in _query_pruned(model, passes, grid, chunk, dev, fine, sel,
+                                                                threshold, mask_orientation))
         occ, ori = _query_voxels(model, ins, grid, chunk, dev, fine, sel)
         if flip_average:
             occ_m, ori_m = _query_voxels(model, mirror_inputs(ins), grid, chunk, dev, fine,

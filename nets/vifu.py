@@ -23,7 +23,7 @@ import torch.nn.functional as F
 
 from .hourglass import group_norm
 
-__all__ = ["theta_widths", "ToVoxel", "ChannelBridge", "Encoder2D", "CoarseUNet", "depth_coords"]
+__all__ = ["theta_widths", "ToVoxel", "ChannelBridge", "Encoder2D", "CoarseUNet", "LazyLatent", "depth_coords"]
 
 
 def theta_widths(cin: int, cap: Optional[int]) -> tuple:
@@ -93,6 +93,28 @@ class ToVoxel(nn.Module):
                 e = min(depth, s + step)
                 out[:, s:e] = self._theta(a2d, None if up_cl is None else up_cl[:, s:e], z[:, s:e])
         return out.permute(0, 4, 1, 2, 3)  # (B, out, D, H, W) view of a channels-last volume
+
+    def at_voxels(self, a2d: torch.Tensor, up_src: torch.Tensor, idx: torch.Tensor, depth: int) -> torch.Tensor:
+        """The output at voxels ``idx`` (N, 3) int64 ``(iz, iy, ix)`` of batch item 0 ->
+        (N, cout), equal to ``forward`` there: ``a2d`` (B, H, W, h1) is the first layer's 2-D
+        term (``w2d`` on the 2-D feature), ``up_src`` (B, C3, depth/2, H/2, W/2) the coarser
+        level before its trilinear x2 upsampling (sampled here at the voxel centres with
+        ``grid_sample(align_corners=False, padding_mode="border")``, the same weights)."""
+        h, w = a2d.shape[1], a2d.shape[2]
+        iz, iy, ix = idx[:, 0], idx[:, 1], idx[:, 2]
+        x = a2d[0, iy, ix]
+        z = ((iz.to(x.dtype) + 0.5) / depth)[:, None]
+        x = x + z * self.wz.to(x.dtype)
+        if self.w3d is not None:
+            n = torch.stack([(ix.to(x.dtype) + 0.5) / w, (iy.to(x.dtype) + 0.5) / h,
+                             (iz.to(x.dtype) + 0.5) / depth], -1) * 2 - 1
+            up = F.grid_sample(up_src[:1], n.view(1, -1, 1, 1, 3), mode="bilinear", padding_mode="border",
+                               align_corners=False).view(up_src.shape[1], -1).t()
+            x = x + F.linear(F.leaky_relu(up, self.slope), self.w3d.weight)
+        x = F.leaky_relu(x, self.slope)
+        for lin in self.rest:
+            x = F.leaky_relu(F.linear(x, lin.weight, lin.bias), self.slope)
+        return x
 
 
 class ChannelBridge(nn.Module):
@@ -185,13 +207,28 @@ class CoarseUNet(nn.Module):
         s = self.image_size // 2
         return (self.base_depth * 2 ** (self.levels - 1), s, s)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    @property
+    def supports_lazy(self) -> bool:
+        """The last level is a per-voxel toVoxel (no 3x3x3 convolution after it), so the
+        latent can be evaluated at single voxels (:meth:`forward_lazy`)."""
+        return self.vifu and self.levels - 1 >= self.conv3d_levels and self.levels > 1
+
+    def forward_lazy(self, x: torch.Tensor) -> "LazyLatent":
+        """The latent volume of :meth:`forward`, not materialised: every level but the last
+        is run; the last (the largest volume) is evaluated per voxel by
+        :meth:`LazyLatent.at`."""
+        if not self.supports_lazy:
+            raise ValueError("this coarse module cannot evaluate its latent lazily "
+                             "(no toVoxel last level, or a 3x3x3 convolution at the last level)")
+        return LazyLatent(self, *self._levels(x, self.levels - 1))
+
+    def _levels(self, x: torch.Tensor, stop: int):
         if x.dim() != 4 or x.shape[-1] != self.image_size or x.shape[-2] != self.image_size:
             raise ValueError(f"coarse input must be (B, C, {self.image_size}, {self.image_size}), "
                              f"got {tuple(x.shape)}")
         feats = self.encoder(x)
         v = None
-        for i in range(self.levels):
+        for i in range(stop):
             f2d = feats[self.levels - 1 - i]
             up = None
             if i > 0:
@@ -200,4 +237,25 @@ class CoarseUNet(nn.Module):
             v = self.bridges[i](f2d, up, self.base_depth * 2 ** i)
             if i < self.conv3d_levels:
                 v = v + self.res3[i](v)
-        return v
+        return feats, v
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self._levels(x, self.levels)[1]
+
+class LazyLatent:
+    """The latent of :class:`CoarseUNet` at single voxels of its last level (shape
+    :attr:`shape` ``(D, H, W)``): ``at(idx (N, 3) int64 (iz, iy, ix)) -> (N, C)``, equal to
+    ``forward(x)[0, :, iz, iy, ix]``. Holds the last level's 2-D term and the coarser
+    level's volume (1/8 of the voxels), never the full latent."""
+
+    def __init__(self, net: CoarseUNet, feats, v):
+        i = net.levels - 1
+        self.bridge = net.bridges[i]
+        f2d = feats[0]
+        self.a2d = F.linear(f2d.permute(0, 2, 3, 1), self.bridge.w2d.weight, self.bridge.w2d.bias)
+        self.up_src = net.ups[i - 1](v)
+        self.shape = (net.base_depth * 2 ** i, f2d.shape[-2], f2d.shape[-1])
+        self.channels = self.bridge.cout
+
+    def at(self, idx: torch.Tensor) -> torch.Tensor:
+        return self.bridge.at_voxels(self.a2d, self.up_src, idx, self.shape[0])

@@ -11,8 +11,22 @@ The public face: ``pipeline.run(image, ...)`` (the main job), ``pipeline.preproc
 ``pipeline.orientation_map`` (photo -> network inputs), ``pipeline.io.load_strands`` /
 ``save_strands``.
 """
-from .job.run import RunError, RunResult, run
-from .photo.orientation import orientation_map
-from .photo.preprocess import HairInputs, preprocess
+import importlib
 
-__all__ = ["HairInputs", "RunError", "RunResult", "orientation_map", "preprocess", "run"]
+#: public name -> the module that defines it, imported on first use (PEP 562), so that
+#: ``import pipeline.cli.app`` (``hdhair --help``) does not pull in torch and Warp
+_PUBLIC = {"RunError": ".job.run", "RunResult": ".job.run", "run": ".job.run",
+           "orientation_map": ".photo.orientation", "HairInputs": ".photo.preprocess",
+           "preprocess": ".photo.preprocess"}
+
+__all__ = sorted(_PUBLIC)
+
+
+def __getattr__(name):
+    if name in _PUBLIC:
+        return getattr(importlib.import_module(_PUBLIC[name], __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PUBLIC))

@@ -1,14 +1,121 @@
-"""``hdhair run``: the main job on the command line."""
+"""``hdhair run``: the main job on the command line, for one photo or many.
+
+One photo (or none: the shipped example) writes into ``-o OUT`` itself and prints each
+stage. Several photos, or a folder of them, write one folder per photo, ``OUT/<stem>/``,
+with the networks loaded once, a progress bar over the photos, a photo that fails reported
+and skipped, a summary at the end and exit status 1 when any failed. ``--resume`` skips
+photos whose folder is complete (it holds the ``manifest.json`` written last,
+:mod:`pipeline.job.outputs`).
+"""
 from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
+
+#: file name endings read as photos in a folder given to ``hdhair run``
+PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def _photos(items):
+    """The photos named on the command line (a folder: its photos, sorted) -> list of Path,
+    and whether this is a batch (several photos or a folder). ValueError names an empty
+    folder; a missing or unreadable photo is the job's error (in a batch: that photo's)."""
+    out, batch = [], len(items) > 1
+    for it in items:
+        p = Path(it)
+        if p.is_dir():
+            batch = True
+            found = sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() in PHOTO_SUFFIXES)
+            if not found:
+                raise ValueError(f"{p}: no photos in this folder ({', '.join(PHOTO_SUFFIXES)})")
+            out += found
+        else:
+            out.append(p)
+    return out, batch
+
+
+def _out_names(photos):
+    """One output folder name per photo: its stem, or ``stem_ext`` where stems collide."""
+    stems = [p.stem for p in photos]
+    names = [f"{p.stem}_{p.suffix.lstrip('.').lower()}" if stems.count(p.stem) > 1 else p.stem for p in photos]
+    seen = {}
+    for i, n in enumerate(names):  # the same file named twice: a numbered second folder
+        seen[n] = seen.get(n, 0) + 1
+        if seen[n] > 1:
+            names[i] = f"{n}_{seen[n]}"
+    return names
+
+
+def _is_complete(out_dir) -> bool:
+    from pipeline.job.outputs import read_manifest
+
+    return bool(read_manifest(out_dir).get("complete"))
+
+
+def _run_kwargs(args):
+    formats = [f for f in args.format.split(",") if f]
+    return dict(grower=args.grower, formats=formats, device=args.device, seed=args.seed, n_strands=args.strands,
+                resolution=args.resolution, weights=args.weights, previews=not args.no_previews,
+                aligned=args.aligned, flip_average=args.flip_average, face_index=args.face_index,
+                hairseg_weights=args.hairseg_weights, rooting=args.rooting, dense=args.dense)
+
+
+def _cmd_batch(args, photos) -> int:
+    """Many photos, one process: OUT/<stem>/ each; failures reported and skipped."""
+    from tqdm import tqdm
+
+    from pipeline.job.run import run
+
+    if args.mask:
+        raise ValueError("--mask names one photo's mask: use it with a single photo, not a batch")
+    out = Path(args.out)
+    kwargs = _run_kwargs(args)
+    failed, skipped, done = [], [], []
+    t_all = time.perf_counter()
+    bar = tqdm(list(zip(photos, _out_names(photos))), desc="photos", unit="photo", file=sys.stderr,
+               dynamic_ncols=True)
+    for photo, name in bar:
+        dest = out / name
+        bar.set_postfix_str(photo.name, refresh=True)
+        if args.resume and _is_complete(dest):
+            skipped.append(photo)
+            continue
+        existed = dest.exists()
+        try:
+            res = run(str(photo), out_dir=dest, **kwargs)
+        except KeyboardInterrupt:
+            raise
+        except Exception as exc:  # one bad photo must not stop the batch: reported, skipped
+            kind = "" if isinstance(exc, (ValueError, OSError)) else f"{type(exc).__name__}: "
+            tqdm.write(f"hdhair: {photo}: error: {kind}{exc}", file=sys.stderr)
+            failed.append((photo, str(exc)))
+            if not existed and dest.is_dir() and not any(dest.iterdir()):
+                dest.rmdir()  # the run made the folder and left nothing in it
+            continue
+        done.append(photo)
+        tqdm.write(f"{photo.name}: {res.strands.num_strands} strands -> {dest}", file=sys.stdout)
+    bar.close()
+    secs = time.perf_counter() - t_all
+    print(f"{len(done)} done, {len(skipped)} skipped (complete), {len(failed)} failed of {len(photos)} photos "
+          f"in {secs:.1f} s -> {out}", file=sys.stderr)
+    for photo, msg in failed:
+        print(f"  failed: {photo}: {msg}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _cmd_run(args) -> int:
-    from pipeline.job.run import EXAMPLE_IMAGE, run
+    from pipeline.job.run import EXAMPLE_IMAGE
 
-    image = args.image or str(EXAMPLE_IMAGE)
+    photos, batch = _photos(args.image) if args.image else ([Path(EXAMPLE_IMAGE)], False)
+    if batch:
+        return _cmd_batch(args, photos)
+    if args.resume and _is_complete(args.out):
+        print(f"{args.out}: complete (manifest.json), skipped (--resume)", file=sys.stderr)
+        return 0
+    from pipeline.job.run import run
+
+    image = str(photos[0])
     stages = ["preprocess", "irhairnet", f"grow_{args.grower}", "groom", "metrics", "write"]
     t0 = [time.perf_counter()]
     seen = []
@@ -22,12 +129,7 @@ def _cmd_run(args) -> int:
         k = stages.index(name) + 1 if name in stages else len(seen)
         print(f"[{k}/{len(stages)}] {name} ...", file=sys.stderr, flush=True)
 
-    formats = [f for f in args.format.split(",") if f]
-    res = run(image, mask=args.mask, grower=args.grower, out_dir=args.out, formats=formats,
-              device=args.device, seed=args.seed, n_strands=args.strands, resolution=args.resolution,
-              weights=args.weights, previews=not args.no_previews, progress=progress,
-              aligned=args.aligned, flip_average=args.flip_average, face_index=args.face_index,
-              hairseg_weights=args.hairseg_weights, rooting=args.rooting)
+    res = run(image, mask=args.mask, out_dir=args.out, progress=progress, **_run_kwargs(args))
     print(f"      done in {time.perf_counter() - t0[0]:.2f} s", file=sys.stderr, flush=True)
     from pipeline.photo.checks import format_warning
 
@@ -48,14 +150,19 @@ def _cmd_run(args) -> int:
 
 
 def register(subparsers) -> None:
-    """``hdhair run [IMAGE] [-o OUT] [--mask M] [--grower net|trace] [--rooting scalp|volume] [--format ...]
-    [--device ...]``."""
+    """``hdhair run [PHOTO ... | DIR] [-o OUT] [--resume] [--mask M] [--grower net|trace]
+    [--rooting scalp|volume] [--format ...] [--device ...]``."""
     p = subparsers.add_parser(
-        "run", help="portrait photo -> 3-D hair strands, report and previews",
-        description="Reconstruct 3-D hair strands from one portrait photo. Without IMAGE the shipped "
-                    "example portrait is used.")
-    p.add_argument("image", nargs="?", help="portrait photo (default: the shipped example)")
-    p.add_argument("-o", "--out", default="out", help="output folder (default: ./out)")
+        "run", help="portrait photo(s) -> 3-D hair strands, report and previews",
+        description="Reconstruct 3-D hair strands from portrait photos. Without IMAGE the shipped "
+                    "example portrait is used. One photo writes into OUT; several photos or a folder "
+                    "write OUT/<photo name>/ each, with the networks loaded once.")
+    p.add_argument("image", nargs="*", metavar="PHOTO",
+                   help="portrait photo(s) or folder(s) of photos (default: the shipped example)")
+    p.add_argument("-o", "--out", default="out",
+                   help="output folder (default: ./out); with several photos, one subfolder per photo")
+    p.add_argument("--resume", action="store_true",
+                   help="skip photos whose output folder is complete (has its manifest.json)")
     p.add_argument("--mask", help="hair mask image in the photo's pixels (default: automatic, from the "
                                  "hair segmenter; every run writes the mask it used as OUT/mask.png)")
     p.add_argument("--grower", choices=("net", "trace"), default="net",
@@ -84,4 +191,7 @@ def register(subparsers) -> None:
     p.add_argument("--no-previews", action="store_true", help="skip the preview PNGs")
     p.add_argument("--flip-average", action="store_true",
                    help="average IRHairNet's fields with those of the mirrored photo (twice its time)")
+    p.add_argument("--dense", action="store_true",
+                   help="decode IRHairNet at every voxel of the mask's hull (the slower earlier path, for "
+                        "comparison; same fields)")
     p.set_defaults(func=_cmd_run)

@@ -33,6 +33,7 @@ from kernels.grid import BASE_VOXEL_SIZE, HairGrid
 from kernels.strands import Strands
 from pipeline.groom.attributes import GroomAttributes
 from pipeline.io.formats import FORMATS as STRAND_FORMATS
+from pipeline.job.models import cached_model
 from pipeline.paths import EXAMPLE_IMAGE, WEIGHTS_DIR  # noqa: F401  (re-exported: the CLI's default photo)
 
 #: Formats written by default; "usd" and "abc" need the optional extras.
@@ -170,25 +171,31 @@ def bust_prior(grid: HairGrid, max_distance: float = BUST_PRIOR_MAX_M) -> torch.
     return _prior_cache[key]
 
 
-def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True, flip_average: bool = False):
+def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True, flip_average: bool = False,
+            dense: bool = False):
     """IRHairNet fields for preprocessed inputs -> (occupancy uint8 (D,H,W), orientation (D,H,W,3)).
 
     The prediction is restricted to the voxel columns of the hair mask and of the bust (hair
     hidden behind the head is in no mask) and, with ``prior``,
     to the shell around the bust where training hair lives (:func:`bust_prior`).
     ``flip_average``: average with the prediction from the mirrored photo
-    (:func:`nets.irhairnet.predict_fields`; twice the network time)."""
+    (:func:`nets.irhairnet.predict_fields`; twice the network time).
+    The decoder is queried coarse to fine inside the mask's visual hull
+    (``method="pruned"`` of :func:`nets.irhairnet.predict_fields`); ``dense`` queries every
+    voxel of the hull instead (the earlier path, kept for comparison)."""
     from nets.irhairnet import (column_mask_for, direction_from_theta, encode_inputs, load_irhairnet,
                                 predict_fields)
 
-    model = load_irhairnet(_weights_path(weights, "irhairnet.pt"), device)
+    model = cached_model(load_irhairnet, _weights_path(weights, "irhairnet.pt"), device)
     enc = encode_inputs(direction_from_theta(inputs.theta_256), inputs.bust_depth_256,
                         mask=inputs.mask_256, luminance=inputs.luminance_fine)
     enc = {k: v.to(device) for k, v in enc.items()}
     cols = column_mask_for(inputs.mask_256, grid, occluder_depth=inputs.bust_depth_256)
     shell = bust_prior(grid) if prior else None  # voxels outside it are never queried
-    occ_prob, ori = predict_fields(model, enc, grid, device=device, column_mask=cols, voxel_mask=shell,
-                                   flip_average=flip_average)
+    cols, shell = cols.to(device), None if shell is None else shell.to(device)
+    with torch.inference_mode():
+        occ_prob, ori = predict_fields(model, enc, grid, device=device, column_mask=cols, voxel_mask=shell,
+                                       flip_average=flip_average, method="dense" if dense else "pruned")
     keep = occ_prob > model.occupancy_threshold
     occ = keep.to(torch.uint8).contiguous()
     ori = torch.where(keep[..., None], ori, torch.zeros_like(ori)).contiguous()
@@ -249,7 +256,7 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
     if grower == "net":
         from nets.growingnet import load_growingnet
 
-        net = load_growingnet(_weights_path(weights, "growingnet.pt"), device)
+        net = cached_model(load_growingnet, _weights_path(weights, "growingnet.pt"), device)
         strands = net.grow(orientation, occupancy, seeds, grid, steps=growth_steps(grid, net.step_size))
     else:
         from kernels.trace import RULES, trace_strands
@@ -272,7 +279,7 @@ def _grow_rooted(orientation, occupancy, grid: HairGrid, *, grower, n_strands, s
     if grower == "net":
         from nets.growingnet import load_growingnet
 
-        net = load_growingnet(_weights_path(weights, "growingnet.pt"), device)
+        net = cached_model(load_growingnet, _weights_path(weights, "growingnet.pt"), device)
     # one-way growth from the root: twice the both-ways reach of a volume seed
     strands, reached = grow_from_roots(orientation, occupancy, grid, roots, normals, grower=grower,
                                        reach_m=2 * GROWTH_REACH_M, net=net, device=device, max_gap=gap)
@@ -354,7 +361,8 @@ def _check_mask(image, mask) -> None:
 def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         formats: Sequence[str] = DEFAULT_FORMATS, device=None, seed: int = 0,
         n_strands: int = 10000, resolution: int = 1, weights=None, previews: bool = True,
-        progress=None, flip_average: bool = False, rooting: str = "scalp", **preprocess_opts) -> RunResult:
+        progress=None, flip_average: bool = False, rooting: str = "scalp", dense: bool = False,
+        **preprocess_opts) -> RunResult:
     """Portrait photo -> strands, fields, report and previews.
 
     Args:
@@ -376,6 +384,8 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
             photo (twice the network time; see ``weights/README.md`` for what it gives).
         rooting: "scalp" (strands rooted on the scalp, collisions during growth) or
             "volume" (seeds in the volume, no rooting: the earlier behaviour).
+        dense: query IRHairNet's decoder at every voxel of the mask's hull instead of coarse
+            to fine (the earlier, slower path; same fields, see :func:`predict`).
         **preprocess_opts: passed to :func:`pipeline.photo.preprocess.preprocess`.
     """
     from pipeline.photo.preprocess import preprocess
@@ -389,7 +399,7 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
     with timer.stage("preprocess"):
         inputs = preprocess(image, mask=mask, **preprocess_opts)
     with timer.stage("irhairnet"):
-        occ, ori = predict(inputs, grid, dev, weights, flip_average=flip_average)
+        occ, ori = predict(inputs, grid, dev, weights, flip_average=flip_average, dense=dense)
     info = []
     with timer.stage(f"grow_{grower}"):
         strands = grow(ori, occ, grid, grower=grower, n_strands=int(n_strands), seed=seed,
