@@ -17,7 +17,7 @@ Modes (any combination; the JSON holds one section per mode):
   sum, medians over the warm runs, and the process's start-up (imports) for cold runs.
 - ``--cli``: wall time of ``python -m pipeline.cli --help`` and of ``python -m pipeline.cli
   run EXAMPLE -o TMP`` (fast and, with ``--dense``, ``--dense``), each a fresh process,
-  alternating, ``--repeats`` times; and the time to import ``pipeline.cli.app``.
+  alternating, ``--cli-repeats`` times; and the time to import ``pipeline.cli.app``.
 - ``--match N``: the example and ``N`` shared photos through both decoders in one process
   (same seed): occupancy IoU, the orientation change (mean and max L2 norm of the
   difference over voxels occupied in both), the change of the real-image orientation L1 and
@@ -25,8 +25,8 @@ Modes (any combination; the JSON holds one section per mode):
 - ``--batch N``: ``N`` shared photos in one ``hdhair run DIR -o OUT`` call against ``N``
   separate calls (wall seconds, fresh processes, outputs with previews off).
 
-Shared photos: ``HDHAIR_SHARED_DATA/hairseg`` (or ``../shared/data/hairseg``),
-``lfw/test`` and ``figaro1k/test`` alternately, evenly spaced (``bench_photos.list_photos``).
+Shared photos: ``HDHAIR_SHARED_DATA/hairseg/lfw/test`` (or ``../shared/data/hairseg``),
+evenly spaced (``bench_photos.list_photos``).
 """
 from __future__ import annotations
 
@@ -62,21 +62,17 @@ def loadavg() -> str:
 
 
 def shared_photos(n: int):
-    """``n`` shared photos, alternately from lfw/test and figaro1k/test (evenly spaced)."""
+    """``n`` shared photos of ``hairseg/lfw/test``, evenly spaced (frontal faces: every one
+    goes through the whole job; most Figaro photos have no detectable face)."""
     if n <= 0:
         return []
     from bench.bench_photos import list_photos
 
     base = pathlib.Path(os.environ.get("HDHAIR_SHARED_DATA") or ROOT.parent / "shared" / "data") / "hairseg"
-    folders = [base / "lfw" / "test", base / "figaro1k" / "test"]
-    if not all(f.is_dir() for f in folders):
+    folder = base / "lfw" / "test"
+    if not folder.is_dir():
         raise SystemExit(f"shared photos not found under {base} (set HDHAIR_SHARED_DATA)")
-    a = list_photos(folders[0], (n + 1) // 2)
-    b = list_photos(folders[1], n // 2)
-    out = []
-    for i in range(max(len(a), len(b))):
-        out += [p for p in (a[i] if i < len(a) else None, b[i] if i < len(b) else None) if p is not None]
-    return out[:n]
+    return list_photos(folder, n)
 
 
 def _sync(device):
@@ -202,7 +198,7 @@ def bench_cli(args, paths) -> dict:
     res = {"help_s": [], "import_app_s": [], **{f"run_{p}_s": [] for p in paths}, "load": []}
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="bench_cli_"))
     try:
-        for k in range(args.repeats):
+        for k in range(args.cli_repeats):
             res["load"].append(loadavg())
             res["help_s"].append(_spawn([py, "-m", "pipeline.cli", "--help"], env))
             res["import_app_s"].append(_spawn([py, "-c", "import pipeline.cli.app"], env))
@@ -294,6 +290,7 @@ def main(argv=None) -> int:
     p.add_argument("--photos", type=int, default=2, help="shared photos per timing worker (default 2)")
     p.add_argument("--growers", type=lambda s: comma_list(s, ("net", "trace"), "grower"), default=["net"])
     p.add_argument("--cli", action="store_true", help="time the CLI's start-up and a whole CLI run")
+    p.add_argument("--cli-repeats", type=int, default=3, help="fresh CLI processes per path (default 3)")
     p.add_argument("--match", type=int, default=None, metavar="N",
                    help="compare fast and dense outputs on the example and N shared photos")
     p.add_argument("--batch", type=int, default=None, metavar="N",

@@ -452,7 +452,7 @@ def _query_voxels(model: IRHairNet, ins: Dict[str, torch.Tensor], grid: HairGrid
 #: ``PRUNE_STRIDE^3`` voxels are probed at one voxel each; the voxels within
 #: ``PRUNE_RADIUS`` blocks of a probe whose probability is >= ``PRUNE_BAND_THRESHOLD`` are
 #: decoded at full resolution, the rest of the hull is empty (:mod:`kernels.query_prune`).
-PRUNE_STRIDE = 2
+PRUNE_STRIDE = 3
 PRUNE_RADIUS = 1
 PRUNE_BAND_THRESHOLD = 0.05
 
