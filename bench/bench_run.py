@@ -214,7 +214,20 @@ def bench_cli(args, paths) -> dict:
     return res
 
 
-def bench_match(args) -> dict:
+def _match_summary(rows) -> dict:
+    ok = [r for r in rows if "error" not in r]
+    if not ok:
+        return {"rows": rows, "photos_compared": 0}
+    return {"rows": rows, "photos_compared": len(ok),
+            "min_occupancy_iou": min(r["occupancy_iou"] for r in ok),
+            "max_orientation_l2_mean": max(r["orientation_l2_mean"] for r in ok),
+            "max_real_image_l1_change": max((r["real_image_l1_change"] or 0.0) for r in ok),
+            "meets_thresholds": all(r["occupancy_iou"] >= 0.99 and r["orientation_l2_mean"] <= 0.005
+                                    and (r["real_image_l1_change"] or 0.0) <= 0.005 for r in ok)}
+
+
+def bench_match(args, checkpoint=None) -> dict:
+    """The ``--match`` section; ``checkpoint(section)`` is called after every photo."""
     import numpy as np
 
     from pipeline.job.run import EXAMPLE_IMAGE, run
@@ -247,13 +260,9 @@ def bench_match(args) -> dict:
         rows.append(row)
         print(f"[match] {row['photo']}: IoU {row['occupancy_iou']:.4f}, ori L2 {row['orientation_l2_mean']:.2e}, "
               f"L1 change {row['real_image_l1_change']}", file=sys.stderr, flush=True)
-    ok = [r for r in rows if "error" not in r]
-    return {"rows": rows, "photos_compared": len(ok),
-            "min_occupancy_iou": min(r["occupancy_iou"] for r in ok),
-            "max_orientation_l2_mean": max(r["orientation_l2_mean"] for r in ok),
-            "max_real_image_l1_change": max((r["real_image_l1_change"] or 0.0) for r in ok),
-            "meets_thresholds": all(r["occupancy_iou"] >= 0.99 and r["orientation_l2_mean"] <= 0.005
-                                    and (r["real_image_l1_change"] or 0.0) <= 0.005 for r in ok)}
+        if checkpoint is not None:
+            checkpoint(dict(_match_summary(rows), complete=False))
+    return dict(_match_summary(rows), complete=True)
 
 
 def bench_batch(args) -> dict:
@@ -315,13 +324,13 @@ def main(argv=None) -> int:
         res["timing"] = bench_timing(a, paths)
     if a.cli:
         res["cli"] = bench_cli(a, paths)
+    out = pathlib.Path(a.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
     if a.match is not None:
-        res["match"] = bench_match(a)
+        res["match"] = bench_match(a, checkpoint=lambda m: out.write_text(json.dumps(dict(res, match=m), indent=1)))
     if a.batch:
         res["batch"] = bench_batch(a)
     res["load_end"] = loadavg()
-    out = pathlib.Path(a.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1) + "\n")
     brief = {k: v for k, v in res.items() if k not in ("timing", "cli", "match", "batch")}
     for g, t in res.get("timing", {}).items():

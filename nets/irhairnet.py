@@ -472,7 +472,7 @@ def _query_pruned(model: IRHairNet, passes, grid: HairGrid, chunk: int, dev, fin
     at ``W - 1 - ix`` and whose orientation x component changes sign (:func:`mirror_fields`).
     Returns the averaged occupancy probability (D, H, W) (zero outside the band) and the
     orientation (D, H, W, 3), combined as the dense path does."""
-    from kernels.query_prune import active_blocks, block_samples, blocks_shape, refine_band, visual_hull
+    from kernels.query_prune import active_blocks, block_samples, blocks_shape, refine_band
 
     d, h, w = grid.shape
     lazy = grid.scale == 1 and model.coarse.supports_lazy and tuple(model.coarse.latent_shape) == (d, h, w)
