@@ -1,13 +1,11 @@
 """The pruned decoder (coarse to fine inside the visual hull, lazy latent) against the
 dense one on a small grid: the voxels it decodes carry the dense values, the occupancy it
 finds is the dense one, and it decodes far fewer voxels."""
-import numpy as np
 import pytest
 import torch
 
 from kernels.grid import HairGrid
-from nets.irhairnet import (IRHairNet, IRHairNetConfig, column_mask_for, encode_inputs, mirror_inputs,
-                            predict_fields)
+from nets.irhairnet import IRHairNet, IRHairNetConfig, column_mask_for, encode_inputs, predict_fields
 
 G1 = HairGrid.default()
 
