@@ -31,13 +31,13 @@ def test_shipped_weights_load_weights_only():
 
 
 def test_networks_are_loaded_once_per_file_and_reloaded_when_it_changes(tmp_path):
-    """``load_model`` (the cache behind ``predict`` and the growers: ``hdhair serve``'s
+    """``cached_model`` (the cache behind ``predict`` and the growers: ``hdhair serve``'s
     workers load each network once): the same object while the file is unchanged, a fresh
     load with the file's new weights once it is rewritten."""
     import shutil
 
     from nets.growingnet import export_weights, load_growingnet
-    from pipeline.job.run import load_model
+    from pipeline.job.models import cached_model as load_model
 
     p = tmp_path / "growingnet.pt"
     shutil.copy(SHIPPED[1], p)

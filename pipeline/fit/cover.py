@@ -101,9 +101,15 @@ def cover_visible(strands: Strands, occupancy: torch.Tensor, orientation: torch.
     start = pts[np.minimum(offs[:-1] + INSET_STEPS, last)]
     second = pts[np.minimum(offs[:-1] + INSET_STEPS + 1, last)]
     long_enough = (offs[1:] - offs[:-1]) * 0.5 >= MIN_TRACE_VOXELS
-    tree = cKDTree(strands.points)
-    dist, near = tree.query(start, distance_upper_bound=CONNECT_VOXELS * grid.voxel_size)
+    r = CONNECT_VOXELS * grid.voxel_size
+    # only the grown points near some upstream end can be its nearest within r
+    lo, hi = start.min(0) - r, start.max(0) + r
+    cand = np.flatnonzero(((strands.points >= lo) & (strands.points <= hi)).all(1))
+    if len(cand) == 0:
+        return strands, info
+    dist, k = cKDTree(strands.points[cand]).query(start, distance_upper_bound=r)
     ok = np.isfinite(dist) & long_enough
+    near = np.where(ok, cand[np.minimum(k, len(cand) - 1)], -1)
     if not ok.any():
         return strands, info
     roots = np.asarray(push_outside(start[ok], offset=COLLISION_OFFSET_M), np.float32)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import time
 from contextlib import contextmanager
@@ -34,6 +33,7 @@ from kernels.grid import BASE_VOXEL_SIZE, HairGrid
 from kernels.strands import Strands
 from pipeline.groom.attributes import GroomAttributes
 from pipeline.io.formats import FORMATS as STRAND_FORMATS
+from pipeline.job.models import cached_model
 from pipeline.paths import EXAMPLE_IMAGE, WEIGHTS_DIR  # noqa: F401  (re-exported: the CLI's default photo)
 
 #: Formats written by default; "usd" and "abc" need the optional extras.
@@ -148,25 +148,6 @@ def _weights_path(weights, name: str) -> Path:
     return p
 
 
-_model_cache: Dict = {}
-
-
-def load_model(loader, path: Path, device):
-    """``loader(path, device)`` (``load_irhairnet`` / ``load_growingnet``), cached per loader,
-    file (path, modification time, size) and device: a long-lived process (``hdhair serve``'s
-    workers) loads each network once. The model is in eval mode and never changed by a run."""
-    st = os.stat(path)
-    key = (getattr(loader, "__qualname__", str(loader)), str(Path(path).resolve()), st.st_mtime_ns, st.st_size,
-           str(device))
-    model = _model_cache.get(key)
-    if model is None:
-        model = loader(path, device)
-        for k in [k for k in _model_cache if k[0] == key[0]]:  # one model per loader kept
-            del _model_cache[k]
-        _model_cache[key] = model
-    return model
-
-
 def orient_roots(strands: Strands) -> Strands:
     """Reverse strands whose tip lies closer to the bust surface than their root, so every
     strand starts at the end nearest the scalp."""
@@ -207,24 +188,30 @@ def bust_prior(grid: HairGrid, max_distance: float = BUST_PRIOR_MAX_M) -> torch.
     return _prior_cache[key]
 
 
-def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True, flip_average: bool = False):
+def predict(inputs, grid: HairGrid, device, weights=None, prior: bool = True, flip_average: bool = False,
+            dense: bool = False):
     """IRHairNet fields for preprocessed inputs -> (occupancy uint8 (D,H,W), orientation (D,H,W,3)).
 
     The prediction is restricted to the voxel columns of the hair mask and of the bust (hair
     hidden behind the head is in no mask) and, with ``prior``,
     to the shell around the bust where training hair lives (:func:`bust_prior`).
     ``flip_average``: average with the prediction from the mirrored photo
-    (:func:`nets.irhairnet.predict_fields`; twice the network time)."""
+    (:func:`nets.irhairnet.predict_fields`; twice the network time).
+    The decoder is queried coarse to fine inside the mask's visual hull
+    (``method="pruned"`` of :func:`nets.irhairnet.predict_fields`); ``dense`` queries every
+    voxel of the hull instead (the earlier path, kept for comparison)."""
     from nets.irhairnet import column_mask_for, direction_from_theta, encode_inputs, load_irhairnet, predict_fields
 
-    model = load_model(load_irhairnet, _weights_path(weights, "irhairnet.pt"), device)
+    model = cached_model(load_irhairnet, _weights_path(weights, "irhairnet.pt"), device)
     enc = encode_inputs(direction_from_theta(inputs.theta_256), inputs.bust_depth_256,
                         mask=inputs.mask_256, luminance=inputs.luminance_fine)
     enc = {k: v.to(device) for k, v in enc.items()}
     cols = column_mask_for(inputs.mask_256, grid, occluder_depth=inputs.bust_depth_256)
     shell = bust_prior(grid) if prior else None  # voxels outside it are never queried
-    occ_prob, ori = predict_fields(model, enc, grid, device=device, column_mask=cols, voxel_mask=shell,
-                                   flip_average=flip_average)
+    cols, shell = cols.to(device), None if shell is None else shell.to(device)
+    with torch.inference_mode():
+        occ_prob, ori = predict_fields(model, enc, grid, device=device, column_mask=cols, voxel_mask=shell,
+                                       flip_average=flip_average, method="dense" if dense else "pruned")
     keep = occ_prob > model.occupancy_threshold
     occ = keep.to(torch.uint8).contiguous()
     ori = torch.where(keep[..., None], ori, torch.zeros_like(ori)).contiguous()
@@ -285,7 +272,7 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
     if grower == "net":
         from nets.growingnet import load_growingnet
 
-        net = load_model(load_growingnet, _weights_path(weights, "growingnet.pt"), device)
+        net = cached_model(load_growingnet, _weights_path(weights, "growingnet.pt"), device)
         strands = net.grow(orientation, occupancy, seeds, grid, steps=growth_steps(grid, net.step_size))
     else:
         from kernels.trace import RULES, trace_strands
@@ -308,7 +295,7 @@ def _grow_rooted(orientation, occupancy, grid: HairGrid, *, grower, n_strands, s
     if grower == "net":
         from nets.growingnet import load_growingnet
 
-        net = load_model(load_growingnet, _weights_path(weights, "growingnet.pt"), device)
+        net = cached_model(load_growingnet, _weights_path(weights, "growingnet.pt"), device)
     # one-way growth from the root: twice the both-ways reach of a volume seed
     strands, reached = grow_from_roots(orientation, occupancy, grid, roots, normals, grower=grower,
                                        reach_m=2 * GROWTH_REACH_M, net=net, device=device, max_gap=gap)
@@ -391,7 +378,7 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         formats: Sequence[str] = DEFAULT_FORMATS, device=None, seed: int = 0,
         n_strands: int = 10000, resolution: int = 1, weights=None, previews: bool = True,
         progress=None, flip_average: bool = False, rooting: str = "scalp", fit: bool = DEFAULT_FIT,
-        inputs_ready=None,
+        inputs_ready=None, dense: bool = False,
         **preprocess_opts) -> RunResult:
     """Portrait photo -> strands, fields, report and previews.
 
@@ -421,6 +408,8 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
             they are.
         inputs_ready: optional callable(HairInputs) called once preprocessing is done (the
             mask and the debug sheet can be shown before the networks run; ``hdhair serve``).
+        dense: query IRHairNet's decoder at every voxel of the mask's hull instead of coarse
+            to fine (the earlier, slower path; same fields, see :func:`predict`).
         **preprocess_opts: passed to :func:`pipeline.photo.preprocess.preprocess`.
     """
     from pipeline.photo.preprocess import preprocess
@@ -436,7 +425,7 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
     if inputs_ready is not None:
         inputs_ready(inputs)
     with timer.stage("irhairnet"):
-        occ, ori = predict(inputs, grid, dev, weights, flip_average=flip_average)
+        occ, ori = predict(inputs, grid, dev, weights, flip_average=flip_average, dense=dense)
     fitted = None
     if fit:
         with timer.stage("fit"):

@@ -40,12 +40,13 @@ def preload(device=None) -> None:
     ``pipeline.photo.segment`` (the first run then starts without loading them)."""
     from nets.growingnet import load_growingnet
     from nets.irhairnet import load_irhairnet
-    from pipeline.job.run import _resolve_device, _weights_path, load_model
+    from pipeline.job.models import cached_model
+    from pipeline.job.run import _resolve_device, _weights_path
     from pipeline.photo.segment import load_segmenter
 
     dev = _resolve_device(device)
-    load_model(load_irhairnet, _weights_path(None, "irhairnet.pt"), dev)
-    load_model(load_growingnet, _weights_path(None, "growingnet.pt"), dev)
+    cached_model(load_irhairnet, _weights_path(None, "irhairnet.pt"), dev)
+    cached_model(load_growingnet, _weights_path(None, "growingnet.pt"), dev)
     load_segmenter()
 
 
