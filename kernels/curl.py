@@ -27,7 +27,7 @@ length) into a new CSR with offsets ``out_offsets`` (host-computed from ``n_out`
   ``centre_ref[b]``) and blended in from its own path over ``[gather0[s], gather0[s] +
   gather_len]`` of its arc: ``x = (1 - g) p + g (c + o)``, ``g = smoothstep``.
 
-Collisions are not done here: callers push the result out of the bust
+On CPU the strands are split in two launches, one per core. Collisions are not done here: callers push the result out of the bust
 (:class:`kernels.sdf_grid.SdfGridTable`).
 """
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from .interop import as_tensor, to_warp, warp_device
+from .interop import as_tensor, run_threads, to_warp, warp_device
 
 wp.set_module_options({"enable_backward": False})
 
@@ -77,8 +77,8 @@ def _curl_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(dtype=wp.int
                  out_offsets: wp.array(dtype=wp.int64), use: wp.array(dtype=float),
                  radius: wp.array(dtype=float), period: wp.array(dtype=float), phase: wp.array(dtype=float),
                  straight: wp.array(dtype=float), ref: wp.array(dtype=wp.vec3), ramp: float, growth: float,
-                 out: wp.array(dtype=wp.vec3)):
-    s = wp.tid()
+                 first: int, out: wp.array(dtype=wp.vec3)):
+    s = wp.tid() + first
     a = int(offsets[s])
     b = int(offsets[s + 1])
     oa = int(out_offsets[s])
@@ -127,8 +127,8 @@ def _braid_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(dtype=wp.in
                   centre_ref: wp.array(dtype=wp.vec3), braid: wp.array(dtype=wp.int32),
                   bundle: wp.array(dtype=wp.int32), inner: wp.array(dtype=wp.vec2),
                   gather0: wp.array(dtype=float), gather_len: float, width: float, period: float,
-                  out: wp.array(dtype=wp.vec3)):
-    s = wp.tid()
+                  first: int, out: wp.array(dtype=wp.vec3)):
+    s = wp.tid() + first
     a = int(offsets[s])
     b = int(offsets[s + 1])
     oa = int(out_offsets[s])
@@ -196,6 +196,17 @@ def _braid_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(dtype=wp.in
         out[oa + j] = x
 
 
+def _launch(kernel, S: int, inputs, out, dev) -> None:
+    """One launch per half of the strands on CPU (both cores, :func:`run_threads`), one on
+    CUDA; the kernels take the first strand index as their last input."""
+    wdev = warp_device(dev)
+    w_out = to_warp(out, wp.vec3)
+    cuts = [0, S // 2, S] if dev.type == "cpu" and S >= 256 else [0, S]
+    jobs = [lambda a=a, b=b: wp.launch(kernel, dim=b - a, inputs=inputs + [a], outputs=[w_out], device=wdev)
+            for a, b in zip(cuts[:-1], cuts[1:])]
+    run_threads(jobs, max_workers=2)
+
+
 def _csr(points, offsets, dev):
     p = as_tensor(points, device=dev, dtype=torch.float32).reshape(-1, 3).contiguous()
     o = as_tensor(offsets, device=dev, dtype=torch.int64).reshape(-1).contiguous()
@@ -245,10 +256,8 @@ def curl_paths(points, offsets, n_out, use, radius, period, phase, straight, ref
         raise ValueError(f"ref must be ({S}, 3), got {tuple(r.shape)}")
     out = torch.empty((int(oo[-1]), 3), dtype=torch.float32, device=dev)
     if S and out.shape[0]:
-        wp.launch(_curl_kernel, dim=S,
-                  inputs=[to_warp(p, wp.vec3), to_warp(o), to_warp(oo)] + [to_warp(a) for a in args]
-                  + [to_warp(r, wp.vec3), float(ramp), float(growth)],
-                  outputs=[to_warp(out, wp.vec3)], device=warp_device(dev))
+        _launch(_curl_kernel, S, [to_warp(p, wp.vec3), to_warp(o), to_warp(oo)] + [to_warp(a) for a in args]
+                + [to_warp(r, wp.vec3), float(ramp), float(growth)], out, dev)
     return out, oo
 
 
@@ -284,12 +293,11 @@ def braid_paths(points, offsets, n_out, use, centre, centre_count, centre_ref, b
         raise ValueError("period must be > 0 and width >= 0")
     out = torch.empty((int(oo[-1]), 3), dtype=torch.float32, device=dev)
     if S and out.shape[0]:
-        wp.launch(_braid_kernel, dim=S,
-                  inputs=[to_warp(p, wp.vec3), to_warp(o), to_warp(oo), to_warp(_per_strand(use, S, dev, "use")),
-                          to_warp(c, wp.vec3), to_warp(cc), to_warp(cr, wp.vec3), to_warp(bi), to_warp(bu),
-                          to_warp(inn, wp.vec2), to_warp(_per_strand(gather0, S, dev, "gather0")),
-                          float(gather_len), float(width), float(period)],
-                  outputs=[to_warp(out, wp.vec3)], device=warp_device(dev))
+        _launch(_braid_kernel, S, [to_warp(p, wp.vec3), to_warp(o), to_warp(oo),
+                                   to_warp(_per_strand(use, S, dev, "use")), to_warp(c, wp.vec3), to_warp(cc),
+                                   to_warp(cr, wp.vec3), to_warp(bi), to_warp(bu), to_warp(inn, wp.vec2),
+                                   to_warp(_per_strand(gather0, S, dev, "gather0")), float(gather_len),
+                                   float(width), float(period)], out, dev)
     return out, oo
 
 

@@ -9,7 +9,7 @@ def _cmd_run(args) -> int:
     from pipeline.job.run import EXAMPLE_IMAGE, run
 
     image = args.image or str(EXAMPLE_IMAGE)
-    stages = ["preprocess", "irhairnet", f"grow_{args.grower}", "groom", "metrics", "write"]
+    stages = ["preprocess", "irhairnet", f"grow_{args.grower}", "curl", "groom", "metrics", "write"]
     t0 = [time.perf_counter()]
     seen = []
 
@@ -27,7 +27,7 @@ def _cmd_run(args) -> int:
               device=args.device, seed=args.seed, n_strands=args.strands, resolution=args.resolution,
               weights=args.weights, previews=not args.no_previews, progress=progress,
               aligned=args.aligned, flip_average=args.flip_average, face_index=args.face_index,
-              hairseg_weights=args.hairseg_weights, rooting=args.rooting)
+              hairseg_weights=args.hairseg_weights, rooting=args.rooting, curl=args.curl)
     print(f"      done in {time.perf_counter() - t0[0]:.2f} s", file=sys.stderr, flush=True)
     from pipeline.photo.checks import format_warning
 
@@ -42,6 +42,13 @@ def _cmd_run(args) -> int:
     if a:
         print(f"roots on the scalp {100 * a['valid_roots']:.1f} %, points inside the head "
               f"{100 * a['penetration_points']:.2f} %, {a.get('guides', 0)} guides, {a.get('clumps', 0)} clumps")
+    c = res.report.get("curl") or {}
+    if c.get("applied"):
+        print(f"curl: {c['strands_curled']} strands, radius {c['radius_mm_median']:.1f} mm, period "
+              f"{c['period_mm_median']:.1f} mm (median arc/chord {c['arc_chord_median_before'] or 0:.2f} -> "
+              f"{c['arc_chord_median_after'] or 0:.2f})")
+    elif c:
+        print(f"curl: none ({'straight hair in the photo' if c.get('mode') == 'auto' else 'off'})")
     for name, path in sorted(res.files.items()):
         print(f"  {path}")
     return 0
@@ -82,6 +89,9 @@ def register(subparsers) -> None:
     p.add_argument("--hairseg-weights", default=None,
                    help="hair-segmenter weights for the automatic mask (default: weights/hairseg.pt)")
     p.add_argument("--no-previews", action="store_true", help="skip the preview PNGs")
+    p.add_argument("--curl", default="auto", metavar="auto|none|RADIUS_MM,PERIOD_MM",
+                   help="strand curl after growth: 'auto' (default: estimated from the photo, none on straight "
+                        "hair), 'none' (the grown strands as they are) or a fixed radius and period in mm, e.g. 6,25")
     p.add_argument("--flip-average", action="store_true",
                    help="average IRHairNet's fields with those of the mirrored photo (twice its time)")
     p.set_defaults(func=_cmd_run)

@@ -8,6 +8,7 @@
        on the covered scalp with bust collisions during growth (``rooting="scalp"``,
        :mod:`pipeline.groom.grow`), or seeded in the occupied volume, pruned and oriented
        (``rooting="volume"``, the earlier behaviour)
+    -> curl: strand-level curl estimated from the photo (:mod:`pipeline.curl`; ``curl=``)
     -> groom attributes: guides, clumps, tapered widths, the photo's hair colour
     -> metrics (incl. the asset numbers), exports, previews
 
@@ -315,6 +316,7 @@ def _checked_before_work(fn):
         if p["grower"] == "net":
             _weights_path(p["weights"], "growingnet.pt")
         _check_mask(p["image"], p["mask"])
+        _check_curl(p["curl"])
         opts = p.get("preprocess_opts", {})
         fi = opts.get("face_index", 0)
         if not isinstance(fi, (int, np.integer)) or isinstance(fi, bool) or fi < 0:
@@ -337,6 +339,15 @@ def _checked_before_work(fn):
     return checked
 
 
+def _check_curl(curl) -> None:
+    from pipeline.curl import CurlSpecError, parse_curl
+
+    try:
+        parse_curl(curl)
+    except CurlSpecError as exc:
+        raise RunError(str(exc)) from None
+
+
 def _check_mask(image, mask) -> None:
     """A user mask that cannot be used (unreadable, wrong size, empty, every pixel hair)
     is refused before any work."""
@@ -354,7 +365,8 @@ def _check_mask(image, mask) -> None:
 def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         formats: Sequence[str] = DEFAULT_FORMATS, device=None, seed: int = 0,
         n_strands: int = 10000, resolution: int = 1, weights=None, previews: bool = True,
-        progress=None, flip_average: bool = False, rooting: str = "scalp", **preprocess_opts) -> RunResult:
+        progress=None, flip_average: bool = False, rooting: str = "scalp", curl="auto",
+        **preprocess_opts) -> RunResult:
     """Portrait photo -> strands, fields, report and previews.
 
     Args:
@@ -376,6 +388,9 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
             photo (twice the network time; see ``weights/README.md`` for what it gives).
         rooting: "scalp" (strands rooted on the scalp, collisions during growth) or
             "volume" (seeds in the volume, no rooting: the earlier behaviour).
+        curl: strand curl after growth (:mod:`pipeline.curl`): "auto" (estimated from the
+            photo; none where the photo shows straight hair), "none" (the grown strands as
+            they are) or ``(radius_m, period_m)`` / "RADIUS_MM,PERIOD_MM".
         **preprocess_opts: passed to :func:`pipeline.photo.preprocess.preprocess`.
     """
     from pipeline.photo.preprocess import preprocess
@@ -396,11 +411,16 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
                        device=dev, weights=weights, rooting=rooting, info=info)
     if strands.num_strands == 0:
         raise RunError("no strand survived pruning: the predicted hair volume is too thin")
+    with timer.stage("curl"):
+        from pipeline.curl import apply_curl
+
+        strands, curl_report = apply_curl(strands, inputs, curl, seed=seed, grid=grid)
     with timer.stage("groom"):
         groom = make_groom(strands, inputs, seed)
     with timer.stage("metrics"):
         report = make_report(strands, inputs, occ, grid, grower, dev, seed)
         report["flip_average"] = bool(flip_average)
+        report["curl"] = curl_report
         report["asset"] = asset_report(strands, groom, info[0] if info else None, rooting)
     result = RunResult(strands, occ, ori, inputs, grid, timer.timings, report, groom=groom,
                        growth=info[0] if info else None)

@@ -41,6 +41,7 @@ style (18.9 on average) at 256 px to 3.6-17.2 deg (11.8) this way
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Optional
 
 import cv2
 import numpy as np
@@ -257,7 +258,7 @@ def pool_orientation(theta, confidence, factor: int):
 
 
 def pooled_orientation_map(image_fine, mask, mask_fine=None, *, factor: int = POOL_FACTOR,
-                           n_orient: int = 180, refine: int = 2, device=None):
+                           n_orient: int = 180, refine: int = 2, device=None, fine_maps: Optional[dict] = None):
     """The network's orientation input: :func:`orientation_map` of ``image_fine`` (fH, fW)
     (gray or RGB), with the refinement radius scaled by ``factor`` (the same radius in
     the scene as ``REFINE_SIGMA`` at the output resolution), pooled to the (H, W) grid of
@@ -266,7 +267,9 @@ def pooled_orientation_map(image_fine, mask, mask_fine=None, *, factor: int = PO
     ``mask`` (H, W) bool is the output's hair mask; ``mask_fine`` (fH, fW) the fine
     image's (default: ``mask`` upsampled). Filtering covers both masks, so every output
     mask pixel has ``factor**2`` filtered pixels. Returns theta (H, W) float32 in
-    [0, pi) and confidence (H, W) float32 in [0, 1], both zero outside ``mask``."""
+    [0, pi) and confidence (H, W) float32 in [0, 1], both zero outside ``mask``.
+    ``fine_maps`` (a dict) receives the unpooled ``"theta"`` / ``"confidence"`` (fH, fW)
+    (the curl estimate reads them)."""
     mask = np.asarray(mask).astype(bool)
     f = int(factor)
     if mask.ndim != 2:
@@ -283,6 +286,8 @@ def pooled_orientation_map(image_fine, mask, mask_fine=None, *, factor: int = PO
         cover = cover | mask_fine
     theta, conf = orientation_map(image_fine, cover, n_orient=n_orient, refine=refine, device=device,
                                   refine_sigma=REFINE_SIGMA * f)
+    if fine_maps is not None:
+        fine_maps["theta"], fine_maps["confidence"] = theta, conf
     theta, conf = pool_orientation(theta, conf, f)
     theta[~mask] = 0.0
     conf[~mask] = 0.0

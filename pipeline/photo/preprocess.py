@@ -61,7 +61,9 @@ class HairInputs:
     ``face`` the :class:`FaceBox` used (or None), ``photo`` the original RGB uint8,
     ``mask_photo`` (H,W) bool the hair mask in the photo's pixels, ``mask_source``
     ("user", "segmenter"), ``aligned_by`` ("face", "mask", "transform", "aligned") and
-    ``warnings`` (list of ``{"code", "message"}``, :mod:`pipeline.photo.checks`)."""
+    ``warnings`` (list of ``{"code", "message"}``, :mod:`pipeline.photo.checks`);
+    ``theta_fine`` / ``confidence_fine`` (F,F) the unpooled Gabor map when ``F`` is the
+    orientation's 2x filtering size (512), else None (the curl estimate reads them)."""
 
     image_256: np.ndarray
     image_fine: np.ndarray
@@ -80,6 +82,8 @@ class HairInputs:
     mask_source: str = "user"
     aligned_by: str = "face"
     warnings: List[Dict[str, str]] = field(default_factory=list)
+    theta_fine: Optional[np.ndarray] = None
+    confidence_fine: Optional[np.ndarray] = None
 
     @property
     def fine_size(self) -> int:
@@ -312,7 +316,8 @@ def preprocess(image, mask=None, *, transform=None, aligned: bool = False, face_
     else:
         image_2x = _warp(photo, M * 2.0, 2 * FRAME_SIZE)
         mask_2x = _warp_mask(user_mask, M * 2.0, 2 * FRAME_SIZE)
-    theta, conf = pooled_orientation_map(image_2x, mask_256, mask_2x, device=device)
+    fine_maps: Dict = {}
+    theta, conf = pooled_orientation_map(image_2x, mask_256, mask_2x, device=device, fine_maps=fine_maps)
     from pipeline.data.bust import bust_depth_map
 
     depth, bmask = bust_depth_map(FRAME_SIZE, grid)
@@ -321,4 +326,6 @@ def preprocess(image, mask=None, *, transform=None, aligned: bool = False, face_
         theta_256=theta, confidence_256=conf, orientation_256=encode_orientation(theta, mask_256),
         luminance_fine=luminance_map(image_fine, mask_fine), bust_depth_256=depth, bust_mask_256=bmask,
         transform=M, face=face, photo=photo, mask_photo=user_mask, mask_source=mask_source,
-        aligned_by=aligned_by, warnings=warnings)
+        aligned_by=aligned_by, warnings=warnings,
+        theta_fine=fine_maps["theta"] if fine_size == 2 * FRAME_SIZE else None,
+        confidence_fine=fine_maps["confidence"] if fine_size == 2 * FRAME_SIZE else None)

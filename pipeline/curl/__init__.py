@@ -1,0 +1,111 @@
+"""Strand-level curl detail from the photo (the job's ``curl`` stage).
+
+- :mod:`.estimate`: curl period / radius per region of the hair mask from the 512 px
+  Gabor map and luminance (a small fitted model, ``pipeline/assets/curl_model.json``);
+- :mod:`.apply`: the curl operator on grown strands (helix about each path, parameters
+  shared per clump, straight root, lengths kept, bust collisions) and the strand
+  measures (arc/chord ratio, curvature histogram);
+- :mod:`.braid`: three-strand braids and locks along the grown paths.
+
+:func:`apply_curl` is what :func:`pipeline.job.run.run` calls between growth and the groom.
+"""
+from __future__ import annotations
+
+from typing import Dict, Optional, Tuple, Union
+
+import numpy as np
+
+from kernels.strands import Strands
+
+CURL_MODES = ("auto", "none")
+
+
+class CurlSpecError(ValueError):
+    """A ``curl`` argument that is neither "auto", "none" nor (radius_m, period_m)."""
+
+
+def parse_curl(spec) -> Union[str, Tuple[float, float]]:
+    """"auto" / "none" / ``(radius_m, period_m)`` (a pair, or "R_MM,P_MM" text in millimetres)."""
+    if isinstance(spec, str):
+        s = spec.strip().lower()
+        if s in CURL_MODES:
+            return s
+        parts = s.split(",")
+        if len(parts) == 2:
+            try:
+                r, p = (float(x) / 1000.0 for x in parts)
+            except ValueError:
+                r = p = float("nan")
+            spec = (r, p)
+        else:
+            raise CurlSpecError(f"curl must be 'auto', 'none' or 'RADIUS_MM,PERIOD_MM' (e.g. 6,25), got {spec!r}")
+    try:
+        r, p = (float(x) for x in spec)
+    except (TypeError, ValueError):
+        raise CurlSpecError(f"curl must be 'auto', 'none' or (radius_m, period_m), got {spec!r}") from None
+    if not (np.isfinite(r) and np.isfinite(p) and 0 <= r <= 0.05 and 0.002 <= p <= 0.3):
+        raise CurlSpecError(f"curl radius must be in [0, 50] mm and period in [2, 300] mm, got "
+                            f"{r * 1000:g} mm, {p * 1000:g} mm")
+    return (r, p)
+
+
+def photo_curl_estimate(inputs, model=None):
+    """:class:`.estimate.CurlEstimate` of preprocessed photo inputs: their 512 px Gabor map
+    (``theta_512`` / ``confidence_512`` when preprocessing kept them, else filtered here)
+    and luminance."""
+    from pipeline.curl.estimate import estimate_curl
+
+    theta = getattr(inputs, "theta_fine", None)
+    conf = getattr(inputs, "confidence_fine", None)
+    mask = np.asarray(inputs.mask_fine, bool)
+    if theta is None or conf is None or theta.shape != mask.shape:
+        from pipeline.photo.orientation import REFINE_SIGMA, orientation_map
+
+        theta, conf = orientation_map(inputs.image_fine, mask, refine_sigma=REFINE_SIGMA * mask.shape[0] / 256)
+    return estimate_curl(theta, conf, mask, model=model, luminance=getattr(inputs, "luminance_fine", None))
+
+
+def apply_curl(strands: Strands, inputs, spec="auto", seed: int = 0, grid=None,
+               estimate=None) -> Tuple[Strands, Dict]:
+    """Curl the grown strands as ``spec`` says -> ``(strands, report)``; the report is the
+    job's ``"curl"`` section (mode, the photo's estimate, what was applied). ``"none"``
+    returns the very same strands object."""
+    from kernels.grid import HairGrid
+    from pipeline.curl.apply import GROWTH, STRAIGHT_M, arc_chord_ratio, clump_params, curl_strands
+    from pipeline.groom.structure import guides_and_clumps
+
+    mode = parse_curl(spec)
+    rep: Dict = {"mode": mode if isinstance(mode, str) else "fixed"}
+    if mode == "none" or strands.num_strands == 0:
+        rep["applied"] = False
+        return strands, rep
+    grid = HairGrid.default() if grid is None else grid
+    if mode == "auto":
+        est = photo_curl_estimate(inputs) if estimate is None else estimate
+        rep["estimate"] = est.to_dict()
+        if not est.curly:
+            rep["applied"] = False
+            return strands, rep
+        # per strand: the region of its lower half (the point at 75 % of its length)
+        size = est.image_size
+        mid = strands.resample(n=5, smooth=False).to_padded(5)[0][:, 3]
+        rows = np.asarray(grid.world_to_pixel(mid.astype(np.float64), size))[:, 1]
+        reg = est.region_of_rows(rows)
+        r = np.array([g.radius_m if g.curly else 0.0 for g in est.regions])[reg]
+        P = np.array([g.period_m if g.curly else 1.0 for g in est.regions])[reg]
+    else:
+        r, P = mode
+    _, group = guides_and_clumps(strands, seed=seed)
+    params = clump_params(group, r, P, seed)
+    before = arc_chord_ratio(strands)
+    out = curl_strands(strands, params)
+    after = arc_chord_ratio(out)
+    on = params.radius > 0
+    rep.update({"applied": True, "strands_curled": int(np.count_nonzero(on)),
+                "radius_mm_median": float(1000 * np.median(params.radius[on])) if on.any() else 0.0,
+                "period_mm_median": float(1000 * np.median(params.period[on])) if on.any() else 0.0,
+                "straight_root_mm": 1000 * STRAIGHT_M, "radius_growth_to_tip": GROWTH, "lengths": "kept",
+                "arc_chord_median_before": float(np.median(before)) if before.size else None,
+                "arc_chord_median_after": float(np.median(after)) if after.size else None,
+                "num_points_after": int(out.num_points)})
+    return out, rep

@@ -1,0 +1,197 @@
+"""The curl operator: grown strands -> strands that curl about their smooth paths.
+
+Per clump (the groom's clump ids, :func:`pipeline.groom.structure.guides_and_clumps`):
+a period ``P_c = P exp(N(0, PERIOD_JITTER))``, radius ``r_c = r exp(N(0, RADIUS_JITTER))``
+and phase ``U(0, 2 pi)`` drawn from ``seed`` (clumps curl together); each strand adds a
+small phase jitter. ``P`` / ``r`` are the estimate of the photo region the strand's
+lower half falls in (:class:`pipeline.curl.estimate.CurlEstimate`), or fixed values.
+
+Geometry (:func:`kernels.curl.curl_paths`): the path is resampled at
+``min(SPACING_M, P_c / POINTS_PER_TURN)``; the first ``STRAIGHT_M`` at the root stay on
+the path, the radius ramps in over ``RAMP_M`` and grows by ``GROWTH`` to the tip.
+Lengths (``length``): ``"keep"`` (default) keeps each strand's arc length: the helix
+covers only the first ``straight + (L - straight) / f`` of the path, ``f`` the helix
+length factor (curly hair shrinks, as in the generator); ``"path"`` keeps the whole
+path (arc length grows by ``f``).
+No point inside the head: every point but the root is pushed ``COLLISION_OFFSET_M``
+out of the bust's SDF grid (:class:`kernels.sdf_grid.SdfGridTable`), and points the
+exact SDF still finds inside are moved out by :func:`pipeline.data.bust.push_outside`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+import torch
+
+from kernels.strands import Strands
+
+STRAIGHT_M = 0.01
+RAMP_M = 0.01
+GROWTH = 0.3
+SPACING_M = 0.003
+POINTS_PER_TURN = 12
+PERIOD_JITTER = 0.08
+RADIUS_JITTER = 0.15
+STRAND_PHASE_JITTER = 0.4
+COLLISION_OFFSET_M = 0.001
+#: a curl tighter than this radius (m) is not applied
+MIN_RADIUS_M = 0.0005
+LENGTH_MODES = ("keep", "path")
+
+
+@dataclass
+class CurlParams:
+    """Per-strand curl: radius, period, phase (S,) float32 (metres, radians)."""
+
+    radius: np.ndarray
+    period: np.ndarray
+    phase: np.ndarray
+
+
+def clump_params(group_id, radius, period, seed: int) -> CurlParams:
+    """Per-strand curl of strands in clumps ``group_id`` (S,) with base ``radius`` /
+    ``period`` (scalars or (S,) per strand, e.g. by region): per-clump jitter and phase
+    (module docstring), deterministic for ``seed``."""
+    g = np.asarray(group_id, np.int64).reshape(-1)
+    S = len(g)
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xC0C1])
+    C = int(g.max()) + 1 if S else 0
+    pj = np.exp(rng.normal(0, PERIOD_JITTER, C))
+    rj = np.exp(rng.normal(0, RADIUS_JITTER, C))
+    ph = rng.uniform(0, 2 * np.pi, C)
+    sj = rng.normal(0, STRAND_PHASE_JITTER, S)
+    r = np.broadcast_to(np.asarray(radius, np.float64), (S,)) * rj[g]
+    P = np.broadcast_to(np.asarray(period, np.float64), (S,)) * pj[g]
+    return CurlParams(r.astype(np.float32), P.astype(np.float32), (ph[g] + sj).astype(np.float32))
+
+
+def _bust_push(points: np.ndarray, keep_root: np.ndarray, collider) -> np.ndarray:
+    from pipeline.data.bust import bust_sdf, push_outside
+
+    p = np.ascontiguousarray(points, np.float32)
+    move = ~keep_root
+    idx = np.nonzero(move)[0]
+    if collider is not None and move.any():
+        q = collider.push(torch.from_numpy(p), COLLISION_OFFSET_M).cpu().numpy()
+        q[keep_root] = p[keep_root]
+        p = q
+        # the exact SDF only near the skin (a Lipschitz test on the grid)
+        dg, _ = collider.query(torch.from_numpy(p), cutoff=0.004)
+        idx = np.nonzero(move & (dg.cpu().numpy() < 0.004))[0]
+    else:
+        p = p.copy()
+    if idx.size:
+        d = np.asarray(bust_sdf(p[idx].astype(np.float64)))
+        bad = idx[d < 0]
+        if bad.size:
+            p[bad] = push_outside(p[bad].astype(np.float64), offset=COLLISION_OFFSET_M).astype(np.float32)
+    return p
+
+
+def curl_strands(strands: Strands, params: CurlParams, *, length: str = "keep", straight_m: float = STRAIGHT_M,
+                 collide: bool = True, collider=None, device=None) -> Strands:
+    """Strands curled by ``params`` (module docstring); roots unchanged. Strands whose
+    radius is below :data:`MIN_RADIUS_M` come back as they were (same points)."""
+    from kernels.curl import curl_paths, helix_length_factor
+
+    if length not in LENGTH_MODES:
+        raise ValueError(f"length must be one of {LENGTH_MODES}, got {length!r}")
+    S = strands.num_strands
+    for name in ("radius", "period", "phase"):
+        v = getattr(params, name)
+        if np.shape(v) != (S,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"curl {name} must be ({S},) finite values, got shape {np.shape(v)}")
+    if S == 0:
+        return strands
+    if np.any(params.period <= 0) or np.any(params.radius < 0):
+        raise ValueError("curl period must be > 0 and radius >= 0")
+    L = strands.lengths().astype(np.float64)
+    on = (params.radius >= MIN_RADIUS_M) & (L > straight_m) & (strands.counts >= 2)
+    if not on.any():
+        return strands
+    sub = strands.subset(np.nonzero(on)[0])
+    r, P, ph = params.radius[on], params.period[on], params.phase[on]
+    Ls = L[on]
+    f = helix_length_factor(r, P)
+    use = Ls if length == "path" else straight_m + (Ls - straight_m) / f
+    arc_out = straight_m + (use - straight_m) * f  # about the new arc length
+    step = np.minimum(SPACING_M, P / POINTS_PER_TURN)
+    n_out = np.maximum(np.ceil(arc_out / step).astype(np.int64) + 1, 2)
+    ref = _root_normals(sub)
+    dev = torch.device(device) if device is not None else torch.device("cpu")
+    pts, off = curl_paths(torch.from_numpy(sub.points).to(dev), torch.from_numpy(sub.offsets).to(dev), n_out,
+                          use.astype(np.float32), r, P, ph, np.float32(straight_m), ref, ramp=RAMP_M,
+                          growth=GROWTH, device=dev)
+    pts, off = pts.cpu().numpy(), off.cpu().numpy()
+    if collide:
+        root = np.zeros(len(pts), bool)
+        root[off[:-1]] = True
+        if collider is None:
+            from pipeline.groom.grow import bust_collider
+
+            collider = bust_collider("cpu")
+        pts = _bust_push(pts, root, collider)
+    curled = Strands(pts, off)
+    return _merge(strands, on, curled)
+
+
+def _root_normals(strands: Strands) -> np.ndarray:
+    """(S, 3) first-normal hints: the direction from the head centre to the root."""
+    from pipeline.data.bust import head_center
+
+    v = strands.roots().astype(np.float64) - np.asarray(head_center(), np.float64)
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    return (v / np.maximum(n, 1e-9)).astype(np.float32)
+
+
+def _merge(base: Strands, on: np.ndarray, curled: Strands) -> Strands:
+    """``base`` with the strands where ``on`` replaced by ``curled`` (in order)."""
+    counts = base.counts.copy()
+    counts[on] = curled.counts
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    pts = np.empty((int(offsets[-1]), 3), np.float32)
+    sid = np.repeat(np.arange(base.num_strands), counts)
+    keep = ~on[sid]
+    # unchanged strands: copy their points in order
+    src_keep = ~np.repeat(on, base.counts)
+    pts[keep] = base.points[src_keep]
+    pts[~keep] = curled.points
+    return Strands(pts, offsets)
+
+
+def arc_chord_ratio(strands: Strands, min_chord_m: float = 0.0, min_length_m: float = 0.04) -> np.ndarray:
+    """(K,) arc length / root-to-tip distance of strands longer than ``min_length_m``."""
+    L = strands.lengths()
+    if strands.num_strands == 0:
+        return np.zeros(0)
+    chord = np.linalg.norm(strands.tips() - strands.roots(), axis=1)
+    ok = (L > min_length_m) & (chord > max(min_chord_m, 1e-6))
+    return L[ok] / chord[ok]
+
+
+def curvature_histogram(strands: Strands, step_m: float = 0.002, bins=None) -> np.ndarray:
+    """Normalised histogram of the discrete curvature (1/m) of the strands resampled at
+    ``step_m``; ``bins`` default: 0 to 600 1/m in 30 bins (radius 1.7 mm and up)."""
+    bins = np.linspace(0.0, 600.0, 31) if bins is None else np.asarray(bins)
+    rs = strands.resample(step=step_m, smooth=False)
+    p = rs.points.astype(np.float64)
+    o = rs.offsets
+    idx = np.arange(1, len(p) - 1)
+    sid = rs.strand_ids()
+    ok = (sid[idx - 1] == sid[idx]) & (sid[idx + 1] == sid[idx])
+    idx = idx[ok]
+    a, b = p[idx] - p[idx - 1], p[idx + 1] - p[idx]
+    la, lb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+    good = (la > 1e-9) & (lb > 1e-9)
+    cosang = np.clip((a[good] * b[good]).sum(1) / (la[good] * lb[good]), -1, 1)
+    k = np.arccos(cosang) / (0.5 * (la[good] + lb[good]))
+    h, _ = np.histogram(np.clip(k, bins[0], bins[-1] - 1e-9), bins=bins)
+    del o
+    return h / max(h.sum(), 1)
+
+
+def histogram_distance(h1, h2) -> float:
+    """Earth mover's distance between two normalised histograms of the same bins, in bins."""
+    return float(np.abs(np.cumsum(np.asarray(h1) - np.asarray(h2))).sum())

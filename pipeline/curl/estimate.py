@@ -1,0 +1,289 @@
+"""How the hair curls, from the photo: curl period and radius per region of the hair mask.
+
+Input: the 512 px Gabor orientation map of the aligned photo (``theta`` (N, N) in [0, pi),
+``confidence`` (N, N), the hair ``mask`` (N, N) bool; the same frame as
+``pipeline.photo.preprocess.HairInputs``, pixel size ``HairGrid.image_pixel_size(N)``).
+
+Texture statistics (:func:`texture_features`): the hair is cut into overlapping square
+patches (``PATCH_PX`` wide, at least :data:`MIN_PATCH_COVER` of the patch in the mask);
+in each, the confidence-weighted double-angle field ``z = c exp(2i theta)`` is
+autocorrelated (FFT, mask-normalised) and read along the patch's mean hair direction and
+across it at the lags :data:`LAGS_PX`. A curl turns the orientation along the hair, so the
+along-hair correlation falls within half a period; straight hair keeps it. The
+confidence-weighted means over a region's patches, plus the median deviation of theta
+from its 6 and 12 px smoothed field, are the region's features.
+
+Model (:class:`CurlModel`, a JSON file ``pipeline/assets/curl_model.json`` fitted by
+``scripts/fit_curl_model.py`` on photo-like renders of the generator's training seeds):
+a logistic score ``p_curl`` (curly vs straight) and two ridge regressions, ``log period``
+and ``log(radius / period)``, on the standardised features. A region curls when
+``p_curl >= threshold``.
+
+Regions (:func:`estimate_curl`): the mask's rows split into :data:`N_REGIONS` bands of
+equal height (top to bottom: loose waves above, tight curls at the ends), plus the whole
+mask; a band with too few patches takes the whole mask's estimate.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import cv2
+import numpy as np
+
+PATCH_PX = 48
+PATCH_STRIDE = 16
+MIN_PATCH_COVER = 0.6
+LAGS_PX = (2, 3, 4, 6, 8, 11, 16, 22)
+N_REGIONS = 2
+MIN_PATCHES = 6
+FEATURE_NAMES = tuple([f"along_{d}" for d in LAGS_PX] + [f"across_{d}" for d in LAGS_PX]
+                      + [f"lum_along_{d}" for d in LAGS_PX] + [f"lum_across_{d}" for d in LAGS_PX]
+                      + ["dev6_deg", "dev12_deg", "conf_mean"])
+
+
+class CurlEstimateError(ValueError):
+    """The curl estimate cannot be made (bad maps, no model)."""
+
+
+def _deviation(theta, conf, mask, sigma):
+    c = (conf * mask).astype(np.float32)
+    z = np.stack([np.cos(2 * theta), np.sin(2 * theta)], -1).astype(np.float32)
+    w = cv2.GaussianBlur(c, (0, 0), sigma) + 1e-6
+    zs = np.stack([cv2.GaussianBlur(z[..., k] * c, (0, 0), sigma) for k in range(2)], -1) / w[..., None]
+    dev = 0.5 * np.arctan2(z[..., 1] * zs[..., 0] - z[..., 0] * zs[..., 1], (z * zs).sum(-1))
+    return np.abs(dev)
+
+
+def patch_grid(mask: np.ndarray):
+    """Top-left corners (K, 2) (row, col) of the patches of ``mask`` that are at least
+    :data:`MIN_PATCH_COVER` hair."""
+    m = mask.astype(np.float32)
+    N = m.shape[0]
+    cover = cv2.boxFilter(m, -1, (PATCH_PX, PATCH_PX), normalize=True, anchor=(0, 0),
+                          borderType=cv2.BORDER_CONSTANT)
+    ys = np.arange(0, N - PATCH_PX + 1, PATCH_STRIDE)
+    yy, xx = np.meshgrid(ys, ys, indexing="ij")
+    ok = cover[yy, xx] >= MIN_PATCH_COVER
+    return np.stack([yy[ok], xx[ok]], 1)
+
+
+def highpass_luminance(lum, mask, sigma: float = 8.0) -> np.ndarray:
+    """Luminance minus its mask-normalised Gaussian blur (``sigma`` px), zero off ``mask``."""
+    m = mask.astype(np.float32)
+    L = np.asarray(lum, np.float32) * m
+    low = cv2.GaussianBlur(L, (0, 0), sigma) / np.maximum(cv2.GaussianBlur(m, (0, 0), sigma), 1e-3)
+    return (L - low) * m
+
+
+def patch_features(theta, conf, mask, corners, lum=None) -> np.ndarray:
+    """(K, 4 len(LAGS_PX)) along/across correlations per patch of the double-angle field
+    and of the high-passed luminance (zeros without ``lum``), and (K,) patch weights."""
+    W = PATCH_PX
+    c = (conf * mask).astype(np.float64)
+    z = c * np.exp(2j * theta.astype(np.float64))
+    K = len(corners)
+    if K == 0:
+        return np.zeros((0, 4 * len(LAGS_PX))), np.zeros(0)
+    iy = corners[:, 0:1, None] + np.arange(W)[None, :, None]
+    ix = corners[:, 1:2, None] + np.arange(W)[None, None, :]
+    zp, cp = z[iy, ix], c[iy, ix]  # (K, W, W)
+    F = np.fft.fft2(zp, s=(2 * W, 2 * W))
+    Fc = np.fft.fft2(cp, s=(2 * W, 2 * W))
+    R = np.fft.ifft2(np.abs(F) ** 2).real
+    Nn = np.fft.ifft2(np.abs(Fc) ** 2).real
+    Rn = R / np.maximum(Nn, 1e-9)
+    Rn = Rn / np.maximum(Rn[:, :1, :1], 1e-9)
+    th = 0.5 * np.angle(zp.sum(axis=(1, 2)))
+    ux, uy = np.cos(th), -np.sin(th)  # along the hair, (col, row) with rows downward
+    lags = np.asarray(LAGS_PX, np.float64)
+    fields = [Rn]
+    if lum is not None:
+        hp = highpass_luminance(lum, mask).astype(np.float64)[iy, ix]
+        m2 = mask.astype(np.float64)[iy, ix]
+        Fl = np.fft.rfft2(hp, s=(2 * W, 2 * W))
+        Fm = np.fft.rfft2(m2, s=(2 * W, 2 * W))
+        Rl = np.fft.irfft2(np.abs(Fl) ** 2, s=(2 * W, 2 * W)) / np.maximum(
+            np.fft.irfft2(np.abs(Fm) ** 2, s=(2 * W, 2 * W)), 1e-9)
+        fields.append(Rl / np.maximum(Rl[:, :1, :1], 1e-12))
+    out = []
+    for R_ in fields:
+        for vx, vy in ((ux, uy), (-uy, ux)):
+            xx = np.round(lags[None] * vx[:, None]).astype(int) % (2 * W)
+            yy = np.round(lags[None] * vy[:, None]).astype(int) % (2 * W)
+            out.append(R_[np.arange(K)[:, None], yy, xx])
+    if lum is None:
+        out += [np.zeros((K, len(LAGS_PX)))] * 2
+    return np.concatenate(out, 1), cp.sum(axis=(1, 2))
+
+
+def texture_features(theta, conf, mask, rows: Optional[slice] = None, cache: Optional[dict] = None, lum=None):
+    """Feature vector (len(FEATURE_NAMES),) of the patches whose centre row lies in
+    ``rows`` (all when None) -> ``(features, n_patches)``; ``cache`` reuses the per-patch
+    work between calls on the same maps."""
+    cache = {} if cache is None else cache
+    if "corners" not in cache:
+        cache["corners"] = patch_grid(mask)
+        cache["pf"], cache["pw"] = patch_features(theta, conf, mask, cache["corners"], lum)
+        cache["dev6"] = _deviation(theta, conf, mask, 6.0)
+        cache["dev12"] = _deviation(theta, conf, mask, 12.0)
+    corners, pf, pw = cache["corners"], cache["pf"], cache["pw"]
+    centre = corners[:, 0] + PATCH_PX // 2 if len(corners) else np.zeros(0, int)
+    sel = np.ones(len(corners), bool) if rows is None else (centre >= rows.start) & (centre < rows.stop)
+    n = int(sel.sum())
+    if n == 0:
+        return np.full(len(FEATURE_NAMES), np.nan), 0
+    w = pw[sel] / max(float(pw[sel].sum()), 1e-12)
+    corr = (pf[sel] * w[:, None]).sum(0)
+    m = mask.astype(bool) & (conf > 0.3)
+    if rows is not None:
+        rm = np.zeros_like(m)
+        rm[rows] = True
+        m &= rm
+    if m.sum() < 20:
+        m = mask.astype(bool)
+    dev = [np.degrees(np.median(cache[k][m])) if m.any() else 0.0 for k in ("dev6", "dev12")]
+    cm = float(np.mean(conf[m])) if m.any() else 0.0
+    return np.concatenate([corr, dev, [cm]]), n
+
+
+@dataclass
+class CurlModel:
+    """Standardised-feature linear models (module docstring); JSON round trip."""
+
+    mean: List[float]
+    scale: List[float]
+    logit_w: List[float]
+    logit_b: float
+    period_w: List[float]
+    period_b: float
+    ratio_w: List[float]
+    ratio_b: float
+    threshold: float = 0.5
+    period_range_m: List[float] = field(default_factory=lambda: [0.005, 0.15])
+    ratio_range: List[float] = field(default_factory=lambda: [0.03, 0.6])
+    features: List[str] = field(default_factory=lambda: list(FEATURE_NAMES))
+    info: Dict = field(default_factory=dict)
+
+    def _x(self, f):
+        f = np.asarray(f, np.float64)
+        return (f - np.asarray(self.mean)) / np.asarray(self.scale)
+
+    def predict(self, f) -> Dict[str, float]:
+        x = self._x(f)
+        p = 1.0 / (1.0 + np.exp(-(x @ np.asarray(self.logit_w) + self.logit_b)))
+        per = float(np.clip(np.exp(x @ np.asarray(self.period_w) + self.period_b), *self.period_range_m))
+        ratio = float(np.clip(np.exp(x @ np.asarray(self.ratio_w) + self.ratio_b), *self.ratio_range))
+        return {"p_curl": float(p), "period_m": per, "radius_m": per * ratio}
+
+    def save(self, path) -> None:
+        Path(path).write_text(json.dumps(asdict(self), indent=1))
+
+    @classmethod
+    def load(cls, path) -> "CurlModel":
+        p = Path(path)
+        if not p.is_file():
+            raise CurlEstimateError(f"curl model not found: {p} (fit one with scripts/fit_curl_model.py)")
+        d = json.loads(p.read_text())
+        if tuple(d.get("features", ())) != FEATURE_NAMES:
+            raise CurlEstimateError(f"{p}: fitted on other features than this code computes; refit it")
+        return cls(**d)
+
+
+_MODEL: Dict[str, CurlModel] = {}
+
+
+def default_model() -> CurlModel:
+    from pipeline.paths import CURL_MODEL
+
+    key = str(CURL_MODEL)
+    if key not in _MODEL:
+        _MODEL[key] = CurlModel.load(CURL_MODEL)
+    return _MODEL[key]
+
+
+@dataclass
+class RegionCurl:
+    """One region's estimate: image rows ``[row0, row1)`` of the 512 frame, whether it
+    curls, period and radius (metres), the model's curl probability and patch count."""
+
+    row0: int
+    row1: int
+    curly: bool
+    period_m: float
+    radius_m: float
+    p_curl: float
+    patches: int
+
+
+@dataclass
+class CurlEstimate:
+    """The photo's curl: ``whole`` (the whole mask) and ``regions`` (top to bottom)."""
+
+    whole: RegionCurl
+    regions: List[RegionCurl]
+    image_size: int
+
+    @property
+    def curly(self) -> bool:
+        return any(r.curly for r in self.regions) or self.whole.curly
+
+    def region_of_rows(self, rows) -> np.ndarray:
+        """Region index (K,) for image rows (K,) of the estimate's frame."""
+        r = np.asarray(rows, np.float64)
+        edges = np.array([g.row1 for g in self.regions[:-1]], np.float64)
+        return np.searchsorted(edges, r, side="right")
+
+    def to_dict(self) -> Dict:
+        return {"curly": bool(self.curly), "whole": asdict(self.whole),
+                "regions": [asdict(r) for r in self.regions], "image_size": int(self.image_size)}
+
+
+def estimate_curl(theta, confidence, mask, model: Optional[CurlModel] = None,
+                  n_regions: int = N_REGIONS, luminance=None) -> CurlEstimate:
+    """Curl period / radius of the hair in ``mask`` (rules in the module docstring);
+    ``luminance`` (N, N) in [0, 1] the photo's luminance (``HairInputs.luminance_fine``)."""
+    theta = np.asarray(theta, np.float32)
+    conf = np.asarray(confidence, np.float32)
+    mask = np.asarray(mask).astype(bool)
+    if theta.ndim != 2 or theta.shape[0] != theta.shape[1] or conf.shape != theta.shape or mask.shape != theta.shape:
+        raise CurlEstimateError(f"theta, confidence and mask must be one square (N, N) shape, got "
+                                f"{theta.shape}, {conf.shape}, {mask.shape}")
+    if not np.all(np.isfinite(theta)) or not np.all(np.isfinite(conf)):
+        raise CurlEstimateError("theta / confidence contain NaN or inf")
+    model = default_model() if model is None else model
+    N = theta.shape[0]
+    # the features were fitted at 512 px: resample other sizes (angles by nearest pixel)
+    if N != 512:
+        theta = cv2.resize(theta, (512, 512), interpolation=cv2.INTER_NEAREST)
+        conf = cv2.resize(conf, (512, 512), interpolation=cv2.INTER_LINEAR)
+        mask = cv2.resize(mask.astype(np.uint8), (512, 512), interpolation=cv2.INTER_NEAREST).astype(bool)
+        if luminance is not None:
+            luminance = cv2.resize(np.asarray(luminance, np.float32), (512, 512), interpolation=cv2.INTER_LINEAR)
+    cache: dict = {}
+
+    def region(rows, r0, r1, fallback=None):
+        f, n = texture_features(theta, conf, mask, rows, cache, lum=luminance)
+        if n < MIN_PATCHES and fallback is not None:
+            return RegionCurl(r0, r1, fallback.curly, fallback.period_m, fallback.radius_m, fallback.p_curl, n)
+        if n == 0:
+            return RegionCurl(r0, r1, False, 0.0, 0.0, 0.0, 0)
+        pr = model.predict(f)
+        curly = pr["p_curl"] >= model.threshold
+        return RegionCurl(r0, r1, bool(curly), pr["period_m"], pr["radius_m"], pr["p_curl"], n)
+
+    rows = np.nonzero(mask.any(axis=1))[0]
+    if rows.size == 0:
+        z = RegionCurl(0, N, False, 0.0, 0.0, 0.0, 0)
+        return CurlEstimate(z, [z], N)
+    whole = region(None, 0, 512)
+    lo, hi = int(rows[0]), int(rows[-1]) + 1
+    edges = np.linspace(lo, hi, int(n_regions) + 1).round().astype(int)
+    edges[0], edges[-1] = 0, 512
+    regs = [region(slice(int(a), int(b)), int(a), int(b), whole) for a, b in zip(edges[:-1], edges[1:])]
+    s = N / 512.0
+    for g in [whole] + regs:
+        g.row0, g.row1 = int(round(g.row0 * s)), int(round(g.row1 * s))
+    return CurlEstimate(whole, regs, N)

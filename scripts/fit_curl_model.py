@@ -1,0 +1,166 @@
+"""Fit the photo curl model (``pipeline/assets/curl_model.json``) on photo-like renders.
+
+    python scripts/fit_curl_model.py --cache DIR [--seeds 1001-1008] [--out pipeline/assets/curl_model.json]
+
+For every training seed and style of :data:`CURLY` + :data:`STRAIGHT`: the generator's
+hairstyle (10,000 strands), its photo-like render at 512 px
+(:func:`pipeline.data.synth_render.photo_render`) and the Gabor map the job filters at
+512 (:func:`pipeline.photo.orientation.orientation_map`, refinement radius 3 px), cached
+as ``DIR/STYLE_SEED.npz``. Features (:func:`pipeline.curl.estimate.texture_features`) of
+the whole mask and of each row band; targets: curly (the curl families) vs straight, the
+period (``curl_period``; ``wave_period`` for long_wavy) and ``radius / period`` (mean
+helix radius ``curl_radius (1 + curl_growth / 2)``; ``wave_amplitude``). Logistic
+regression (IRLS, L2) and two ridge regressions on standardised features.
+The model file lists its seeds; ``bench/bench_curl.py`` refuses to score on them (it uses
+9000+).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from pipeline.curl.estimate import FEATURE_NAMES, N_REGIONS, CurlModel, texture_features  # noqa: E402
+
+CURLY = ("curly", "coily", "long_curly", "long_wavy")
+STRAIGHT = ("long_straight", "bob", "shoulder")
+#: the 512 px Gabor map of the job (pooled_orientation_map at 2x: refinement radius 1.5 * 2 px)
+REFINE_SIGMA_512 = 3.0
+
+
+def truth(prm: dict):
+    """(curly, period m, radius m) of one hairstyle's parameters."""
+    st = prm["style"]
+    if st in ("curly", "coily", "long_curly"):
+        return True, prm["curl_period"], prm["curl_radius"] * (1 + 0.5 * prm["curl_growth"])
+    if st == "long_wavy":
+        return True, prm["wave_period"], prm["wave_amplitude"]
+    if st == "braids":
+        return False, prm["braid_period"], prm["braid_width"]
+    return False, 0.0, 0.0
+
+
+def render(style: str, seed: int, cache: pathlib.Path, n_strands: int = 10000) -> dict:
+    """The cached render of one hairstyle: theta, conf, mask (512), rgb, params (JSON)."""
+    import dataclasses
+
+    p = cache / f"{style}_{seed}.npz"
+    if not p.exists():
+        from kernels.grid import HairGrid
+        from pipeline.data.synth import generate, sample_params
+        from pipeline.data.synth_render import photo_render
+        from pipeline.photo.orientation import orientation_map
+
+        s = generate(style, seed, n_strands=n_strands)
+        prm = sample_params(style, np.random.default_rng(seed))
+        rgb, r = photo_render(s.points, s.offsets, HairGrid.default(), 512, seed=seed)
+        m = r.mask.cpu().numpy()
+        th, cf = orientation_map(rgb, m, refine_sigma=REFINE_SIGMA_512)
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_suffix(".tmp.npz")
+        np.savez_compressed(tmp, rgb=rgb, mask=m, theta=th, conf=cf, params=json.dumps(dataclasses.asdict(prm)))
+        tmp.replace(p)
+    d = np.load(p)
+    return {"theta": d["theta"], "conf": d["conf"], "mask": d["mask"].astype(bool), "rgb": d["rgb"],
+            "params": json.loads(str(d["params"]))}
+
+
+def region_rows(mask, n=N_REGIONS):
+    rows = np.nonzero(mask.any(axis=1))[0]
+    e = np.linspace(rows[0], rows[-1] + 1, n + 1).round().astype(int)
+    return [slice(int(a), int(b)) for a, b in zip(e[:-1], e[1:])]
+
+
+def sample_rows(d: dict):
+    """Feature rows of one render: the whole mask and each row band with enough patches."""
+    from pipeline.photo.preprocess import luminance_map
+
+    cache: dict = {}
+    out = []
+    lum = luminance_map(d["rgb"], d["mask"])
+    for rows in [None] + region_rows(d["mask"]):
+        f, n = texture_features(d["theta"], d["conf"], d["mask"], rows, cache, lum=lum)
+        if n >= 6:
+            out.append(f)
+    return out
+
+
+def _logistic(X, y, lam=1.0, iters=50):
+    w = np.zeros(X.shape[1] + 1)
+    A = np.concatenate([X, np.ones((len(X), 1))], 1)
+    reg = lam * np.eye(A.shape[1])
+    reg[-1, -1] = 0.0
+    for _ in range(iters):
+        p = 1 / (1 + np.exp(-A @ w))
+        g = A.T @ (p - y) + reg @ w
+        H = (A * (p * (1 - p))[:, None]).T @ A + reg
+        w -= np.linalg.solve(H, g)
+    return w[:-1], float(w[-1])
+
+
+def _ridge(X, y, lam=1.0):
+    A = np.concatenate([X, np.ones((len(X), 1))], 1)
+    reg = lam * np.eye(A.shape[1])
+    reg[-1, -1] = 0.0
+    w = np.linalg.solve(A.T @ A + reg, A.T @ y)
+    return w[:-1], float(w[-1])
+
+
+def fit(rows, lam_logit=1.0, lam_ridge=3.0) -> CurlModel:
+    """rows: [(features, curly, period, radius)] -> CurlModel."""
+    F = np.array([r[0] for r in rows])
+    y = np.array([float(r[1]) for r in rows])
+    mean, scale = F.mean(0), F.std(0) + 1e-9
+    X = (F - mean) / scale
+    lw, lb = _logistic(X, y, lam_logit)
+    c = y > 0.5
+    pw, pb = _ridge(X[c], np.log([r[2] for r, k in zip(rows, c) if k]), lam_ridge)
+    rw, rb = _ridge(X[c], np.log([r[3] / r[2] for r, k in zip(rows, c) if k]), lam_ridge)
+    return CurlModel(mean=mean.tolist(), scale=scale.tolist(), logit_w=lw.tolist(), logit_b=lb,
+                     period_w=pw.tolist(), period_b=pb, ratio_w=rw.tolist(), ratio_b=rb)
+
+
+def _seeds(text: str):
+    a, _, b = text.partition("-")
+    s = list(range(int(a), int(b) + 1)) if b else [int(x) for x in text.split(",")]
+    if not s or any(x < 0 for x in s):
+        raise argparse.ArgumentTypeError("seeds must be non-negative integers")
+    return s
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cache", required=True, help="render cache folder")
+    ap.add_argument("--seeds", type=_seeds, default=_seeds("1001-1008"))
+    ap.add_argument("--out", default=str(ROOT / "pipeline" / "assets" / "curl_model.json"))
+    a = ap.parse_args(argv)
+    rows, names = [], []
+    for seed in a.seeds:
+        for style in CURLY + STRAIGHT:
+            d = render(style, seed, pathlib.Path(a.cache))
+            curly, per, rad = truth(d["params"])
+            for f in sample_rows(d):
+                rows.append((f, curly, per, rad))
+                names.append(f"{style}_{seed}")
+            print(f"{style} {seed}", flush=True)
+    m = fit(rows)
+    # training fit, reported in the model file
+    pred = [m.predict(r[0]) for r in rows]
+    acc = np.mean([(p["p_curl"] >= m.threshold) == r[1] for p, r in zip(pred, rows)])
+    err = [abs(p["period_m"] / r[2] - 1) for p, r in zip(pred, rows) if r[1]]
+    m.info = {"seeds": a.seeds, "styles_curly": list(CURLY), "styles_straight": list(STRAIGHT), "rows": len(rows),
+              "train_accuracy": float(acc), "train_period_rel_error_median": float(np.median(err)),
+              "train_period_within_25pct": float(np.mean(np.array(err) <= 0.25))}
+    m.save(a.out)
+    print(json.dumps(m.info, indent=1))
+
+
+if __name__ == "__main__":
+    main()
