@@ -1,6 +1,7 @@
 """Fit the photo curl model (``pipeline/assets/curl_model.json``) on photo-like renders.
 
-    python scripts/fit_curl_model.py --cache DIR [--seeds 1001-1008] [--out pipeline/assets/curl_model.json]
+    python scripts/fit_curl_model.py --cache DIR [--seeds 1001-1008] [--photos FIGARO_TRAIN --per-class 12]
+        [--out pipeline/assets/curl_model.json]
 
 For every training seed and style of :data:`CURLY` + :data:`STRAIGHT`: the generator's
 hairstyle (10,000 strands), its photo-like render at 512 px
@@ -11,6 +12,13 @@ the whole mask and of each row band; targets: curly (the curl families) vs strai
 period (``curl_period``; ``wave_period`` for long_wavy) and ``radius / period`` (mean
 helix radius ``curl_radius (1 + curl_growth / 2)``; ``wave_amplitude``). Logistic
 regression (IRLS, L2) and two ridge regressions on standardised features.
+
+``--photos``: Figaro1k *training* photos (``fig_NNNNN.jpg`` + ``_hair.png``; class
+``(n - 1) // 150``: 0 straight, 1 wavy, 2 curly, 3 kinky, 4 braids, 5 dreadlocks),
+``--per-class`` evenly spaced ones of classes 0-5, preprocessed with their ground-truth
+mask (the job's 512 px Gabor map and luminance, cached as ``DIR/photo_NAME.npz``). They
+join the curl classifier (straight 0; curly and kinky 1; wavy left out) and are the
+braid and lock detectors' data (braids vs the rest, dreadlocks vs the rest).
 The model file lists its seeds; ``bench/bench_curl.py`` refuses to score on them (it uses
 9000+).
 """
@@ -72,6 +80,36 @@ def render(style: str, seed: int, cache: pathlib.Path, n_strands: int = 10000) -
             "params": json.loads(str(d["params"]))}
 
 
+def photo_maps(path: pathlib.Path, cache: pathlib.Path) -> dict:
+    """The cached 512 px maps of one photo preprocessed with its ground-truth mask."""
+    p = cache / f"photo_{path.stem}.npz"
+    if not p.exists():
+        from pipeline.photo.preprocess import preprocess
+
+        inp = preprocess(path, mask=path.with_name(path.stem + "_hair.png"))
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_suffix(".tmp.npz")
+        np.savez_compressed(tmp, theta=inp.theta_fine, conf=inp.confidence_fine, mask=inp.mask_fine,
+                            lum=inp.luminance_fine)
+        tmp.replace(p)
+    d = np.load(p)
+    return {"theta": d["theta"], "conf": d["conf"], "mask": d["mask"].astype(bool), "lum": d["lum"]}
+
+
+def figaro_photos(folder: pathlib.Path, per_class: int):
+    """[(class, path)] of ``per_class`` evenly spaced photos of each class 0-5."""
+    by = {}
+    for p in sorted(folder.glob("fig_*.jpg")):
+        c = (int(p.stem.split("_")[1]) - 1) // 150
+        if c <= 5:
+            by.setdefault(c, []).append(p)
+    out = []
+    for c, files in sorted(by.items()):
+        idx = np.unique(np.round(np.linspace(0, len(files) - 1, min(per_class, len(files)))).astype(int))
+        out += [(c, files[i]) for i in idx]
+    return out
+
+
 def region_rows(mask, n=N_REGIONS):
     rows = np.nonzero(mask.any(axis=1))[0]
     e = np.linspace(rows[0], rows[-1] + 1, n + 1).round().astype(int)
@@ -84,7 +122,7 @@ def sample_rows(d: dict):
 
     cache: dict = {}
     out = []
-    lum = luminance_map(d["rgb"], d["mask"])
+    lum = d["lum"] if "lum" in d else luminance_map(d["rgb"], d["mask"])
     for rows in [None] + region_rows(d["mask"]):
         f, n = texture_features(d["theta"], d["conf"], d["mask"], rows, cache, lum=lum)
         if n >= 6:
@@ -113,18 +151,33 @@ def _ridge(X, y, lam=1.0):
     return w[:-1], float(w[-1])
 
 
-def fit(rows, lam_logit=1.0, lam_ridge=3.0) -> CurlModel:
-    """rows: [(features, curly, period, radius)] -> CurlModel."""
+def fit(rows, lam_logit=1.0, lam_ridge=3.0, photo_rows=()) -> CurlModel:
+    """rows: [(features, curly, period, radius)] of renders; photo_rows: [(features,
+    Figaro class)] -> CurlModel (module docstring)."""
     F = np.array([r[0] for r in rows])
     y = np.array([float(r[1]) for r in rows])
-    mean, scale = F.mean(0), F.std(0) + 1e-9
+    P = np.array([r[0] for r in photo_rows]).reshape(-1, F.shape[1])
+    pc = np.array([r[1] for r in photo_rows], np.int64)
+    allF = np.concatenate([F, P])
+    mean, scale = allF.mean(0), allF.std(0) + 1e-9
     X = (F - mean) / scale
-    lw, lb = _logistic(X, y, lam_logit)
+    XP = (P - mean) / scale
+    use = np.isin(pc, (0, 2, 3))
+    lw, lb = _logistic(np.concatenate([X, XP[use]]), np.concatenate([y, (pc[use] >= 2).astype(float)]), lam_logit)
+    det = {}
+    for name, cls in (("braid", 4), ("locks", 5)):
+        if (pc == cls).any():
+            det[name] = _logistic(np.concatenate([X, XP]), np.concatenate([np.zeros(len(X)), (pc == cls).astype(float)]),
+                                  lam_logit)
     c = y > 0.5
     pw, pb = _ridge(X[c], np.log([r[2] for r, k in zip(rows, c) if k]), lam_ridge)
     rw, rb = _ridge(X[c], np.log([r[3] / r[2] for r, k in zip(rows, c) if k]), lam_ridge)
     return CurlModel(mean=mean.tolist(), scale=scale.tolist(), logit_w=lw.tolist(), logit_b=lb,
-                     period_w=pw.tolist(), period_b=pb, ratio_w=rw.tolist(), ratio_b=rb)
+                     period_w=pw.tolist(), period_b=pb, ratio_w=rw.tolist(), ratio_b=rb,
+                     braid_w=det["braid"][0].tolist() if "braid" in det else None,
+                     braid_b=det["braid"][1] if "braid" in det else 0.0,
+                     locks_w=det["locks"][0].tolist() if "locks" in det else None,
+                     locks_b=det["locks"][1] if "locks" in det else 0.0)
 
 
 def _seeds(text: str):
@@ -140,6 +193,8 @@ def main(argv=None):
     ap.add_argument("--cache", required=True, help="render cache folder")
     ap.add_argument("--seeds", type=_seeds, default=_seeds("1001-1008"))
     ap.add_argument("--out", default=str(ROOT / "pipeline" / "assets" / "curl_model.json"))
+    ap.add_argument("--photos", default=None, help="Figaro1k training folder (optional)")
+    ap.add_argument("--per-class", type=int, default=12, help="photos per Figaro class")
     a = ap.parse_args(argv)
     rows, names = [], []
     for seed in a.seeds:
@@ -150,14 +205,25 @@ def main(argv=None):
                 rows.append((f, curly, per, rad))
                 names.append(f"{style}_{seed}")
             print(f"{style} {seed}", flush=True)
-    m = fit(rows)
+    photo_rows = []
+    if a.photos:
+        if "test" in pathlib.Path(a.photos).name:
+            raise SystemExit("--photos: use the training split (the benchmark scores the test split)")
+        for c, p in figaro_photos(pathlib.Path(a.photos), a.per_class):
+            d = photo_maps(p, pathlib.Path(a.cache))
+            f, n = texture_features(d["theta"], d["conf"], d["mask"], None, {}, lum=d["lum"])
+            if n >= 6:
+                photo_rows.append((f, c))
+            print(f"photo {p.name} class {c}", flush=True)
+    m = fit(rows, photo_rows=photo_rows)
     # training fit, reported in the model file
     pred = [m.predict(r[0]) for r in rows]
     acc = np.mean([(p["p_curl"] >= m.threshold) == r[1] for p, r in zip(pred, rows)])
     err = [abs(p["period_m"] / r[2] - 1) for p, r in zip(pred, rows) if r[1]]
     m.info = {"seeds": a.seeds, "styles_curly": list(CURLY), "styles_straight": list(STRAIGHT), "rows": len(rows),
               "train_accuracy": float(acc), "train_period_rel_error_median": float(np.median(err)),
-              "train_period_within_25pct": float(np.mean(np.array(err) <= 0.25))}
+              "train_period_within_25pct": float(np.mean(np.array(err) <= 0.25)),
+              "photos": len(photo_rows), "photo_classes": sorted({int(c) for _, c in photo_rows})}
     m.save(a.out)
     print(json.dumps(m.info, indent=1))
 

@@ -43,7 +43,10 @@ def _cmd_run(args) -> int:
         print(f"roots on the scalp {100 * a['valid_roots']:.1f} %, points inside the head "
               f"{100 * a['penetration_points']:.2f} %, {a.get('guides', 0)} guides, {a.get('clumps', 0)} clumps")
     c = res.report.get("curl") or {}
-    if c.get("applied"):
+    if c.get("applied") and c.get("kind") in ("braids", "locks"):
+        print(f"curl: {c['strands_curled']} strands in {c.get('braids', c.get('locks'))} {c['kind']} (median arc/chord "
+              f"{c['arc_chord_median_before'] or 0:.2f} -> {c['arc_chord_median_after'] or 0:.2f})")
+    elif c.get("applied"):
         print(f"curl: {c['strands_curled']} strands, radius {c['radius_mm_median']:.1f} mm, period "
               f"{c['period_mm_median']:.1f} mm (median arc/chord {c['arc_chord_median_before'] or 0:.2f} -> "
               f"{c['arc_chord_median_after'] or 0:.2f})")

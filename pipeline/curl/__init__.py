@@ -65,6 +65,35 @@ def photo_curl_estimate(inputs, model=None):
     return estimate_curl(theta, conf, mask, model=model, luminance=getattr(inputs, "luminance_fine", None))
 
 
+#: strands per braid / per lock when the photo shows braids / dreadlocks
+STRANDS_PER_BRAID = 500
+STRANDS_PER_LOCK = 150
+
+
+def _weave(strands: Strands, kind: str, seed: int, rep: Dict) -> Tuple[Strands, Dict]:
+    """Braids or locks along the grown paths (:mod:`.braid`)."""
+    from pipeline.curl import braid as B
+    from pipeline.curl.apply import arc_chord_ratio
+
+    S = strands.num_strands
+    before = arc_chord_ratio(strands)
+    if kind == "braids":
+        n = int(np.clip(S // STRANDS_PER_BRAID, 1, max(S // 3, 1)))
+        width, period = 0.6 * B.BRAID_WIDTH_M, 0.8 * B.BRAID_PERIOD_M
+        out = B.braid_strands(strands, B.group_braids(strands, n, width=width, seed=seed), width=width, period=period)
+        rep.update({"braids": n, "braid_width_mm": 1000 * width, "braid_period_mm": 1000 * period})
+    else:
+        n = int(np.clip(S // STRANDS_PER_LOCK, 1, max(S // 3, 1)))
+        out = B.lock_strands(strands, n, seed=seed)
+        rep.update({"locks": n, "lock_radius_mm": 1000 * B.LOCK_RADIUS_M})
+    after = arc_chord_ratio(out)
+    rep.update({"applied": True, "kind": kind, "strands_curled": int(S),
+                "arc_chord_median_before": float(np.median(before)) if before.size else None,
+                "arc_chord_median_after": float(np.median(after)) if after.size else None,
+                "num_points_after": int(out.num_points)})
+    return out, rep
+
+
 def apply_curl(strands: Strands, inputs, spec="auto", seed: int = 0, grid=None,
                estimate=None) -> Tuple[Strands, Dict]:
     """Curl the grown strands as ``spec`` says -> ``(strands, report)``; the report is the
@@ -83,6 +112,8 @@ def apply_curl(strands: Strands, inputs, spec="auto", seed: int = 0, grid=None,
     if mode == "auto":
         est = photo_curl_estimate(inputs) if estimate is None else estimate
         rep["estimate"] = est.to_dict()
+        if est.kind in ("braids", "locks"):
+            return _weave(strands, est.kind, seed, rep)
         if not est.curly:
             rep["applied"] = False
             return strands, rep
@@ -101,7 +132,7 @@ def apply_curl(strands: Strands, inputs, spec="auto", seed: int = 0, grid=None,
     out = curl_strands(strands, params)
     after = arc_chord_ratio(out)
     on = params.radius > 0
-    rep.update({"applied": True, "strands_curled": int(np.count_nonzero(on)),
+    rep.update({"applied": True, "kind": "curl", "strands_curled": int(np.count_nonzero(on)),
                 "radius_mm_median": float(1000 * np.median(params.radius[on])) if on.any() else 0.0,
                 "period_mm_median": float(1000 * np.median(params.period[on])) if on.any() else 0.0,
                 "straight_root_mm": 1000 * STRAIGHT_M, "radius_growth_to_tip": GROWTH, "lengths": "kept",

@@ -114,7 +114,9 @@ def curl_strands(strands: Strands, params: CurlParams, *, length: str = "keep", 
     sub = strands.subset(np.nonzero(on)[0])
     r, P, ph = params.radius[on], params.period[on], params.phase[on]
     Ls = L[on]
-    f = helix_length_factor(r, P)
+    # the helix length factor averaged along the strand (the radius grows by GROWTH to the tip)
+    u = np.linspace(0.0, 1.0, 9)[None, :]
+    f = helix_length_factor(r[:, None] * (1.0 + GROWTH * u), P[:, None]).mean(1)
     use = Ls if length == "path" else straight_m + (Ls - straight_m) / f
     arc_out = straight_m + (use - straight_m) * f  # about the new arc length
     step = np.minimum(SPACING_M, P / POINTS_PER_TURN)

@@ -1,7 +1,8 @@
 """Three-strand braids and locks from grown strands, with the generator's braid geometry.
 
 Grouping (:func:`group_braids`): strands are clustered into ``n_braids`` braids by the
-position of their path at :data:`GROUP_AT` of their length (k-means, seeded); in each
+position of their path at :data:`GROUP_AT` of their length (k-means from a farthest-point
+start, seeded); in each
 braid the strands are split into three bundles, contiguous thirds of their roots' angle
 about the braid's root centroid (as ``pipeline.data.synth_tied`` splits a tie's strands),
 and get an offset inside their bundle (uniform in a disk of :data:`BUNDLE_RADIUS` times
@@ -48,8 +49,12 @@ class BraidGroups:
 
 
 def _kmeans(x: np.ndarray, k: int, seed: int, iters: int = 20) -> np.ndarray:
+    """Labels (N,) of k-means on points (N, 3), started from a farthest-point subset
+    (from a point drawn with ``seed``)."""
+    from pipeline.data.synth_ops import farthest_point_sampling
+
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xB4A1])
-    c = x[rng.choice(len(x), k, replace=False)].copy()
+    c = x[farthest_point_sampling(x, k, start=int(rng.integers(len(x))))].copy()
     lab = np.zeros(len(x), np.int64)
     for _ in range(iters):
         d = ((x[:, None, :] - c[None]) ** 2).sum(-1)

@@ -14,10 +14,13 @@ confidence-weighted means over a region's patches, plus the median deviation of 
 from its 6 and 12 px smoothed field, are the region's features.
 
 Model (:class:`CurlModel`, a JSON file ``pipeline/assets/curl_model.json`` fitted by
-``scripts/fit_curl_model.py`` on photo-like renders of the generator's training seeds):
-a logistic score ``p_curl`` (curly vs straight) and two ridge regressions, ``log period``
-and ``log(radius / period)``, on the standardised features. A region curls when
-``p_curl >= threshold``.
+``scripts/fit_curl_model.py`` on photo-like renders of the generator's training seeds and
+Figaro1k training photos): a logistic score ``p_curl`` (curly vs straight), two ridge
+regressions, ``log period`` and ``log(radius / period)`` (renders only: the only data
+with a known period), and two logistic detectors ``p_braid`` / ``p_locks`` (braids /
+dreadlocks photos vs the rest), on the standardised features. A region curls when
+``p_curl >= threshold``; :attr:`CurlEstimate.kind` says braids / locks where a detector
+says so.
 
 Regions (:func:`estimate_curl`): the mask's rows split into :data:`N_REGIONS` bands of
 equal height (top to bottom: loose waves above, tight curls at the ends), plus the whole
@@ -161,6 +164,10 @@ class CurlModel:
     period_b: float
     ratio_w: List[float]
     ratio_b: float
+    braid_w: Optional[List[float]] = None
+    braid_b: float = 0.0
+    locks_w: Optional[List[float]] = None
+    locks_b: float = 0.0
     threshold: float = 0.5
     period_range_m: List[float] = field(default_factory=lambda: [0.005, 0.15])
     ratio_range: List[float] = field(default_factory=lambda: [0.03, 0.6])
@@ -176,7 +183,12 @@ class CurlModel:
         p = 1.0 / (1.0 + np.exp(-(x @ np.asarray(self.logit_w) + self.logit_b)))
         per = float(np.clip(np.exp(x @ np.asarray(self.period_w) + self.period_b), *self.period_range_m))
         ratio = float(np.clip(np.exp(x @ np.asarray(self.ratio_w) + self.ratio_b), *self.ratio_range))
-        return {"p_curl": float(p), "period_m": per, "radius_m": per * ratio}
+        out = {"p_curl": float(p), "period_m": per, "radius_m": per * ratio, "p_braid": 0.0, "p_locks": 0.0}
+        for k in ("braid", "locks"):
+            w = getattr(self, f"{k}_w")
+            if w is not None:
+                out[f"p_{k}"] = float(1.0 / (1.0 + np.exp(-(x @ np.asarray(w) + getattr(self, f"{k}_b")))))
+        return out
 
     def save(self, path) -> None:
         Path(path).write_text(json.dumps(asdict(self), indent=1))
@@ -225,10 +237,21 @@ class CurlEstimate:
     whole: RegionCurl
     regions: List[RegionCurl]
     image_size: int
+    p_braid: float = 0.0
+    p_locks: float = 0.0
 
     @property
     def curly(self) -> bool:
         return any(r.curly for r in self.regions) or self.whole.curly
+
+    @property
+    def kind(self) -> str:
+        """"locks", "braids", "curly" or "straight" (detector probabilities >= 0.5 first)."""
+        if self.p_locks >= 0.5 and self.p_locks >= self.p_braid:
+            return "locks"
+        if self.p_braid >= 0.5:
+            return "braids"
+        return "curly" if self.curly else "straight"
 
     def region_of_rows(self, rows) -> np.ndarray:
         """Region index (K,) for image rows (K,) of the estimate's frame."""
@@ -237,7 +260,8 @@ class CurlEstimate:
         return np.searchsorted(edges, r, side="right")
 
     def to_dict(self) -> Dict:
-        return {"curly": bool(self.curly), "whole": asdict(self.whole),
+        return {"kind": self.kind, "curly": bool(self.curly), "p_braid": float(self.p_braid),
+                "p_locks": float(self.p_locks), "whole": asdict(self.whole),
                 "regions": [asdict(r) for r in self.regions], "image_size": int(self.image_size)}
 
 
@@ -263,6 +287,7 @@ def estimate_curl(theta, confidence, mask, model: Optional[CurlModel] = None,
         if luminance is not None:
             luminance = cv2.resize(np.asarray(luminance, np.float32), (512, 512), interpolation=cv2.INTER_LINEAR)
     cache: dict = {}
+    det = {}
 
     def region(rows, r0, r1, fallback=None):
         f, n = texture_features(theta, conf, mask, rows, cache, lum=luminance)
@@ -271,6 +296,8 @@ def estimate_curl(theta, confidence, mask, model: Optional[CurlModel] = None,
         if n == 0:
             return RegionCurl(r0, r1, False, 0.0, 0.0, 0.0, 0)
         pr = model.predict(f)
+        if rows is None:
+            det.update(p_braid=pr["p_braid"], p_locks=pr["p_locks"])
         curly = pr["p_curl"] >= model.threshold
         return RegionCurl(r0, r1, bool(curly), pr["period_m"], pr["radius_m"], pr["p_curl"], n)
 
@@ -286,4 +313,4 @@ def estimate_curl(theta, confidence, mask, model: Optional[CurlModel] = None,
     s = N / 512.0
     for g in [whole] + regs:
         g.row0, g.row1 = int(round(g.row0 * s)), int(round(g.row1 * s))
-    return CurlEstimate(whole, regs, N)
+    return CurlEstimate(whole, regs, N, det.get("p_braid", 0.0), det.get("p_locks", 0.0))
