@@ -105,7 +105,7 @@ def _truth_period(prm):
     return None, 0.0
 
 
-def bench_synth(styles, count, seed0, strands, gt_strands, grower, device) -> list:
+def bench_synth(styles, count, seed0, strands, gt_strands, grower, device, on_row=None) -> list:
     import dataclasses
     import types
 
@@ -122,8 +122,8 @@ def bench_synth(styles, count, seed0, strands, gt_strands, grower, device) -> li
 
     grid = HairGrid.default()
     rows = []
-    for style in styles:
-        for i in range(count):
+    for i in range(count):  # seed-major: a stopped run has every style
+        for style in styles:
             seed = seed0 + i
             t0 = time.perf_counter()
             gt = generate(style, seed, n_strands=gt_strands)
@@ -163,6 +163,8 @@ def bench_synth(styles, count, seed0, strands, gt_strands, grower, device) -> li
             acg = arc_chord_ratio(gt)
             row["gt_arc_chord_median"] = float(np.median(acg)) if acg.size else None
             rows.append(row)
+            if on_row is not None:
+                on_row(rows)
             print(f"{style} {seed}: period est {row['estimated_period_m']} true {row['truth_period_m']}, "
                   f"hist {row['before']['hist_distance']:.2f} -> {row['after']['hist_distance']:.2f}, "
                   f"F {row['before']['f_4mm_40deg']:.3f} -> {row['after']['f_4mm_40deg']:.3f}", flush=True)
@@ -207,7 +209,7 @@ def _face_photos(folder: pathlib.Path, per_class: int) -> list:
     return picked
 
 
-def bench_photos(folder, per_class, strands, grower, device, sheet) -> list:
+def bench_photos(folder, per_class, strands, grower, device, sheet, on_row=None) -> list:
     import cv2
 
     from pipeline.curl import apply_curl
@@ -228,6 +230,8 @@ def bench_photos(folder, per_class, strands, grower, device, sheet) -> list:
                "arc_chord_after": float(np.median(a)) if a.size else None, "curl": rep,
                "seconds": {"run": t1 - t0, "curl": t2 - t1}}
         rows.append(row)
+        if on_row is not None:
+            on_row(rows)
         print(f"{cls} {p.name}: arc/chord {row['arc_chord_before']} -> {row['arc_chord_after']}", flush=True)
         if sheet:
             sz = 256
@@ -303,15 +307,21 @@ def main(argv=None) -> dict:
         print("cost", json.dumps(res["cost"]["seconds"]), flush=True)
         write()
     if "synth" in a.parts:
-        rows = bench_synth(a.styles, a.count, a.seed, a.strands, a.gt_strands, a.grower, dev)
-        res["synth"] = {"samples": rows, "summary": summarize_synth(rows)}
-        write()
+        def synth_rows(rows, complete=False):
+            res["synth"] = {"complete": complete, "samples": rows, "summary": summarize_synth(rows)}
+            write()
+
+        synth_rows(bench_synth(a.styles, a.count, a.seed, a.strands, a.gt_strands, a.grower, dev, synth_rows),
+                   complete=True)
     if "photos" in a.parts:
         folder = a.photos or os.path.join(os.environ.get("HDHAIR_SHARED_DATA", str(ROOT.parent / "shared" / "data")),
                                           "hairseg", "figaro1k", "test")
-        rows = bench_photos(folder, a.photo_count, a.strands, a.grower, dev, a.sheet)
-        res["photos"] = {"folder": "hairseg/figaro1k/test", "samples": rows, "summary": summarize_photos(rows)}
-        write()
+        def photo_rows(rows, complete=False):
+            res["photos"] = {"folder": "hairseg/figaro1k/test", "complete": complete, "samples": rows,
+                             "summary": summarize_photos(rows)}
+            write()
+
+        photo_rows(bench_photos(folder, a.photo_count, a.strands, a.grower, dev, a.sheet, photo_rows), complete=True)
     return res
 
 
