@@ -15,7 +15,8 @@ Parts (``--parts``):
   the training sets (their sample seeds are
   31-bit hashes) nor the curl model (refused)) of curly, coily, long_curly, long_wavy, braids and
   of the straight styles long_straight, bob, shoulder: photo-like render (10,000 strands) ->
-  the sample's network inputs -> IRHairNet (:func:`pipeline.job.run.predict`) -> growth
+  the sample's network inputs -> IRHairNet (:func:`pipeline.job.run.predict`; ``--fields gt``:
+  the ground truth voxelized instead, no network time) -> growth
   (``--grower``; the tracer keeps the bench affordable on CPU) -> strands before (``curl
   none``) and after (``curl auto``, the estimate from the render's 512 px Gabor map). Per
   sample: the estimated and true period (``curl_period``; ``wave_period`` for long_wavy;
@@ -105,7 +106,7 @@ def _truth_period(prm):
     return None, 0.0
 
 
-def bench_synth(styles, count, seed0, strands, gt_strands, grower, device, on_row=None) -> list:
+def bench_synth(styles, count, seed0, strands, gt_strands, grower, device, on_row=None, fields="net") -> list:
     import dataclasses
     import types
 
@@ -128,25 +129,32 @@ def bench_synth(styles, count, seed0, strands, gt_strands, grower, device, on_ro
             t0 = time.perf_counter()
             gt = generate(style, seed, n_strands=gt_strands)
             prm = dataclasses.asdict(sample_params(style, np.random.default_rng(seed)))
-            smp = build_sample(gt, seed=seed, augment=False, render="photo", n_near=100, n_uniform=100, n_column=100)
             rgb, r512 = photo_render(gt.points, gt.offsets, grid, 512, seed=seed)
             m512 = r512.mask.cpu().numpy()
             th, cf = orientation_map(rgb, m512, refine_sigma=3.0)
             est = estimate_curl(th, cf, m512, luminance=luminance_map(rgb, m512))
-            inputs = types.SimpleNamespace(theta_256=smp["gabor_theta_256"].astype(np.float32),
-                                           mask_256=smp["mask_256"].astype(bool),
-                                           bust_depth_256=smp["bust_depth_256"].astype(np.float32),
-                                           luminance_fine=smp["luminance_512"].astype(np.float32),
-                                           mask_fine=m512)
             t1 = time.perf_counter()
-            occ, ori = predict(inputs, grid, device)
+            if fields == "net":
+                smp = build_sample(gt, seed=seed, augment=False, render="photo", n_near=100, n_uniform=100,
+                                   n_column=100)
+                inputs = types.SimpleNamespace(theta_256=smp["gabor_theta_256"].astype(np.float32),
+                                               mask_256=smp["mask_256"].astype(bool),
+                                               bust_depth_256=smp["bust_depth_256"].astype(np.float32),
+                                               luminance_fine=smp["luminance_512"].astype(np.float32))
+                occ, ori = predict(inputs, grid, device)
+            else:  # the ground truth voxelized and hole-filled, as the training targets
+                from kernels.fill import fill_holes
+                from kernels.voxelize import voxelize
+
+                vf = voxelize(gt.to_torch("cpu"), grid)
+                ori, occ = fill_holes(vf.orientation, vf.occupancy)
             before = grow(ori, occ, grid, grower=grower, n_strands=strands, seed=i, device=device)
             t2 = time.perf_counter()
-            after, rep = apply_curl(before, inputs, "auto", seed=i, grid=grid, estimate=est)
+            after, rep = apply_curl(before, None, "auto", seed=i, grid=grid, estimate=est)
             t3 = time.perf_counter()
             h_gt = curvature_histogram(gt)
             gs = StrandSamples.of(gt, BENCH_STEP_M)
-            row = {"style": style, "seed": seed, "truth_period_m": _truth_period(prm)[0],
+            row = {"style": style, "seed": seed, "fields": fields, "truth_period_m": _truth_period(prm)[0],
                    "truth_radius_m": _truth_period(prm)[1], "estimate": est.to_dict(),
                    "curl_applied": bool(rep.get("applied")), "seconds": {"prepare": t1 - t0, "predict_grow": t2 - t1,
                                                                          "curl": t3 - t2}}
@@ -284,6 +292,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--photos", default=None)
     ap.add_argument("--photo-count", type=int, default=3, help="photos with a face per class")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--fields", default="net", choices=("net", "gt"),
+                    help="synth: grow in IRHairNet's fields (net, the job's) or in the ground truth voxelized "
+                         "(gt: no network time, the curl stage on well-grown paths)")
     a = ap.parse_args(argv)
     from pipeline.curl.estimate import default_model
 
@@ -311,8 +322,8 @@ def main(argv=None) -> dict:
             res["synth"] = {"complete": complete, "samples": rows, "summary": summarize_synth(rows)}
             write()
 
-        synth_rows(bench_synth(a.styles, a.count, a.seed, a.strands, a.gt_strands, a.grower, dev, synth_rows),
-                   complete=True)
+        synth_rows(bench_synth(a.styles, a.count, a.seed, a.strands, a.gt_strands, a.grower, dev, synth_rows,
+                               a.fields), complete=True)
     if "photos" in a.parts:
         folder = a.photos or os.path.join(os.environ.get("HDHAIR_SHARED_DATA", str(ROOT.parent / "shared" / "data")),
                                           "hairseg", "figaro1k", "test")
