@@ -14,6 +14,8 @@ length) into a new CSR with offsets ``out_offsets`` (host-computed from ``n_out`
       phi  = 2 pi (t - straight[s]) / period[s] + phase[s],
 
   so the first ``straight[s]`` metres stay on the path (the root stays where it is).
+- :func:`smooth_paths`: a moving average along each polyline (window shrinking to the
+  ends), the smooth path the curl is wound about.
 - :func:`braid_paths` (three-strand braids, the generator's braid geometry of
   ``pipeline.data.synth_tied``): every strand follows the padded centreline
   ``centre[b]`` (``(Bn, M, 3)``, ``centre_count[b]`` valid points) of its braid
@@ -196,6 +198,21 @@ def _braid_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(dtype=wp.in
         out[oa + j] = x
 
 
+@wp.kernel
+def _smooth_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(dtype=wp.int64), half: wp.array(dtype=wp.int32),
+                   first: int, out: wp.array(dtype=wp.vec3)):
+    s = wp.tid() + first
+    a = int(offsets[s])
+    b = int(offsets[s + 1])
+    n = b - a
+    for j in range(n):
+        k = wp.min(wp.min(int(half[s]), j), n - 1 - j)
+        acc = wp.vec3(0.0, 0.0, 0.0)
+        for q in range(j - k, j + k + 1):
+            acc = acc + points[a + q]
+        out[a + j] = acc / float(2 * k + 1)
+
+
 def _launch(kernel, S: int, inputs, out, dev) -> None:
     """One launch per half of the strands on CPU (both cores, :func:`run_threads`), one on
     CUDA; the kernels take the first strand index as their last input."""
@@ -299,6 +316,24 @@ def braid_paths(points, offsets, n_out, use, centre, centre_count, centre_ref, b
                                    to_warp(_per_strand(gather0, S, dev, "gather0")), float(gather_len),
                                    float(width), float(period)], out, dev)
     return out, oo
+
+
+def smooth_paths(points, offsets, half, device=None) -> torch.Tensor:
+    """Box-filtered polylines (same CSR layout, (P, 3) float32): point ``j`` of strand
+    ``s`` becomes the mean of its points ``j - k .. j + k``, ``k = min(half[s], j, n - 1 - j)``
+    (the window shrinks to the ends, so roots and tips stay put). For equally spaced
+    points this is a moving average over ``2 k + 1`` points of arc."""
+    dev = torch.device(device) if device is not None else (
+        points.device if isinstance(points, torch.Tensor) else torch.device("cpu"))
+    p, o = _csr(points, offsets, dev)
+    S = o.numel() - 1
+    h = _per_strand(half, S, dev, "half", torch.int32)
+    if S and int(h.min()) < 0:
+        raise ValueError("half must be >= 0")
+    out = torch.empty_like(p)
+    if S and p.shape[0]:
+        _launch(_smooth_kernel, S, [to_warp(p, wp.vec3), to_warp(o), to_warp(h)], out, dev)
+    return out
 
 
 def helix_length_factor(radius, period) -> np.ndarray:

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from kernels.curl import braid_paths, curl_paths, helix_length_factor
+from kernels.curl import braid_paths, curl_paths, helix_length_factor, smooth_paths
 
 
 def _smooth(x):
@@ -146,3 +146,17 @@ def test_braid_matches_numpy_reference():
         want = braid_ref(P[O[s]:O[s + 1]].astype(np.float64), n_out[s], use[s], centre[b, :cc[b]].astype(np.float64),
                          cref[b].astype(np.float64), bundle[s], inner[s], g0[s], 0.01, 0.008, 0.05)
         np.testing.assert_allclose(out[oo[s]:oo[s + 1]], want, atol=2e-5)
+
+
+def test_smooth_paths_matches_numpy_reference():
+    rng = np.random.default_rng(2)
+    P, O = _paths(rng, 7)
+    half = rng.integers(0, 9, len(O) - 1)
+    out = smooth_paths(P, O, half).numpy()
+    for s in range(len(O) - 1):
+        p = P[O[s]:O[s + 1]].astype(np.float64)
+        n = len(p)
+        for j in range(n):
+            k = min(half[s], j, n - 1 - j)
+            np.testing.assert_allclose(out[O[s] + j], p[j - k:j + k + 1].mean(0), atol=1e-6)
+    assert np.array_equal(out[O[:-1]], P[O[:-1]])  # roots stay

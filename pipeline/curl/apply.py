@@ -6,6 +6,9 @@ and phase ``U(0, 2 pi)`` drawn from ``seed`` (clumps curl together); each strand
 small phase jitter. ``P`` / ``r`` are the estimate of the photo region the strand's
 lower half falls in (:class:`pipeline.curl.estimate.CurlEstimate`), or fixed values.
 
+Smooth path: each strand resampled at :data:`PATH_STEP_M` and box-filtered over one curl
+period of arc (:func:`kernels.curl.smooth_paths`; roots and tips stay), so waves the growth
+already followed at the curl's scale are not curled twice.
 Geometry (:func:`kernels.curl.curl_paths`): the path is resampled at
 ``min(SPACING_M, P_c / POINTS_PER_TURN)``; the first ``STRAIGHT_M`` at the root stay on
 the path, the radius ramps in over ``RAMP_M`` and grows by ``GROWTH`` to the tip.
@@ -31,6 +34,8 @@ STRAIGHT_M = 0.01
 RAMP_M = 0.01
 GROWTH = 0.3
 SPACING_M = 0.003
+#: the smooth path's point spacing (m) before the box filter
+PATH_STEP_M = 0.002
 POINTS_PER_TURN = 12
 PERIOD_JITTER = 0.08
 RADIUS_JITTER = 0.15
@@ -111,13 +116,14 @@ def curl_strands(strands: Strands, params: CurlParams, *, length: str = "keep", 
     on = (params.radius >= MIN_RADIUS_M) & (L > straight_m) & (strands.counts >= 2)
     if not on.any():
         return strands
-    sub = strands.subset(np.nonzero(on)[0])
     r, P, ph = params.radius[on], params.period[on], params.phase[on]
-    Ls = L[on]
+    sub = _smooth(strands.subset(np.nonzero(on)[0]), P)
+    Ls = sub.lengths().astype(np.float64)
     # the helix length factor averaged along the strand (the radius grows by GROWTH to the tip)
     u = np.linspace(0.0, 1.0, 9)[None, :]
     f = helix_length_factor(r[:, None] * (1.0 + GROWTH * u), P[:, None]).mean(1)
-    use = Ls if length == "path" else straight_m + (Ls - straight_m) / f
+    # "keep": the strand's own (grown) length; the helix uses at most the smooth path's length
+    use = Ls if length == "path" else np.minimum(Ls, straight_m + (L[on] - straight_m) / f)
     arc_out = straight_m + (use - straight_m) * f  # about the new arc length
     step = np.minimum(SPACING_M, P / POINTS_PER_TURN)
     n_out = np.maximum(np.ceil(arc_out / step).astype(np.int64) + 1, 2)
@@ -137,6 +143,17 @@ def curl_strands(strands: Strands, params: CurlParams, *, length: str = "keep", 
         pts = _bust_push(pts, root, collider)
     curled = Strands(pts, off)
     return _merge(strands, on, curled)
+
+
+def _smooth(strands: Strands, period: np.ndarray) -> Strands:
+    """The smooth paths the curl winds about: each strand resampled at :data:`PATH_STEP_M`
+    and box-filtered over one curl period of arc (:func:`kernels.curl.smooth_paths`), so
+    waviness the growth already followed at the curl's scale is not curled twice."""
+    from kernels.curl import smooth_paths
+
+    rs = strands.resample(step=PATH_STEP_M, smooth=False)
+    half = np.maximum(np.round(0.5 * np.asarray(period, np.float64) / PATH_STEP_M), 0).astype(np.int32)
+    return rs.with_points(smooth_paths(rs.points, rs.offsets, half).numpy())
 
 
 def _root_normals(strands: Strands) -> np.ndarray:
