@@ -7,7 +7,8 @@
 Parts (``--parts``):
 
 - ``cost``: the curl stage on 10,000 strands (``--strands``) warm, median of 3: clump ids
-  (:func:`pipeline.groom.structure.guides_and_clumps`), the photo estimate on a 512 px map
+  (:func:`pipeline.groom.structure.guides_and_clumps`; the groom stage reuses them, so they
+  move there from the groom rather than add to the run), the photo estimate on a 512 px map
   (:func:`pipeline.curl.estimate.estimate_curl`) and the operator with bust collisions
   (:func:`pipeline.curl.apply.curl_strands`). Paths: the trace grower's step (2.84 mm) on
   the generator's long_straight strands.

@@ -222,8 +222,15 @@ def test_curl_none_reproduces_the_grown_strands_bit_for_bit(no_curl_run):
 
 def test_curl_stage_on_the_run(no_curl_run):
     res = no_curl_run
-    fixed, rep = apply_curl(res.strands, res.inputs, "6,25", seed=0, grid=res.grid)
+    clumps = {}
+    fixed, rep = apply_curl(res.strands, res.inputs, "6,25", seed=0, grid=res.grid, clumps=clumps)
     assert rep["mode"] == "fixed" and rep["applied"] and rep["strands_curled"] > 0
+    # the clumps the curl was shared by go to the groom (same strand order)
+    assert len(clumps["group_id"]) == fixed.num_strands and clumps["guide"].sum() > 0
+    from pipeline.job.run import make_groom
+
+    g = make_groom(fixed, res.inputs, 0, clumps=clumps)
+    np.testing.assert_array_equal(g.group_id, clumps["group_id"])
     assert rep["arc_chord_median_after"] > rep["arc_chord_median_before"]
     np.testing.assert_array_equal(fixed.roots(), res.strands.roots())
     auto, rep = apply_curl(res.strands, res.inputs, "auto", seed=0, grid=res.grid)

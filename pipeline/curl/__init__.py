@@ -95,10 +95,13 @@ def _weave(strands: Strands, kind: str, seed: int, rep: Dict) -> Tuple[Strands, 
 
 
 def apply_curl(strands: Strands, inputs, spec="auto", seed: int = 0, grid=None,
-               estimate=None) -> Tuple[Strands, Dict]:
+               estimate=None, clumps: Optional[dict] = None) -> Tuple[Strands, Dict]:
     """Curl the grown strands as ``spec`` says -> ``(strands, report)``; the report is the
     job's ``"curl"`` section (mode, the photo's estimate, what was applied). ``"none"``
-    returns the very same strands object."""
+    returns the very same strands object. ``clumps`` (a dict), when the helix was applied,
+    receives the ``"guide"`` / ``"group_id"`` of :func:`pipeline.groom.structure.guides_and_clumps`
+    the curl was shared by (of the grown strands; the curled strands keep their order), for
+    the groom stage to reuse."""
     from kernels.grid import HairGrid
     from pipeline.curl.apply import GROWTH, STRAIGHT_M, arc_chord_ratio, clump_params, curl_strands
     from pipeline.groom.structure import guides_and_clumps
@@ -126,7 +129,9 @@ def apply_curl(strands: Strands, inputs, spec="auto", seed: int = 0, grid=None,
         P = np.array([g.period_m if g.curly else 1.0 for g in est.regions])[reg]
     else:
         r, P = mode
-    _, group = guides_and_clumps(strands, seed=seed)
+    guide, group = guides_and_clumps(strands, seed=seed)
+    if clumps is not None:
+        clumps.update(guide=guide, group_id=group)
     params = clump_params(group, r, P, seed)
     before = arc_chord_ratio(strands)
     out = curl_strands(strands, params)

@@ -283,12 +283,17 @@ def _grow_rooted(orientation, occupancy, grid: HairGrid, *, grower, n_strands, s
     return strands
 
 
-def make_groom(strands: Strands, inputs, seed: int) -> GroomAttributes:
-    """Guides, clumps, tapered widths and per-strand colours of the photo's hair."""
+def make_groom(strands: Strands, inputs, seed: int, clumps: Optional[dict] = None) -> GroomAttributes:
+    """Guides, clumps, tapered widths and per-strand colours of the photo's hair; ``clumps``
+    (``{"guide", "group_id"}``, e.g. those the curl stage shared its curl by) replaces the
+    guide and clump computation."""
     from pipeline.groom.color import estimate_hair_color, strand_colors
     from pipeline.groom.structure import guides_and_clumps, tapered_widths
 
-    guide, group = guides_and_clumps(strands, seed=seed)
+    if clumps:
+        guide, group = clumps["guide"], clumps["group_id"]
+    else:
+        guide, group = guides_and_clumps(strands, seed=seed)
     base = estimate_hair_color(inputs.image_fine, inputs.mask_fine)
     return GroomAttributes(widths=tapered_widths(strands), guide=guide, group_id=group,
                            color=strand_colors(base, group, seed)).check(strands.num_strands, strands.num_points)
@@ -414,9 +419,10 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
     with timer.stage("curl"):
         from pipeline.curl import apply_curl
 
-        strands, curl_report = apply_curl(strands, inputs, curl, seed=seed, grid=grid)
+        clumps: dict = {}  # the clumps the curl was shared by: the groom's clumps too
+        strands, curl_report = apply_curl(strands, inputs, curl, seed=seed, grid=grid, clumps=clumps)
     with timer.stage("groom"):
-        groom = make_groom(strands, inputs, seed)
+        groom = make_groom(strands, inputs, seed, clumps=clumps)
     with timer.stage("metrics"):
         report = make_report(strands, inputs, occ, grid, grower, dev, seed)
         report["flip_average"] = bool(flip_average)
