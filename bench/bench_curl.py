@@ -197,7 +197,7 @@ def summarize_synth(rows) -> dict:
     return out
 
 
-def _face_photos(folder: pathlib.Path, per_class: int) -> list:
+def _face_photos(folder: pathlib.Path, per_class: int, skip: int = 0) -> list:
     from pipeline.photo.face import detect_faces
     from pipeline.photo.preprocess import load_photo
 
@@ -210,15 +210,16 @@ def _face_photos(folder: pathlib.Path, per_class: int) -> list:
     for c, files in sorted(by.items()):
         n = 0
         for p in files:
-            if n >= per_class:
+            if n >= per_class + skip:
                 break
             if detect_faces(load_photo(p)):
-                picked.append((FIGARO_CLASSES[c], p))
+                if n >= skip:
+                    picked.append((FIGARO_CLASSES[c], p))
                 n += 1
     return picked
 
 
-def bench_photos(folder, per_class, strands, grower, device, sheet, on_row=None) -> list:
+def bench_photos(folder, per_class, strands, grower, device, sheet, on_row=None, skip=0) -> list:
     import cv2
 
     from pipeline.curl import apply_curl
@@ -228,7 +229,7 @@ def bench_photos(folder, per_class, strands, grower, device, sheet, on_row=None)
     from pipeline.photo.preprocess import load_photo
 
     rows, tiles = [], []
-    for cls, p in _face_photos(pathlib.Path(folder), per_class):
+    for cls, p in _face_photos(pathlib.Path(folder), per_class, skip):
         t0 = time.perf_counter()
         res = run(p, grower=grower, n_strands=strands, device=device, previews=False, out_dir=None, curl="none")
         t1 = time.perf_counter()
@@ -292,6 +293,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--grower", default="trace", choices=("trace", "net"))
     ap.add_argument("--photos", default=None)
     ap.add_argument("--photo-count", type=int, default=3, help="photos with a face per class")
+    ap.add_argument("--photo-skip", type=int, default=0, help="skip the first N photos with a face per class")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--fields", default="net", choices=("net", "gt"),
                     help="synth: grow in IRHairNet's fields (net, the job's) or in the ground truth voxelized "
@@ -333,7 +335,8 @@ def main(argv=None) -> dict:
                              "summary": summarize_photos(rows)}
             write()
 
-        photo_rows(bench_photos(folder, a.photo_count, a.strands, a.grower, dev, a.sheet, photo_rows), complete=True)
+        photo_rows(bench_photos(folder, a.photo_count, a.strands, a.grower, dev, a.sheet, photo_rows, a.photo_skip),
+                   complete=True)
     return res
 
 
