@@ -51,7 +51,7 @@ def parse_curl(spec) -> Union[str, Tuple[float, float]]:
 
 def photo_curl_estimate(inputs, model=None):
     """:class:`.estimate.CurlEstimate` of preprocessed photo inputs: their 512 px Gabor map
-    (``theta_512`` / ``confidence_512`` when preprocessing kept them, else filtered here)
+    (``theta_fine`` / ``confidence_fine`` when preprocessing kept them, else filtered here)
     and luminance."""
     from pipeline.curl.estimate import estimate_curl
 
