@@ -362,7 +362,7 @@ def test_growth_reaches_the_end_of_a_long_hair_volume():
 def example_runs():
     from pipeline.job.run import EXAMPLE_IMAGE, run
 
-    kw = dict(grower="trace", n_strands=600, device="cpu", previews=False, seed=3)
+    kw = dict(grower="trace", n_strands=600, device="cpu", previews=False, seed=3, curl="none")
     return run(EXAMPLE_IMAGE, **kw), run(EXAMPLE_IMAGE, fit=False, **kw)
 
 

@@ -153,7 +153,7 @@ def test_cli_run_rooting_flag(tmp_path, capsys, trace_run):
 
     stages = stages_for("trace", fit=True, rooting="volume")  # the progress counter counts the job's stages
     n = len(stages)
-    assert stages == ["preprocess", "irhairnet", "fit", "grow_trace", "groom", "metrics", "write"]
+    assert stages == ["preprocess", "irhairnet", "fit", "grow_trace", "curl", "groom", "metrics", "write"]
     assert f"[1/{n}] preprocess" in cap.err and f"[4/{n}] grow_trace" in cap.err and f"[{n}/{n}] write" in cap.err
     rep = json.loads((out / "report.json").read_text())
     assert rep["asset"]["rooting"] == "volume" and "roots_placed" not in rep["asset"]

@@ -60,7 +60,8 @@ def _run_kwargs(args):
     return dict(grower=args.grower, formats=formats, device=args.device, seed=args.seed, n_strands=args.strands,
                 resolution=args.resolution, weights=args.weights, previews=not args.no_previews,
                 aligned=args.aligned, flip_average=args.flip_average, face_index=args.face_index,
-                hairseg_weights=args.hairseg_weights, rooting=args.rooting, fit=args.fit, dense=args.dense)
+                hairseg_weights=args.hairseg_weights, rooting=args.rooting, fit=args.fit, dense=args.dense,
+                curl=args.curl)
 
 
 def _cmd_batch(args, photos) -> int:
@@ -159,6 +160,16 @@ def _cmd_run(args) -> int:
     if a:
         print(f"roots on the scalp {100 * a['valid_roots']:.1f} %, points inside the head "
               f"{100 * a['penetration_points']:.2f} %, {a.get('guides', 0)} guides, {a.get('clumps', 0)} clumps")
+    c = res.report.get("curl") or {}
+    if c.get("applied") and c.get("kind") in ("braids", "locks"):
+        print(f"curl: {c['strands_curled']} strands in {c.get('braids', c.get('locks'))} {c['kind']} (median arc/chord "
+              f"{c['arc_chord_median_before'] or 0:.2f} -> {c['arc_chord_median_after'] or 0:.2f})")
+    elif c.get("applied"):
+        print(f"curl: {c['strands_curled']} strands, radius {c['radius_mm_median']:.1f} mm, period "
+              f"{c['period_mm_median']:.1f} mm (median arc/chord {c['arc_chord_median_before'] or 0:.2f} -> "
+              f"{c['arc_chord_median_after'] or 0:.2f})")
+    elif c:
+        print(f"curl: none ({'straight hair in the photo' if c.get('mode') == 'auto' else 'off'})")
     for name, path in sorted(res.files.items()):
         print(f"  {path}")
     return 0
@@ -205,6 +216,9 @@ def register(subparsers) -> None:
     p.add_argument("--hairseg-weights", default=None,
                    help="hair-segmenter weights for the automatic mask (default: weights/hairseg.pt)")
     p.add_argument("--no-previews", action="store_true", help="skip the preview PNGs")
+    p.add_argument("--curl", default=job.DEFAULT_CURL, metavar="auto|none|RADIUS_MM,PERIOD_MM",
+                   help="strand curl after growth: 'auto' (default: estimated from the photo, none on straight "
+                        "hair), 'none' (the grown strands as they are) or a fixed radius and period in mm, e.g. 6,25")
     p.add_argument("--flip-average", action="store_true",
                    help="average IRHairNet's fields with those of the mirrored photo (twice its time)")
     p.add_argument("--fit", action=argparse.BooleanOptionalAction, default=job.DEFAULT_FIT,

@@ -8,6 +8,7 @@
        on the covered scalp with bust collisions during growth (``rooting="scalp"``,
        :mod:`pipeline.groom.grow`), or seeded in the occupied volume, pruned and oriented
        (``rooting="volume"``, the earlier behaviour)
+    -> curl: strand-level curl estimated from the photo (:mod:`pipeline.curl`; ``curl=``)
     -> groom attributes: guides, clumps, tapered widths, the photo's hair colour
     -> metrics (incl. the asset numbers), exports, previews
 
@@ -48,9 +49,10 @@ DEFAULT_STRANDS = 10000
 MAX_STRANDS = 1_000_000
 RESOLUTIONS = (1, 2, 4)  # field resolution multipliers (1: 96x128x128)
 DEFAULT_FIT = True  # the photo fit (pipeline.fit) runs unless turned off
+DEFAULT_CURL = "auto"  # strand curl estimated from the photo (pipeline.curl)
 #: the stages :func:`run` reports to ``progress``, in order ("grow" is reported as "grow_<grower>";
 #: "fit" and "fit_cover" run with the photo fit, "fit_cover" with scalp rooting only)
-STAGES = ("preprocess", "irhairnet", "fit", "grow", "fit_cover", "groom", "metrics", "write")
+STAGES = ("preprocess", "irhairnet", "fit", "grow", "fit_cover", "curl", "groom", "metrics", "write")
 
 
 def stages_for(grower: str, fit: bool = DEFAULT_FIT, rooting: str = DEFAULT_ROOTING) -> list:
@@ -305,12 +307,17 @@ def _grow_rooted(orientation, occupancy, grid: HairGrid, *, grower, n_strands, s
     return strands
 
 
-def make_groom(strands: Strands, inputs, seed: int) -> GroomAttributes:
-    """Guides, clumps, tapered widths and per-strand colours of the photo's hair."""
+def make_groom(strands: Strands, inputs, seed: int, clumps: Optional[dict] = None) -> GroomAttributes:
+    """Guides, clumps, tapered widths and per-strand colours of the photo's hair; ``clumps``
+    (``{"guide", "group_id"}``, e.g. those the curl stage shared its curl by) replaces the
+    guide and clump computation."""
     from pipeline.groom.color import estimate_hair_color, strand_colors
     from pipeline.groom.structure import guides_and_clumps, tapered_widths
 
-    guide, group = guides_and_clumps(strands, seed=seed)
+    if clumps:
+        guide, group = clumps["guide"], clumps["group_id"]
+    else:
+        guide, group = guides_and_clumps(strands, seed=seed)
     base = estimate_hair_color(inputs.image_fine, inputs.mask_fine)
     return GroomAttributes(widths=tapered_widths(strands), guide=guide, group_id=group,
                            color=strand_colors(base, group, seed)).check(strands.num_strands, strands.num_points)
@@ -338,6 +345,7 @@ def _checked_before_work(fn):
         if p["grower"] == "net":
             _weights_path(p["weights"], "growingnet.pt")
         _check_mask(p["image"], p["mask"])
+        _check_curl(p["curl"])
         opts = p.get("preprocess_opts", {})
         fi = opts.get("face_index", 0)
         if not isinstance(fi, (int, np.integer)) or isinstance(fi, bool) or fi < 0:
@@ -360,6 +368,15 @@ def _checked_before_work(fn):
     return checked
 
 
+def _check_curl(curl) -> None:
+    from pipeline.curl import CurlSpecError, parse_curl
+
+    try:
+        parse_curl(curl)
+    except CurlSpecError as exc:
+        raise RunError(str(exc)) from None
+
+
 def _check_mask(image, mask) -> None:
     """A user mask that cannot be used (unreadable, wrong size, empty, every pixel hair)
     is refused before any work."""
@@ -378,7 +395,7 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
         formats: Sequence[str] = DEFAULT_FORMATS, device=None, seed: int = 0,
         n_strands: int = 10000, resolution: int = 1, weights=None, previews: bool = True,
         progress=None, flip_average: bool = False, rooting: str = "scalp", fit: bool = DEFAULT_FIT,
-        inputs_ready=None, dense: bool = False,
+        inputs_ready=None, dense: bool = False, curl=DEFAULT_CURL,
         **preprocess_opts) -> RunResult:
     """Portrait photo -> strands, fields, report and previews.
 
@@ -410,6 +427,9 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
             mask and the debug sheet can be shown before the networks run; ``hdhair serve``).
         dense: query IRHairNet's decoder at every voxel of the mask's hull instead of coarse
             to fine (the earlier, slower path; same fields, see :func:`predict`).
+        curl: strand curl after growth (:mod:`pipeline.curl`): "auto" (estimated from the
+            photo; none where the photo shows straight hair), "none" (the grown strands as
+            they are) or ``(radius_m, period_m)`` / "RADIUS_MM,PERIOD_MM".
         **preprocess_opts: passed to :func:`pipeline.photo.preprocess.preprocess`.
     """
     from pipeline.photo.preprocess import preprocess
@@ -440,11 +460,17 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
             strands = cover_photo(strands, fitted, inputs, grid, dev, seed)
     if strands.num_strands == 0:
         raise RunError("no strand survived pruning: the predicted hair volume is too thin")
+    with timer.stage("curl"):
+        from pipeline.curl import apply_curl
+
+        clumps: dict = {}  # the clumps the curl was shared by: the groom's clumps too
+        strands, curl_report = apply_curl(strands, inputs, curl, seed=seed, grid=grid, clumps=clumps)
     with timer.stage("groom"):
-        groom = make_groom(strands, inputs, seed)
+        groom = make_groom(strands, inputs, seed, clumps=clumps)
     with timer.stage("metrics"):
         report = make_report(strands, inputs, occ, grid, grower, dev, seed)
         report["flip_average"] = bool(flip_average)
+        report["curl"] = curl_report
         report["asset"] = asset_report(strands, groom, info[0] if info else None, rooting)
         report["fit"] = fit_report(fitted, strands, inputs, grid,
                                    timer.timings.get("fit", 0.0) + timer.timings.get("fit_cover", 0.0))
