@@ -64,7 +64,8 @@ def bench(photo, repeats: int, growers, strands: int, device: str) -> dict:
     for g in growers:
         # warm-up: kernel compiles and the growers' one-time set-up stay out of the medians
         fitted = fit_to_photo(occ, ori, inputs, grid)
-        cover_photo(grow(fitted.orientation, fitted.occupancy, grid, grower=g, n_strands=strands, seed=0, device=dev),
+        cover_photo(grow(fitted.orientation, fitted.occupancy, grid, grower=g, n_strands=strands, seed=0, device=dev,
+                         block=fitted.growth_block),
                     fitted, inputs, grid, dev, 0)
         grow(ori, occ, grid, grower=g, n_strands=strands, seed=0, device=dev)
         sec = {"off_grow": [], "on_fit": [], "on_grow": [], "on_cover": [], "off": [], "on": []}
@@ -83,7 +84,8 @@ def bench(photo, repeats: int, growers, strands: int, device: str) -> dict:
             fitted = fit_to_photo(occ, ori, inputs, grid)
             sync()
             t1 = time.perf_counter()
-            st = grow(fitted.orientation, fitted.occupancy, grid, grower=g, n_strands=strands, seed=0, device=dev)
+            st = grow(fitted.orientation, fitted.occupancy, grid, grower=g, n_strands=strands, seed=0, device=dev,
+                      block=fitted.growth_block)
             sync()
             t2 = time.perf_counter()
             st = cover_photo(st, fitted, inputs, grid, dev, 0)

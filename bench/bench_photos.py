@@ -175,17 +175,17 @@ def _variant_runs(photo, mask, gt, *, strands: int, device, hairseg_weights, fit
     t["irhairnet"] = time.perf_counter() - t0
     out, first = {}, None
     for fit in fits:
-        o, r, rep_fit = occ, ori, None
+        o, r, rep_fit, block = occ, ori, None, None
         tt = dict(t)
         if fit:
             t0 = time.perf_counter()
             fitted = fit_to_photo(occ, ori, inputs, grid)
             tt["fit"] = time.perf_counter() - t0
-            o, r = fitted.occupancy, fitted.orientation
+            o, r, block = fitted.occupancy, fitted.orientation, fitted.growth_block
             rep_fit = {"field": {"before": fitted.before, "after": fitted.after}, **fitted.counts}
         for grower in growers:
             t0 = time.perf_counter()
-            st = grow(r, o, grid, grower=grower, n_strands=int(strands), seed=0, device=dev)
+            st = grow(r, o, grid, grower=grower, n_strands=int(strands), seed=0, device=dev, block=block)
             tg = dict(tt, **{f"grow_{grower}": time.perf_counter() - t0})
             if fit:
                 t0 = time.perf_counter()

@@ -403,7 +403,7 @@ def main(argv=None) -> dict:
             o, r = (fitted.occupancy, fitted.orientation) if fit else (occ, ori)
             t = time.perf_counter()
             pred = grow(r, o, grid, grower=g, n_strands=cfg["strands"], seed=i, device=device,
-                        weights=a.weights, rooting=rooting)
+                        weights=a.weights, rooting=rooting, block=fitted.growth_block if fit else None)
             tm["grow"] = time.perf_counter() - t
             if fit:
                 tm["fit"] = fit_s

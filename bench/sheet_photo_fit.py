@@ -64,7 +64,8 @@ def row(photo_path: pathlib.Path, grower: str, strands: int, device: str):
         if fit:
             fitted = fit_to_photo(occ, ori, inputs, grid)
             o, r = fitted.occupancy, fitted.orientation
-        st = grow(r, o, grid, grower=grower, n_strands=strands, seed=0, device=dev)
+        st = grow(r, o, grid, grower=grower, n_strands=strands, seed=0, device=dev,
+                  block=fitted.growth_block if fitted is not None else None)
         if fitted is not None:
             st = cover_photo(st, fitted, inputs, grid, dev, 0)
         sil = frame_to_photo_mask(strand_silhouette(st, inputs), inputs.transform, photo.shape[:2])

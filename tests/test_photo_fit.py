@@ -460,3 +460,24 @@ def test_cover_branches_strands_into_unreached_visible_hair(bust_maps):
     assert (np.abs(roots[:, None] - parent_roots[None]).max(-1).min(1) == 0).all()
     a = asset_metrics(out)
     assert a["valid_roots"] >= 0.995 and bust_sdf_reference(out.points).min() > 0
+
+
+def test_growth_margin_stays_out_of_visible_non_hair(example_runs):
+    """Growth's one-voxel margin is blocked in the columns the photo shows without hair:
+    grown strands (the branches' bridges aside) keep out of those visible voxels, which the
+    run without the fit enters."""
+    from pipeline.fit import photo_columns
+    from pipeline.fit.outline import growth_block
+
+    fit, off = example_runs
+    g = HairGrid(1)
+    block = growth_block(photo_columns(fit.inputs, g), g)
+
+    def share(st, n):
+        pts = st.points[st.offsets[1]:st.offsets[n]]  # the root strand's first point aside
+        i = np.clip(g.voxel_index(pts), 0, [g.W - 1, g.H - 1, g.D - 1])
+        return float(block[i[:, 2], i[:, 1], i[:, 0]].mean())
+
+    grown = fit.strands.num_strands - fit.report["fit"]["branches"]
+    assert share(fit.strands, grown) < 0.002
+    assert share(off.strands, off.strands.num_strands) > 5 * max(share(fit.strands, grown), 1e-4)

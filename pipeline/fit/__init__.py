@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Dict
+from typing import Dict, Optional
 
 import torch
 
@@ -29,7 +29,7 @@ from kernels.grid import HairGrid
 from .columns import PhotoColumns, photo_columns
 from .direction import fit_direction
 from .length import fit_length
-from .outline import fit_outline
+from .outline import fit_outline, growth_block
 
 
 @dataclass
@@ -43,6 +43,8 @@ class FitResult:
         columns: the :class:`PhotoColumns` used.
         counts: voxels added / carved / set from the photo, columns that needed hair.
         seconds: wall time of the fit.
+        growth_block: (D, H, W) bool voxels growth's one-voxel margin must not enter
+            (:func:`pipeline.fit.outline.growth_block`), or None without the outline stage.
     """
 
     occupancy: torch.Tensor
@@ -51,6 +53,7 @@ class FitResult:
     columns: PhotoColumns
     counts: Dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
+    growth_block: Optional[torch.Tensor] = None
 
 
 def body_voxels(grid: HairGrid, device) -> torch.Tensor:
@@ -88,15 +91,17 @@ def fit_fields(occupancy: torch.Tensor, orientation: torch.Tensor, inputs, grid:
     ori = orientation.to(torch.float32).contiguous()
     counts: Dict[str, int] = {}
     added = torch.zeros(occ.shape, dtype=torch.bool, device=occ.device)
+    block = None
     if outline:
         occ, ori, added, c = fit_outline(occ, ori, cols, body_voxels(grid, occ.device), grid)
         counts.update(c)
+        block = torch.from_numpy(growth_block(cols, grid)).to(occ.device)
     if direction:
         ori, c = fit_direction(ori, occ, cols)
         counts.update(c)
     if length:
         ori = fit_length(ori, occ)
-    return FitResult(occ, ori, added, cols, counts, time.perf_counter() - t0)
+    return FitResult(occ, ori, added, cols, counts, time.perf_counter() - t0, block)
 
 
 __all__ = ["FitResult", "PhotoColumns", "fit_fields", "photo_columns", "body_voxels"]

@@ -229,6 +229,14 @@ def dilate_occupancy(occupancy: torch.Tensor, voxels: int = 1) -> torch.Tensor:
     return (o[0, 0] > 0).to(torch.uint8).contiguous()
 
 
+def grow_occupancy(occupancy: torch.Tensor, dilate: int = 1, block=None) -> torch.Tensor:
+    """The occupancy growth runs in: dilated by ``dilate`` voxels, without ``block``."""
+    occ = dilate_occupancy(occupancy, dilate)
+    if block is not None:
+        occ = occ.masked_fill(block.to(occ.device), 0).contiguous()
+    return occ
+
+
 #: How far growth may go from a seed in each direction, in metres, for both growers and
 #: at every resolution: 100 voxels of the base grid (GrowingNet: 100 steps of its trained
 #: 1-voxel step; the tracer: 200 of its 0.5-voxel step; twice as many at resolution 2). A
@@ -245,7 +253,8 @@ def growth_steps(grid: HairGrid, step_voxels: float) -> int:
 
 
 def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int, seed: int,
-         device, weights=None, dilate: int = 1, rooting: str = "scalp", info: Optional[list] = None) -> Strands:
+         device, weights=None, dilate: int = 1, rooting: str = "scalp", info: Optional[list] = None,
+         block=None) -> Strands:
     """Strands by GrowingNet or the Warp tracer.
 
     ``rooting="scalp"``: ``n_strands`` blue-noise roots on the scalp the volume covers,
@@ -258,7 +267,8 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
     Growth (and pruning) use the occupancy dilated by ``dilate`` voxels: a hair layer is only
     a few voxels thick, and without the margin strands that curve with the layer leave it
     after a few steps (measured on voxelized synthetic styles: mean traced length doubles
-    from one voxel of margin, more margin changes nothing)."""
+    from one voxel of margin, more margin changes nothing). ``block`` (D,H,W) bool: voxels
+    the dilated occupancy leaves out (the photo fit's ``growth_block``)."""
     from kernels.prune import prune_strands
     from kernels.sampling import random_occupied_seeds
 
@@ -267,10 +277,10 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
     if int(occupancy.sum()) == 0:
         raise RunError("the predicted occupancy is empty: no hair volume to grow strands in")
     if rooting == "scalp":
-        return _grow_rooted(orientation, dilate_occupancy(occupancy, dilate), grid, grower=grower,
+        return _grow_rooted(orientation, grow_occupancy(occupancy, dilate, block), grid, grower=grower,
                             n_strands=n_strands, seed=seed, device=device, weights=weights, info=info)
     seeds = random_occupied_seeds(occupancy, grid, n_strands, seed)
-    occupancy = dilate_occupancy(occupancy, dilate)
+    occupancy = grow_occupancy(occupancy, dilate, block)
     if grower == "net":
         from nets.growingnet import load_growingnet
 
@@ -454,7 +464,8 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
     info = []
     with timer.stage(f"grow_{grower}"):
         strands = grow(ori, occ, grid, grower=grower, n_strands=int(n_strands), seed=seed,
-                       device=dev, weights=weights, rooting=rooting, info=info)
+                       device=dev, weights=weights, rooting=rooting, info=info,
+                       block=fitted.growth_block if fitted is not None else None)
     if fitted is not None and rooting == "scalp":
         with timer.stage("fit_cover"):
             strands = cover_photo(strands, fitted, inputs, grid, dev, seed)
@@ -507,7 +518,8 @@ def cover_photo(strands: Strands, fitted, inputs, grid: HairGrid, device, seed: 
     from pipeline.fit.cover import cover_visible
 
     out, info = cover_visible(strands, fitted.occupancy, fitted.orientation, inputs, fitted.columns, grid,
-                              grow_occupancy=dilate_occupancy(fitted.occupancy, 1), reach_m=2 * GROWTH_REACH_M,
+                              grow_occupancy=grow_occupancy(fitted.occupancy, 1, fitted.growth_block),
+                              reach_m=2 * GROWTH_REACH_M,
                               device=device, seed=seed)
     fitted.counts.update(info)
     return out
