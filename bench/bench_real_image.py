@@ -9,7 +9,8 @@ directions against the photo's 2-D orientation map, inside the hair mask; paper 
 measured on a single photo, and on the shipped example portrait small changes to the photo
 move it by more than the differences between weight files: in GPU run 6's comparison the
 shipped weights scored 0.42 on the photo and 0.43-0.63 on its variants. This bench runs
-the whole pipeline (preprocess -> IRHairNet -> growth -> prune) on deterministic variants
+the networks' pipeline (preprocess -> IRHairNet -> growth -> prune; not the photo fit nor the
+curl, which would blur a comparison of weight files) on deterministic variants
 of the photo (mirror, +-6 deg rotation, 0.85x / 1.1x zoom about the centre, gamma 0.7,
 Gaussian blur sigma 1.5 px), once per variant for every ``--weights`` folder, and reports
 the per-variant L1 and angle error, their mean, and how many variants each folder wins

@@ -72,8 +72,10 @@ def test_bad_variant_and_bad_image_are_named():
 
 
 def test_bench_reports_what_the_pipeline_reports(tmp_path):
-    """The bench's 'orig' row is the main job's real-image metric; two copies of the same
-    weights give identical rows (the run is deterministic), so neither wins a variant."""
+    """The bench's 'orig' row is the main job's real-image metric of the networks (the job
+    without the photo fit and curl, which would blur a comparison of weights); two copies of
+    the same weights give identical rows (the run is deterministic), so neither wins a
+    variant."""
     from pipeline.job.run import EXAMPLE_IMAGE, run
 
     weights = str(bench.ROOT / "weights")
@@ -83,7 +85,8 @@ def test_bench_reports_what_the_pipeline_reports(tmp_path):
         bench.run_bench([weights, weights], variants=["orig"])
     res = bench.run_bench([weights, str(copy)], variants=["orig"], n_strands=1500, device="cpu",
                           progress=False)
-    ref = run(bench.read_rgb(EXAMPLE_IMAGE), n_strands=1500, device="cpu", previews=False).report
+    ref = run(bench.read_rgb(EXAMPLE_IMAGE), n_strands=1500, device="cpu", previews=False, fit=False,
+              curl="none").report
     row = res["results"][weights]["orig"]
     assert row["orientation_l1"] == pytest.approx(ref["metrics"]["orientation_l1"], abs=1e-9)
     assert row["angle_error_deg"] == pytest.approx(ref["metrics"]["angle_error_deg"], abs=1e-9)
@@ -112,7 +115,8 @@ def test_bench_flip_average_both_ways():
     assert set(res["results"]) == {on, off} and res["flip_average"] == "both"
     img = bench.read_rgb(EXAMPLE_IMAGE)
     for key, flip in ((on, True), (off, False)):
-        ref = run(img, n_strands=800, device="cpu", previews=False, flip_average=flip).report
+        ref = run(img, n_strands=800, device="cpu", previews=False, flip_average=flip, fit=False,
+                  curl="none").report
         assert ref["flip_average"] is flip
         row = res["results"][key]["orig"]
         assert row["orientation_l1"] == pytest.approx(ref["metrics"]["orientation_l1"], abs=1e-9)
