@@ -212,7 +212,8 @@ def test_curl_estimate_on_rendered_curls(renders):
 def no_curl_run():
     from pipeline.job.run import EXAMPLE_IMAGE, run
 
-    return run(EXAMPLE_IMAGE, grower="trace", n_strands=300, device="cpu", out_dir=None, previews=False, curl="none")
+    return run(EXAMPLE_IMAGE, grower="trace", n_strands=300, device="cpu", out_dir=None, previews=False, curl="none",
+               fit=False)
 
 
 def test_curl_none_reproduces_the_grown_strands_bit_for_bit(no_curl_run):

@@ -310,7 +310,7 @@ def test_20_concurrent_uploads_queue_4_none_lost(server, burst):
     for rid, st in done.items():
         assert st["status"] == "done", st
         assert st["progress"] == 1.0 and [x["name"] for x in st["stages"]] == \
-            ["preprocess", "irhairnet", "grow_trace", "groom", "metrics", "write"]
+            ["preprocess", "irhairnet", "grow_trace", "curl", "groom", "metrics", "write"]
         assert {"strands.data", "strands.npz", "mask.png", "preprocess.png", "report.json"} <= set(st["files"])
         assert "viewer.html" not in st["files"]  # previews off
     seeds = sorted(st["options"]["seed"] for st in done.values())
@@ -366,7 +366,7 @@ def test_killed_server_restarts_without_serving_a_half_written_run(server, burst
 
         src_id = next(iter(burst[1]))
         shutil.copytree(server.runs / src_id, runs / src_id)
-        half = sorted(burst[1])[-1]
+        half = next(r for r in sorted(burst[1], reverse=True) if r != src_id)
         shutil.copytree(server.runs / half, runs / half)
         (runs / half / "out" / "manifest.json").unlink()
         first.kill()
@@ -473,7 +473,7 @@ def test_chromium_upload_the_example_view_and_download_the_abc(tmp_path):
                 time.sleep(0.25)
             assert st["status"] == "done", st
             assert [x["name"] for x in st["stages"]] == ["preprocess", "irhairnet", "fit", "grow_trace", "fit_cover",
-                                                         "groom", "metrics", "write"]  # the page's default: fit on
+                                                         "curl", "groom", "metrics", "write"]  # the page's default: fit on
             assert seen_mask_while_running  # the mask was shown before the run was done
             rid = st["id"]
             assert b.evaluate("location.pathname", session) == f"/runs/{rid}"

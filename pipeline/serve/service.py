@@ -22,8 +22,8 @@ from .store import RunState, RunStore
 
 #: the stages of pipeline.run in order, with their share of a typical run's time (CPU); a
 #: stage a run skips (``fit``, ``fit_cover`` with fit=False) is simply never begun
-STAGE_WEIGHTS = {"preprocess": 0.12, "irhairnet": 0.50, "fit": 0.05, "grow": 0.15, "fit_cover": 0.05,
-                 "groom": 0.03, "metrics": 0.04, "write": 0.06}
+STAGE_WEIGHTS = {"preprocess": 0.12, "irhairnet": 0.47, "fit": 0.05, "grow": 0.15, "fit_cover": 0.05,
+                 "curl": 0.03, "groom": 0.03, "metrics": 0.04, "write": 0.06}
 
 
 class QueueFull(RuntimeError):

@@ -6,7 +6,7 @@
   const state = { runId: null, status: null, last: null, photo: null, example: false, info: null };
   window.hdhairServe = state;
   const STAGES = [["preprocess", "photo: face, mask, orientation"], ["irhairnet", "3-D fields (IRHairNet)"],
-                  ["fit", "fit to the photo"], ["grow", "strands"], ["fit_cover", "cover the visible hair"],
+                  ["fit", "fit to the photo"], ["grow", "strands"], ["fit_cover", "cover the visible hair"], ["curl", "curls"],
                   ["groom", "groom"], ["metrics", "report"], ["write", "files"]];
   const OPTIONAL = ["fit", "fit_cover"];  // stages a run may skip (fit off; fit_cover with volume rooting)
   const key = (name) => (name && name.startsWith("grow_") ? "grow" : name);
