@@ -130,8 +130,8 @@ def cover_visible(strands: Strands, occupancy: torch.Tensor, orientation: torch.
         bridges = [flat[cuts[k]:cuts[k + 1]] for k in range(len(bridges))]
     pieces, counts = [strands.points], [strands.counts]
     for k, p in enumerate(parents):
-        lo = strands.offsets[sid[p]]
-        piece = np.concatenate([strands.points[lo:p + 1], bridges[k], tails.points[tails.offsets[k]:tails.offsets[k + 1]]])
+        root = strands.offsets[sid[p]]
+        piece = np.concatenate([strands.points[root:p + 1], bridges[k], tails.points[tails.offsets[k]:tails.offsets[k + 1]]])
         pieces.append(piece)
         counts.append(np.array([len(piece)], np.int64))
     info["branches"] = int(len(parents))
