@@ -14,8 +14,8 @@ A *column* is the line of voxels ``field[:, y, x]`` one front-view pixel of the 
    outside the body (``body`` 0) and were empty; added voxels are flagged.
 3. :func:`extend_orientation`: Jacobi sweeps over a voxel list; an unknown voxel takes the
    hat-weighted mean direction of its known 26-neighbours and becomes known (the field grows
-   into added volume from the predicted one, the rule of :mod:`kernels.fill` without its
-   neighbour count).
+   into added volume from the predicted one: the rule of :mod:`kernels.fill`, its ``wp.func``
+   shared, with one known neighbour enough).
 4. :func:`lift_directions`: one thread per column. The first ``layers`` visible occupied
    voxels of a column whose photo confidence reaches ``min_conf`` turn so that their
    projection ``(x, y)`` follows the photo's unit 2-D direction ``m`` while their depth
@@ -40,6 +40,7 @@ from typing import Tuple
 import torch
 import warp as wp
 
+from .fill import _fill_value as fill_value
 from .interop import to_warp, torch_stream_scope, warp_device
 
 wp.set_module_options({"enable_backward": False})
@@ -90,29 +91,13 @@ def _extend_kernel(ori: wp.array3d(dtype=wp.vec3), known: wp.array3d(dtype=wp.ui
     z = c[0]
     y = c[1]
     x = c[2]
-    D = ori.shape[0]
-    H = ori.shape[1]
-    W = ori.shape[2]
     if known[z, y, x] != wp.uint8(0):
         ori_out[z, y, x] = ori[z, y, x]
         known_out[z, y, x] = wp.uint8(1)
         return
-    acc = wp.vec3(0.0, 0.0, 0.0)
-    for k in range(27):
-        dx = k % 3 - 1
-        dy = (k // 3) % 3 - 1
-        dz = k // 9 - 1
-        xx = x + dx
-        yy = y + dy
-        zz = z + dz
-        if k != 13 and xx >= 0 and xx < W and yy >= 0 and yy < H and zz >= 0 and zz < D:
-            if known[zz, yy, xx] != wp.uint8(0):
-                w = (1.0 - 0.5 * float(wp.abs(dx))) * (1.0 - 0.5 * float(wp.abs(dy))) \
-                    * (1.0 - 0.5 * float(wp.abs(dz)))
-                acc = acc + w * ori[zz, yy, xx]
-    L = wp.length(acc)
-    if L > 1.0e-6:
-        ori_out[z, y, x] = acc / L
+    ok, d = fill_value(ori, known, z, y, x, 1)  # the hole filler's rule, one known neighbour enough
+    if ok:
+        ori_out[z, y, x] = d
         known_out[z, y, x] = wp.uint8(1)
     else:
         ori_out[z, y, x] = ori[z, y, x]
