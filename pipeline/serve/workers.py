@@ -29,7 +29,7 @@ def _die_with_parent(parent: int) -> None:
 
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
+    except (OSError, AttributeError):  # no prctl (not Linux): the parent-pid check below remains
         pass
     if os.getppid() != parent:
         os._exit(0)
