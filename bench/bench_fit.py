@@ -47,7 +47,7 @@ def _digest(strands) -> str:
 def bench(photo, repeats: int, growers, strands: int, device: str) -> dict:
     from kernels.grid import HairGrid
     from pipeline.fit.report import strand_measures
-    from pipeline.job.run import EXAMPLE_IMAGE, _resolve_device, cover_photo, fit_to_photo, grow, predict
+    from pipeline.job.run import EXAMPLE_IMAGE, _resolve_device, cover_photo, fit_limits, fit_to_photo, grow, predict
     from pipeline.metrics.asset import asset_metrics
     from pipeline.photo.preprocess import preprocess
 
@@ -65,7 +65,7 @@ def bench(photo, repeats: int, growers, strands: int, device: str) -> dict:
         # warm-up: kernel compiles and the growers' one-time set-up stay out of the medians
         fitted = fit_to_photo(occ, ori, inputs, grid)
         cover_photo(grow(fitted.orientation, fitted.occupancy, grid, grower=g, n_strands=strands, seed=0, device=dev,
-                         block=fitted.growth_block),
+                         **fit_limits(fitted)),
                     fitted, inputs, grid, dev, 0)
         grow(ori, occ, grid, grower=g, n_strands=strands, seed=0, device=dev)
         sec = {"off_grow": [], "on_fit": [], "on_grow": [], "on_cover": [], "off": [], "on": []}
@@ -85,7 +85,7 @@ def bench(photo, repeats: int, growers, strands: int, device: str) -> dict:
             sync()
             t1 = time.perf_counter()
             st = grow(fitted.orientation, fitted.occupancy, grid, grower=g, n_strands=strands, seed=0, device=dev,
-                      block=fitted.growth_block)
+                      **fit_limits(fitted))
             sync()
             t2 = time.perf_counter()
             st = cover_photo(st, fitted, inputs, grid, dev, 0)

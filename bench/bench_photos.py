@@ -159,7 +159,7 @@ def _variant_runs(photo, mask, gt, *, strands: int, device, hairseg_weights, fit
 
     from kernels.grid import HairGrid
     from pipeline.fit.report import strand_measures
-    from pipeline.job.run import _resolve_device, cover_photo, fit_to_photo, grow, predict
+    from pipeline.job.run import _resolve_device, cover_photo, fit_limits, fit_to_photo, grow, predict
     from pipeline.metrics.asset import asset_metrics
     from pipeline.metrics.image import image_angle_error, image_orientation_l1
     from pipeline.photo.preprocess import preprocess
@@ -175,17 +175,17 @@ def _variant_runs(photo, mask, gt, *, strands: int, device, hairseg_weights, fit
     t["irhairnet"] = time.perf_counter() - t0
     out, first = {}, None
     for fit in fits:
-        o, r, rep_fit, block = occ, ori, None, None
+        o, r, rep_fit, limits = occ, ori, None, fit_limits(None)
         tt = dict(t)
         if fit:
             t0 = time.perf_counter()
             fitted = fit_to_photo(occ, ori, inputs, grid)
             tt["fit"] = time.perf_counter() - t0
-            o, r, block = fitted.occupancy, fitted.orientation, fitted.growth_block
+            o, r, limits = fitted.occupancy, fitted.orientation, fit_limits(fitted)
             rep_fit = {"field": {"before": fitted.before, "after": fitted.after}, **fitted.counts}
         for grower in growers:
             t0 = time.perf_counter()
-            st = grow(r, o, grid, grower=grower, n_strands=int(strands), seed=0, device=dev, block=block)
+            st = grow(r, o, grid, grower=grower, n_strands=int(strands), seed=0, device=dev, **limits)
             tg = dict(tt, **{f"grow_{grower}": time.perf_counter() - t0})
             if fit:
                 t0 = time.perf_counter()

@@ -3,7 +3,7 @@ networks and growers on held-out synthetic samples, scored against their own str
 
     python bench/bench_quality.py --data DIR --json OUT [--markdown MD] [--quick]
         [--weights W] [--growers net,trace] [--count N] [--strands K] [--gt-strands G]
-        [--seed 31000] [--device cpu|cuda] [--rootings scalp,volume] [--fit off|on|on,off]
+        [--seed 31000] [--device cpu|cuda] [--rootings scalp,volume] [--fit off|on|on,off|no-PART]
 
 Data: the first ``--count`` samples ``DIR/sample_XXXXXX.npz`` of a dataset built by
 :func:`pipeline.data.dataset.build_dataset` with ``--seed`` (default 31000; the training
@@ -62,7 +62,7 @@ from kernels.grid import HairGrid  # noqa: E402
 from kernels.interop import init as warp_init  # noqa: E402
 from kernels.strands import Strands  # noqa: E402
 from pipeline.data.dataset import build_dataset, load_sample, sample_meta, sample_path  # noqa: E402
-from pipeline.job.run import GROWERS, cover_photo, fit_to_photo, grow, predict  # noqa: E402
+from pipeline.job.run import GROWERS, cover_photo, fit_limits, fit_to_photo, grow, predict  # noqa: E402
 from pipeline.metrics.export import export_check  # noqa: E402
 from pipeline.metrics.strands import BENCH_STEP_M, STRAND_THRESHOLDS, StrandSamples, strand_chamfer_mm, strand_f_score  # noqa: E402
 from pipeline.metrics.views import front_surface_depth, invisible_f_score, silhouette_iou  # noqa: E402
@@ -98,17 +98,31 @@ GROWER_LABELS = {"net": "hdhair GrowingNet", "trace": "hdhair Warp tracer"}
 ROOTINGS = ("scalp", "volume")
 
 
-def run_key(grower: str, rooting: str, fit: bool = False) -> str:
+#: ``--fit`` values: off, on, or on without one part of the fit (an ablation)
+FIT_PARTS = ("outline", "direction", "length", "roots", "cover", "trim")
+FIT_CHOICES = ("on", "off") + tuple(f"no-{p}" for p in FIT_PARTS)
+
+
+def run_key(grower: str, rooting: str, fit="off") -> str:
     """The JSON key of one grower, rooting and photo fit: the grower for scalp rooting (the
-    main job's), ``grower/rooting`` otherwise; ``+fit`` when the photo fit ran."""
-    return (grower if rooting == "scalp" else f"{grower}/{rooting}") + ("+fit" if fit else "")
+    main job's), ``grower/rooting`` otherwise; ``+fit`` when the photo fit ran (``+fit-no-PART``
+    without one of its parts)."""
+    fit = {True: "on", False: "off"}.get(fit, fit)
+    return ((grower if rooting == "scalp" else f"{grower}/{rooting}")
+            + ("" if fit == "off" else "+fit" if fit == "on" else f"+fit-{fit}"))
+
+
+def fit_switches(fit: str) -> dict:
+    """``--fit`` value -> on/off of each of :data:`FIT_PARTS`."""
+    return {p: fit != f"no-{p}" for p in FIT_PARTS}
 
 
 def run_label(key: str) -> str:
-    key, plus, _ = key.partition("+")
+    key, plus, fit = key.partition("+")
     g, _, rooting = key.partition("/")
+    part = fit.partition("-")[2].removeprefix("no-")
     return (GROWER_LABELS.get(g, g) + (f", {rooting} seeds (no rooting)" if rooting else "")
-            + (", photo fit" if plus else ""))
+            + ((", photo fit" + (f" without {part}" if part else "")) if plus else ""))
 
 
 def _tkey(d: float, a: float) -> str:
@@ -282,8 +296,7 @@ def _growers(text: str):
 
 
 def _fits(text: str):
-    vals = comma_list(text, ("on", "off"), "--fit")
-    return [v == "on" for v in vals]
+    return comma_list(text, FIT_CHOICES, "--fit")
 
 
 def _rootings(text: str):
@@ -309,9 +322,10 @@ def parse_args(argv=None):
                          "'all' for the 12 families)")
     ap.add_argument("--render", default="plain", choices=["plain", "photo"],
                     help="renders of built samples: plain (default) or photo-like")
-    ap.add_argument("--fit", type=_fits, default=[False],
+    ap.add_argument("--fit", type=_fits, default=["off"],
                     help="photo fit of the runs: off (default: the network's fields), on, or on,off "
-                         "(both on the same prediction)")
+                         "(both on the same prediction); no-PART runs the fit without one part ("
+                         + ", ".join(FIT_PARTS) + ")")
     ap.add_argument("--rootings", type=_rootings, default=["scalp"],
                     help="comma-separated: scalp (roots on the scalp, the main job's) and/or volume (seeds in the volume)")
     a = ap.parse_args(argv)
@@ -363,7 +377,7 @@ def main(argv=None) -> dict:
               "command": "python bench/bench_quality.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "environment": environment(device),
               "settings": {**cfg, "seed": a.seed, "growers": a.growers, "rootings": a.rootings, "weights": a.weights or "weights/",
-                           "fit": ["on" if f else "off" for f in a.fit], "styles": styles, "render": a.render,
+                           "fit": list(a.fit), "styles": styles, "render": a.render,
                            "grid_scale": grid.scale, "resample_step_m": BENCH_STEP_M,
                            "thresholds": [list(t) for t in STRAND_THRESHOLDS]},
               "asset_metrics": asset is not None,
@@ -393,23 +407,31 @@ def main(argv=None) -> dict:
         gts = {}
         gt_rows.append(asset_and_export(gt, asset, gts))
         gt_secs.append(gts)
-        fitted = None
-        if any(f for *_, f, _ in keys):
-            t = time.perf_counter()
-            fitted = fit_to_photo(occ, ori, sample_inputs(s), grid)
-            fit_s = time.perf_counter() - t
+        fits, fit_s = {}, {}  # one fit per set of field stages
+        for fit in {f for *_, f, _ in keys} - {"off"}:
+            sw = fit_switches(fit)
+            stages = tuple(sw[p] for p in ("outline", "direction", "length"))
+            if stages not in fits:
+                t = time.perf_counter()
+                fits[stages] = fit_to_photo(occ, ori, sample_inputs(s), grid,
+                                            **dict(zip(("outline", "direction", "length"), stages)))
+                fit_s[stages] = time.perf_counter() - t
         for g, rooting, fit, k in keys:
             tm = {}
-            o, r = (fitted.occupancy, fitted.orientation) if fit else (occ, ori)
+            sw = fit_switches(fit)
+            stages = tuple(sw[p] for p in ("outline", "direction", "length"))
+            fitted = fits.get(stages) if fit != "off" else None
+            o, r = (fitted.occupancy, fitted.orientation) if fitted is not None else (occ, ori)
             t = time.perf_counter()
             pred = grow(r, o, grid, grower=g, n_strands=cfg["strands"], seed=i, device=device,
-                        weights=a.weights, rooting=rooting, block=fitted.growth_block if fit else None)
+                        weights=a.weights, rooting=rooting, **fit_limits(fitted, roots=sw["roots"]))
             tm["grow"] = time.perf_counter() - t
-            if fit:
-                tm["fit"] = fit_s
+            if fitted is not None:
+                tm["fit"] = fit_s[stages]
                 if rooting == "scalp":
                     t = time.perf_counter()
-                    pred = cover_photo(pred, fitted, sample_inputs(s), grid, device, i)
+                    pred = cover_photo(pred, fitted, sample_inputs(s), grid, device, i,
+                                       cover=sw["cover"], trim=sw["trim"])
                     tm["fit_cover"] = time.perf_counter() - t
             rows[k].append(strand_metrics(pred, gt, gt_samples, surface, grid, device, asset, tm))
             secs[k].append(tm)

@@ -44,7 +44,7 @@ def row(photo_path: pathlib.Path, grower: str, strands: int, device: str):
     from bench.bench_photos import _outline, frame_to_photo_mask, ground_truth, mask_scores, strand_silhouette
     from kernels.grid import HairGrid
     from pipeline.job.preview import overlay_on_photo, render_view
-    from pipeline.job.run import _resolve_device, cover_photo, fit_to_photo, grow, predict
+    from pipeline.job.run import _resolve_device, cover_photo, fit_limits, fit_to_photo, grow, predict
     from pipeline.metrics.image import image_angle_error
     from pipeline.photo.preprocess import load_photo, preprocess
 
@@ -65,7 +65,7 @@ def row(photo_path: pathlib.Path, grower: str, strands: int, device: str):
             fitted = fit_to_photo(occ, ori, inputs, grid)
             o, r = fitted.occupancy, fitted.orientation
         st = grow(r, o, grid, grower=grower, n_strands=strands, seed=0, device=dev,
-                  block=fitted.growth_block if fitted is not None else None)
+                  **fit_limits(fitted))
         if fitted is not None:
             st = cover_photo(st, fitted, inputs, grid, dev, 0)
         sil = frame_to_photo_mask(strand_silhouette(st, inputs), inputs.transform, photo.shape[:2])

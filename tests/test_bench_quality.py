@@ -116,7 +116,7 @@ def test_markdown_table(run):
 
 
 @pytest.mark.parametrize("argv", [["--count", "0"], ["--growers", "net,nope"], ["--strands", "-1"],
-                                  ["--rootings", "skin"]])
+                                  ["--rootings", "skin"], ["--fit", "on,no-wings"]])
 def test_bad_arguments(argv, tmp_path):
     with pytest.raises(SystemExit):
         bq.parse_args(["--data", str(tmp_path), "--json", str(tmp_path / "x.json")] + argv)
@@ -141,3 +141,15 @@ def test_augmented_or_other_samples_refused(run, tmp_path):
     with pytest.raises(SystemExit, match="strands"):  # the quick run's folder holds 300-strand samples
         bq.main(["--data", str(out / "data"), "--count", "1", "--gt-strands", "400", "--json", str(tmp_path / "y.json")])
     assert not (tmp_path / "x.json").exists() and not (tmp_path / "y.json").exists()
+
+
+def test_fit_ablation_keys():
+    """``--fit no-PART`` runs the fit without one part, under its own key and label."""
+    assert bq.run_key("net", "scalp", "on") == "net+fit" and bq.run_key("net", "scalp", True) == "net+fit"
+    assert bq.run_key("trace", "scalp", "off") == "trace" and bq.run_key("trace", "volume", "on") == "trace/volume+fit"
+    assert bq.run_key("trace", "scalp", "no-cover") == "trace+fit-no-cover"
+    assert bq.run_label("trace+fit-no-cover") == "hdhair Warp tracer, photo fit without cover"
+    assert bq.run_label("net+fit") == "hdhair GrowingNet, photo fit"
+    sw = bq.fit_switches("no-trim")
+    assert sw["trim"] is False and all(v for k, v in sw.items() if k != "trim")
+    assert all(bq.fit_switches("on").values())

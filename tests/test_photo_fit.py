@@ -481,3 +481,115 @@ def test_growth_margin_stays_out_of_visible_non_hair(example_runs):
     grown = fit.strands.num_strands - fit.report["fit"]["branches"]
     assert share(fit.strands, grown) < 0.002
     assert share(off.strands, off.strands.num_strands) > 5 * max(share(fit.strands, grown), 1e-4)
+
+
+# ----------------------------------------------------------------------------- roots and tips
+def _random_strands(seed, n=300):
+    from kernels.strands import Strands
+
+    g = HairGrid(1)
+    rng = np.random.default_rng(seed)
+    counts = rng.integers(2, 30, n)
+    start = g.voxel_to_world(np.c_[rng.uniform(4, 124, n), rng.uniform(4, 124, n), rng.uniform(4, 92, n)])
+    pts = np.concatenate([start[i] + np.cumsum(rng.normal(0, 0.01, (counts[i], 3)), 0) for i in range(n)])
+    return Strands(pts.astype(np.float32), np.r_[0, np.cumsum(counts)].astype(np.int64))
+
+
+def ref_on_skin(points, skin, depth, tol=0.0):
+    """Per point: seen by the camera (depth) on a non-hair pixel (numpy, through the grid's
+    own world -> pixel map)."""
+    q = HairGrid(1).world_to_pixel(points.astype(np.float64), skin.shape[0])
+    n = skin.shape[0]
+    inside = (q[:, 0] >= 0) & (q[:, 0] < n) & (q[:, 1] >= 0) & (q[:, 1] < n)
+    px = np.clip(np.floor(q[:, 0]).astype(int), 0, n - 1)
+    py = np.clip(np.floor(q[:, 1]).astype(int), 0, n - 1)
+    return inside & skin[py, px] & (q[:, 2] <= depth[py, px] + tol)
+
+
+def test_tip_keep_matches_reference(device):
+    from kernels.photo_trim import tip_keep
+
+    st = _random_strands(4)
+    rng = np.random.default_rng(5)
+    skin = rng.random((256, 256)) < 0.4
+    depth = rng.uniform(0, 96, (256, 256)).astype(np.float32)
+    keep = tip_keep(torch.from_numpy(st.points).to(device), torch.from_numpy(st.offsets).to(device),
+                    torch.from_numpy(skin).to(device), torch.from_numpy(depth).to(device)).cpu().numpy()
+    bad = ref_on_skin(st.points, skin, depth)
+    ref = []
+    for a, b in zip(st.offsets[:-1], st.offsets[1:]):
+        k = b - a
+        while k > 1 and bad[a + k - 1]:
+            k -= 1
+        ref.append(k)
+    np.testing.assert_array_equal(keep, ref)
+    assert (keep < st.counts).sum() > 30  # the case cuts many strands
+
+
+def test_trim_to_mask_cuts_only_tips_on_visible_skin(bust_maps):
+    from pipeline.fit.trim import MIN_POINTS, trim_to_mask
+
+    st = _random_strands(6)
+    depth, _ = bust_maps
+    rng = np.random.default_rng(7)
+    mask = rng.random((256, 256)) < 0.6
+    out, info = trim_to_mask(st, _inputs(mask, bust_maps))
+    bad = ref_on_skin(st.points, ~mask, depth)
+    j = 0
+    for s, (a, b) in enumerate(zip(st.offsets[:-1], st.offsets[1:])):
+        k = b - a
+        while k > 1 and bad[a + k - 1]:
+            k -= 1
+        want = st.points[a:a + k]
+        if k < b - a:  # ends halfway to the first point cut
+            want = np.concatenate([want, 0.5 * (st.points[a + k - 1:a + k] + st.points[a + k:a + k + 1])])
+        if len(want) < MIN_POINTS:
+            continue
+        np.testing.assert_allclose(out.points[out.offsets[j]:out.offsets[j + 1]], want, atol=1e-6)
+        j += 1
+    assert j == out.num_strands == st.num_strands - info["dropped_strands"]
+    assert info["trimmed_strands"] > 20 and info["trimmed_points"] >= info["trimmed_strands"]
+
+
+@pytest.fixture(scope="module")
+def hairline_photo():
+    """A real portrait with a bare forehead under short hair (LFW test), preprocessed with
+    its automatic mask, predicted and fitted."""
+    from extras import shared_data
+
+    from pipeline.job.run import fit_to_photo, predict
+    from pipeline.photo.preprocess import preprocess
+
+    path = shared_data("hairseg") / "lfw" / "test" / "lfw_Roger_King_0001.jpg"
+    if not path.is_file():
+        pytest.skip(f"needs the shared photo {path}")
+    g = HairGrid(1)
+    inputs = preprocess(str(path))
+    occ, ori = predict(inputs, g, torch.device("cpu"))
+    return inputs, fit_to_photo(occ, ori, inputs, g)
+
+
+def test_roots_and_tips_keep_off_the_skin_the_camera_sees(hairline_photo):
+    """On a real photo whose forehead shows under the hairline: leaving out the roots on
+    seen skin and cutting the tips that run off the mask each raise the strands' silhouette
+    precision against the mask (the rasterizer, with its own projection and depth test,
+    judges), keep about the strand count, and cost almost no recall."""
+    from pipeline.fit.report import strand_measures
+    from pipeline.fit.trim import trim_to_mask
+    from pipeline.job.run import grow
+
+    inputs, fitted = hairline_photo
+    g = HairGrid(1)
+    kw = dict(grower="trace", n_strands=2000, seed=0, device="cpu", block=fitted.growth_block)
+    plain = grow(fitted.orientation, fitted.occupancy, g, **kw)
+    rooted = grow(fitted.orientation, fitted.occupancy, g, exclude_roots=fitted.skin_roots, **kw)
+    assert rooted.num_strands >= 0.95 * plain.num_strands  # roots left out are chosen elsewhere
+    skin = fitted.skin_roots
+    assert skin(plain.points[plain.offsets[:-1]]).mean() > 0.05  # the reference scalp runs under the hairline
+    assert not skin(rooted.points[rooted.offsets[:-1]]).any()
+    trimmed, info = trim_to_mask(rooted, inputs)
+    assert info["trimmed_strands"] > 0 and info["dropped_strands"] < 0.3 * rooted.num_strands
+    m = [strand_measures(st, inputs, g)["silhouette"] for st in (plain, rooted, trimmed)]
+    assert m[1]["precision"] > m[0]["precision"] + 0.03, m
+    assert m[2]["precision"] > m[1]["precision"] + 0.03, m
+    assert m[2]["recall"] > m[0]["recall"] - 0.03, m

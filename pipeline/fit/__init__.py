@@ -9,6 +9,7 @@ IRHairNet's fields are a guess from the photo; this room looks at the photo agai
 - :mod:`.direction`: the visible hair turned to the photo's 2-D direction, the correction
   diffused into the hidden parts;
 - :mod:`.length`: directions kept inside the volume, so strands grow to its end;
+- :mod:`.roots`: no root on the scalp where the camera sees skin;
 - :mod:`.cover` (after growth): branch strands into visible hair no scalp strand reached;
 - :mod:`.report`: the measures before and after (the run's ``report.json`` ``fit`` section).
 
@@ -30,6 +31,7 @@ from .columns import PhotoColumns, photo_columns
 from .direction import fit_direction
 from .length import fit_length
 from .outline import fit_outline, growth_block
+from .roots import SkinRoots
 
 
 @dataclass
@@ -45,6 +47,8 @@ class FitResult:
         seconds: wall time of the fit.
         growth_block: (D, H, W) bool voxels growth's one-voxel margin must not enter
             (:func:`pipeline.fit.outline.growth_block`), or None without the outline stage.
+        skin_roots: :class:`pipeline.fit.roots.SkinRoots`, the scalp points the rooting
+            leaves out, or None without the outline stage.
     """
 
     occupancy: torch.Tensor
@@ -54,6 +58,7 @@ class FitResult:
     counts: Dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
     growth_block: Optional[torch.Tensor] = None
+    skin_roots: Optional[SkinRoots] = None
 
 
 def body_voxels(grid: HairGrid, device) -> torch.Tensor:
@@ -91,17 +96,18 @@ def fit_fields(occupancy: torch.Tensor, orientation: torch.Tensor, inputs, grid:
     ori = orientation.to(torch.float32).contiguous()
     counts: Dict[str, int] = {}
     added = torch.zeros(occ.shape, dtype=torch.bool, device=occ.device)
-    block = None
+    block, skin = None, None
     if outline:
         occ, ori, added, c = fit_outline(occ, ori, cols, body_voxels(grid, occ.device), grid)
         counts.update(c)
         block = torch.from_numpy(growth_block(cols, grid)).to(occ.device)
+        skin = SkinRoots.of(inputs)
     if direction:
         ori, c = fit_direction(ori, occ, cols)
         counts.update(c)
     if length:
         ori = fit_length(ori, occ)
-    return FitResult(occ, ori, added, cols, counts, time.perf_counter() - t0, block)
+    return FitResult(occ, ori, added, cols, counts, time.perf_counter() - t0, block, skin)
 
 
-__all__ = ["FitResult", "PhotoColumns", "fit_fields", "photo_columns", "body_voxels"]
+__all__ = ["FitResult", "PhotoColumns", "SkinRoots", "fit_fields", "photo_columns", "body_voxels"]

@@ -22,8 +22,12 @@ import numpy as np
 
 from kernels.grid import HairGrid
 
-#: pixels (256-px frame) the mask is grown by before a column counts as outside the hair
-CARVE_MARGIN_PX = 1
+#: pixels (256-px frame) the mask is grown by before a column counts as outside the hair;
+#: 0: a column with any hair pixel keeps its hair. On 7 real photos (tracer, against the
+#: run's mask) 0 rather than 1 px lifted the strands' silhouette IoU on every photo
+#: (e.g. 0.77 -> 0.78, 0.75 -> 0.76, 0.86 -> 0.88): on short hair the mask is a thin band
+#: and a pixel on each side of it is much of its area
+CARVE_MARGIN_PX = 0
 
 
 @dataclass
@@ -71,7 +75,7 @@ def photo_columns(inputs, grid: HairGrid) -> PhotoColumns:
         raise ValueError(f"the {S}-px maps do not tile the grid's {grid.H}x{grid.W} columns")
     hair = _to_columns(mask.astype(np.float32), n, "mean") >= 0.5
     k = 2 * CARVE_MARGIN_PX + 1
-    near = cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    near = cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)) > 0 if k > 1 else mask
     near_hair = _to_columns(near.astype(np.float32), n, "max") > 0
     d1 = grid.at_scale(1).D
     bust = np.asarray(inputs.bust_depth_256, np.float32)

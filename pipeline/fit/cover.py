@@ -18,7 +18,12 @@ camera). After growth:
    the scalp) and, like every grown point, outside the head (bridge points are pushed out
    of the body).
 
-At most :data:`MAX_FRACTION` of the strand count is added.
+This runs for :data:`ROUNDS` rounds: seeds on every :data:`STRIDE`-th uncovered column first,
+then on every uncovered column, and a later round's branches may join the branches of an
+earlier one, so coverage spreads into draped hair from the strands that reach its edge
+(on four long-hair photos, tracer, against the run's mask: silhouette IoU 0.80 -> 0.88,
+0.20 -> 0.89, 0.37 -> 0.88 and 0.42 -> 0.82 from one round to three). At most
+:data:`MAX_FRACTION` of the grown strand count is added over all rounds.
 """
 from __future__ import annotations
 
@@ -37,8 +42,10 @@ MAX_FRACTION = 0.2
 #: 20 voxels from the nearest grown strand, so a branch joins its parent by a short
 #: Hermite bridge
 CONNECT_VOXELS = 14.0
-#: one seed per this many uncovered columns along each axis
+#: one seed per this many uncovered columns along each axis (first round; later rounds: 1)
 STRIDE = 2
+#: cover rounds (module docstring)
+ROUNDS = 3
 #: shortest upstream trace (voxels) worth a branch
 MIN_TRACE_VOXELS = 4.0
 #: trace steps (half voxels) between the upstream end and the branch's joint
@@ -64,11 +71,35 @@ def cover_visible(strands: Strands, occupancy: torch.Tensor, orientation: torch.
                   grid: HairGrid, *, grow_occupancy: torch.Tensor, reach_m: float, device=None,
                   seed: int = 0) -> Tuple[Strands, Dict]:
     """``strands`` with branch strands appended (module docstring) and counts
-    (``uncovered_columns``, ``branch_seeds``, ``branches``).
+    (``uncovered_columns`` before the first round, ``branch_seeds``, ``branches``).
 
     ``occupancy`` / ``orientation`` are the fitted fields, ``grow_occupancy`` the (dilated)
     occupancy growth used, ``reach_m`` the longest branch tail, as for
     :func:`pipeline.groom.grow.grow_from_roots`."""
+    info = {"uncovered_columns": 0, "branch_seeds": 0, "branches": 0}
+    if strands.num_strands == 0:
+        return strands, info
+    budget = int(MAX_FRACTION * strands.num_strands)
+    out = strands
+    for r in range(ROUNDS):
+        if info["branches"] >= budget:
+            break
+        out, ri = _cover_round(out, occupancy, orientation, inputs, cols, grid, grow_occupancy=grow_occupancy,
+                               reach_m=reach_m, device=device, seed=(seed, r), stride=STRIDE if r == 0 else 1,
+                               cap=budget - info["branches"])
+        if r == 0:
+            info["uncovered_columns"] = ri["uncovered_columns"]
+        info["branch_seeds"] += ri["branch_seeds"]
+        info["branches"] += ri["branches"]
+        if ri["branches"] == 0:
+            break
+    return out, info
+
+
+def _cover_round(strands: Strands, occupancy, orientation, inputs, cols, grid: HairGrid, *, grow_occupancy,
+                 reach_m: float, device, seed, stride: int, cap: int) -> Tuple[Strands, Dict]:
+    """One round of :func:`cover_visible`: seeds on every ``stride``-th uncovered column, at
+    most ``cap`` of them."""
     from scipy.spatial import cKDTree
 
     from kernels.trace import trace_strands
@@ -76,12 +107,9 @@ def cover_visible(strands: Strands, occupancy: torch.Tensor, orientation: torch.
     from pipeline.groom.grow import COLLISION_OFFSET_M, grow_from_roots
 
     info = {"uncovered_columns": 0, "branch_seeds": 0, "branches": 0}
-    if strands.num_strands == 0:
-        return strands, info
     unc, front = uncovered_columns(strands, occupancy, inputs, cols, grid)
     info["uncovered_columns"] = int(unc.sum())
-    yy, xx = np.nonzero(unc & (np.arange(grid.H)[:, None] % STRIDE == 0) & (np.arange(grid.W)[None] % STRIDE == 0))
-    cap = int(MAX_FRACTION * strands.num_strands)
+    yy, xx = np.nonzero(unc & (np.arange(grid.H)[:, None] % stride == 0) & (np.arange(grid.W)[None] % stride == 0))
     if len(yy) > cap:
         pick = np.sort(np.random.default_rng(seed).choice(len(yy), cap, replace=False))
         yy, xx = yy[pick], xx[pick]

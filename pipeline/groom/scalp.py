@@ -67,7 +67,8 @@ def scalp_candidates(m: int, seed) -> Tuple[np.ndarray, np.ndarray]:
 
 
 def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap=GAPS_M,
-                        oversample: int = 4, lift: float = ROOT_LIFT_M) -> Tuple[np.ndarray, np.ndarray, float, float]:
+                        oversample: int = 4, lift: float = ROOT_LIFT_M,
+                        exclude=None) -> Tuple[np.ndarray, np.ndarray, float, float]:
     """``n`` blue-noise roots over the covered scalp (steps in the module docstring).
 
     Args:
@@ -76,6 +77,9 @@ def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap=GAPS_M,
         max_gap: metres, or increasing metres to try in turn: the first gap under which
             at least :data:`MIN_COVERED` of the scalp is covered is used (else the largest
             that covers any of it): a volume predicted off the head still gets roots.
+        exclude: optional callable, (M,3) world points -> (M,) bool, root positions (lifted)
+            that may not be roots (e.g. :class:`pipeline.fit.roots.SkinRoots`); they count as
+            not covered.
     Returns:
         ``(roots (n,3) float32, normals (n,3) float32, covered_fraction, gap)``: world
         metres, the covered share of the scalp's area (from the candidates) and the gap.
@@ -89,16 +93,18 @@ def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap=GAPS_M,
     gaps = [float(g) for g in np.atleast_1d(max_gap)]
     m0 = max(20000, 2 * n)
     p, nr = scalp_candidates(m0, seed)
+    allowed = np.ones(len(p), bool) if exclude is None else ~np.asarray(exclude(p + lift * nr), bool)
     gap, c = gaps[-1], None
     for g in gaps:
-        cg = covered_roots(occupancy, p, nr, grid, g).cpu().numpy()
+        cg = covered_roots(occupancy, p, nr, grid, g).cpu().numpy() & allowed
         if cg.any():
             gap, c = g, cg
         if cg.mean() >= MIN_COVERED:
             break
     if c is None:
         raise RootingError(f"the predicted hair volume lies farther than {100 * gaps[-1]:.0f} cm from every "
-                           "part of the scalp: no root can be placed")
+                           "part of the scalp" + ("" if exclude is None else " the photo shows hair on")
+                           + ": no root can be placed")
     frac = float(c.mean())
     want = oversample * n
     if c.sum() < want:  # draw the missing covered candidates at the rate just seen
@@ -108,6 +114,8 @@ def covered_scalp_roots(occupancy, grid, n: int, seed: int = 0, max_gap=GAPS_M,
                                f"({m0 + extra})")
         p2, nr2 = scalp_candidates(extra, [seed, 1])
         c2 = covered_roots(occupancy, p2, nr2, grid, gap).cpu().numpy()
+        if exclude is not None:
+            c2 &= ~np.asarray(exclude(p2 + lift * nr2), bool)
         p, nr, c = np.concatenate([p, p2]), np.concatenate([nr, nr2]), np.concatenate([c, c2])
     p, nr = p[c], nr[c]
     n_take = min(n, len(p))

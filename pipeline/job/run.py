@@ -254,7 +254,7 @@ def growth_steps(grid: HairGrid, step_voxels: float) -> int:
 
 def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int, seed: int,
          device, weights=None, dilate: int = 1, rooting: str = "scalp", info: Optional[list] = None,
-         block=None) -> Strands:
+         block=None, exclude_roots=None) -> Strands:
     """Strands by GrowingNet or the Warp tracer.
 
     ``rooting="scalp"``: ``n_strands`` blue-noise roots on the scalp the volume covers,
@@ -268,7 +268,10 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
     a few voxels thick, and without the margin strands that curve with the layer leave it
     after a few steps (measured on voxelized synthetic styles: mean traced length doubles
     from one voxel of margin, more margin changes nothing). ``block`` (D,H,W) bool: voxels
-    the dilated occupancy leaves out (the photo fit's ``growth_block``)."""
+    the dilated occupancy leaves out (the photo fit's ``growth_block``). ``exclude_roots``:
+    optional callable, world points -> bool, scalp points that may not be roots (the photo
+    fit's :class:`pipeline.fit.roots.SkinRoots`; scalp rooting only). :func:`fit_limits`
+    gives both from a fit."""
     from kernels.prune import prune_strands
     from kernels.sampling import random_occupied_seeds
 
@@ -278,7 +281,8 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
         raise RunError("the predicted occupancy is empty: no hair volume to grow strands in")
     if rooting == "scalp":
         return _grow_rooted(orientation, grow_occupancy(occupancy, dilate, block), grid, grower=grower,
-                            n_strands=n_strands, seed=seed, device=device, weights=weights, info=info)
+                            n_strands=n_strands, seed=seed, device=device, weights=weights, info=info,
+                            exclude=exclude_roots)
     seeds = random_occupied_seeds(occupancy, grid, n_strands, seed)
     occupancy = grow_occupancy(occupancy, dilate, block)
     if grower == "net":
@@ -295,12 +299,21 @@ def grow(orientation, occupancy, grid: HairGrid, *, grower: str, n_strands: int,
     return orient_roots(strands)
 
 
-def _grow_rooted(orientation, occupancy, grid: HairGrid, *, grower, n_strands, seed, device, weights, info):
+def fit_limits(fitted, roots: bool = True) -> Dict:
+    """The growth limits of a photo fit (:class:`pipeline.fit.FitResult` or None) as
+    :func:`grow`'s keywords: ``block`` and ``exclude_roots`` (None unless ``roots``)."""
+    if fitted is None:
+        return {"block": None, "exclude_roots": None}
+    return {"block": fitted.growth_block, "exclude_roots": fitted.skin_roots if roots else None}
+
+
+def _grow_rooted(orientation, occupancy, grid: HairGrid, *, grower, n_strands, seed, device, weights, info,
+                 exclude=None):
     from pipeline.groom.grow import GrowthInfo, grow_from_roots
     from pipeline.groom.scalp import RootingError, covered_scalp_roots
 
     try:
-        roots, normals, frac, gap = covered_scalp_roots(occupancy, grid, n_strands, seed)
+        roots, normals, frac, gap = covered_scalp_roots(occupancy, grid, n_strands, seed, exclude=exclude)
     except RootingError as exc:
         raise RunError(str(exc)) from exc
     net = None
@@ -464,8 +477,7 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
     info = []
     with timer.stage(f"grow_{grower}"):
         strands = grow(ori, occ, grid, grower=grower, n_strands=int(n_strands), seed=seed,
-                       device=dev, weights=weights, rooting=rooting, info=info,
-                       block=fitted.growth_block if fitted is not None else None)
+                       device=dev, weights=weights, rooting=rooting, info=info, **fit_limits(fitted))
     if fitted is not None and rooting == "scalp":
         with timer.stage("fit_cover"):
             strands = cover_photo(strands, fitted, inputs, grid, dev, seed)
@@ -500,28 +512,38 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
     return result
 
 
-def fit_to_photo(occupancy, orientation, inputs, grid: HairGrid):
+def fit_to_photo(occupancy, orientation, inputs, grid: HairGrid, **stages):
     """:func:`pipeline.fit.fit_fields` with the fit's measures of the field before and after
-    (``.before`` / ``.after``) attached."""
+    (``.before`` / ``.after``) attached; ``stages``: its ``outline`` / ``direction`` /
+    ``length`` switches (all on by default)."""
     from pipeline.fit import fit_fields
     from pipeline.fit.report import field_measures
 
-    res = fit_fields(occupancy, orientation, inputs, grid)
+    res = fit_fields(occupancy, orientation, inputs, grid, **stages)
     res.before = field_measures(occupancy, orientation, res.columns)
     res.after = field_measures(res.occupancy, res.orientation, res.columns)
     return res
 
 
-def cover_photo(strands: Strands, fitted, inputs, grid: HairGrid, device, seed: int) -> Strands:
+def cover_photo(strands: Strands, fitted, inputs, grid: HairGrid, device, seed: int, *,
+                cover: bool = True, trim: bool = True) -> Strands:
     """Branch strands into the visible hair no scalp strand reached
-    (:func:`pipeline.fit.cover.cover_visible`); its counts join ``fitted.counts``."""
+    (:func:`pipeline.fit.cover.cover_visible`, ``cover``), then cut the tips the camera sees
+    off the hair (:func:`pipeline.fit.trim.trim_to_mask`, ``trim``); their counts join
+    ``fitted.counts``."""
     from pipeline.fit.cover import cover_visible
+    from pipeline.fit.trim import trim_to_mask
 
-    out, info = cover_visible(strands, fitted.occupancy, fitted.orientation, inputs, fitted.columns, grid,
-                              grow_occupancy=grow_occupancy(fitted.occupancy, 1, fitted.growth_block),
-                              reach_m=2 * GROWTH_REACH_M,
-                              device=device, seed=seed)
-    fitted.counts.update(info)
+    out = strands
+    if cover:
+        out, info = cover_visible(out, fitted.occupancy, fitted.orientation, inputs, fitted.columns, grid,
+                                  grow_occupancy=grow_occupancy(fitted.occupancy, 1, fitted.growth_block),
+                                  reach_m=2 * GROWTH_REACH_M,
+                                  device=device, seed=seed)
+        fitted.counts.update(info)
+    if trim:
+        out, info = trim_to_mask(out, inputs)
+        fitted.counts.update(info)
     return out
 
 
