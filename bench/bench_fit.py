@@ -66,7 +66,7 @@ def bench(photo, repeats: int, growers, strands: int, device: str) -> dict:
         fitted = fit_to_photo(occ, ori, inputs, grid)
         cover_photo(grow(fitted.orientation, fitted.occupancy, grid, grower=g, n_strands=strands, seed=0, device=dev,
                          **fit_limits(fitted)),
-                    fitted, inputs, grid, dev, 0)
+                    fitted, inputs, grid, dev, 0, grower=g)
         grow(ori, occ, grid, grower=g, n_strands=strands, seed=0, device=dev)
         sec = {"off_grow": [], "on_fit": [], "on_grow": [], "on_cover": [], "off": [], "on": []}
         digests = {"off": set(), "on": set()}
@@ -88,7 +88,7 @@ def bench(photo, repeats: int, growers, strands: int, device: str) -> dict:
                       **fit_limits(fitted))
             sync()
             t2 = time.perf_counter()
-            st = cover_photo(st, fitted, inputs, grid, dev, 0)
+            st = cover_photo(st, fitted, inputs, grid, dev, 0, grower=g)
             sync()
             t3 = time.perf_counter()
             sec["on_fit"].append(t1 - t0)

@@ -189,7 +189,7 @@ def _variant_runs(photo, mask, gt, *, strands: int, device, hairseg_weights, fit
             tg = dict(tt, **{f"grow_{grower}": time.perf_counter() - t0})
             if fit:
                 t0 = time.perf_counter()
-                st = cover_photo(st, fitted, inputs, grid, dev, 0)
+                st = cover_photo(st, fitted, inputs, grid, dev, 0, grower=grower)
                 tg["fit_cover"] = time.perf_counter() - t0
                 rep_fit.update(fitted.counts)
             sil = frame_to_photo_mask(strand_silhouette(st, inputs), inputs.transform, photo.shape[:2])

@@ -431,7 +431,7 @@ def main(argv=None) -> dict:
                 if rooting == "scalp":
                     t = time.perf_counter()
                     pred = cover_photo(pred, fitted, sample_inputs(s), grid, device, i,
-                                       cover=sw["cover"], trim=sw["trim"])
+                                       cover=sw["cover"], trim=sw["trim"], grower=g, weights=a.weights)
                     tm["fit_cover"] = time.perf_counter() - t
             rows[k].append(strand_metrics(pred, gt, gt_samples, surface, grid, device, asset, tm))
             secs[k].append(tm)

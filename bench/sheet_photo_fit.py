@@ -67,7 +67,7 @@ def row(photo_path: pathlib.Path, grower: str, strands: int, device: str):
         st = grow(r, o, grid, grower=grower, n_strands=strands, seed=0, device=dev,
                   **fit_limits(fitted))
         if fitted is not None:
-            st = cover_photo(st, fitted, inputs, grid, dev, 0)
+            st = cover_photo(st, fitted, inputs, grid, dev, 0, grower=grower)
         sil = frame_to_photo_mask(strand_silhouette(st, inputs), inputs.transform, photo.shape[:2])
         ref = gt if gt is not None else inputs.mask_photo
         iou = mask_scores(sil, ref)["iou"]

@@ -590,6 +590,13 @@ def test_roots_and_tips_keep_off_the_skin_the_camera_sees(hairline_photo):
     trimmed, info = trim_to_mask(rooted, inputs)
     assert info["trimmed_strands"] > 0 and info["dropped_strands"] < 0.3 * rooted.num_strands
     m = [strand_measures(st, inputs, g)["silhouette"] for st in (plain, rooted, trimmed)]
+    # the job grows the dropped strands again from new roots: about the count asked for
+    from pipeline.job.run import cover_photo
+
+    refilled = cover_photo(rooted, fitted, inputs, g, "cpu", 0, cover=False, grower="trace")
+    assert fitted.counts["regrown_strands"] > 0.6 * info["dropped_strands"]
+    assert refilled.num_strands >= 0.9 * rooted.num_strands > trimmed.num_strands
+    assert not skin(refilled.points[refilled.offsets[:-1]]).any()
     assert m[1]["precision"] > m[0]["precision"] + 0.03, m
     assert m[2]["precision"] > m[1]["precision"] + 0.03, m
     assert m[2]["recall"] > m[0]["recall"] - 0.03, m

@@ -480,7 +480,7 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
                        device=dev, weights=weights, rooting=rooting, info=info, **fit_limits(fitted))
     if fitted is not None and rooting == "scalp":
         with timer.stage("fit_cover"):
-            strands = cover_photo(strands, fitted, inputs, grid, dev, seed)
+            strands = cover_photo(strands, fitted, inputs, grid, dev, seed, grower=grower, weights=weights)
     if strands.num_strands == 0:
         raise RunError("no strand survived pruning: the predicted hair volume is too thin")
     with timer.stage("curl"):
@@ -525,12 +525,19 @@ def fit_to_photo(occupancy, orientation, inputs, grid: HairGrid, **stages):
     return res
 
 
+#: seed offset of the strands grown again for those the tip trim dropped
+REGROW_SEED = 7919
+
+
 def cover_photo(strands: Strands, fitted, inputs, grid: HairGrid, device, seed: int, *,
-                cover: bool = True, trim: bool = True) -> Strands:
+                cover: bool = True, trim: bool = True, grower: Optional[str] = None, weights=None) -> Strands:
     """Branch strands into the visible hair no scalp strand reached
     (:func:`pipeline.fit.cover.cover_visible`, ``cover``), then cut the tips the camera sees
     off the hair (:func:`pipeline.fit.trim.trim_to_mask`, ``trim``); their counts join
-    ``fitted.counts``."""
+    ``fitted.counts``. With ``grower`` (and ``weights``: the growth's), as many strands as the
+    trim dropped (those that ran off the hair at once) are grown again from new roots
+    (seed + :data:`REGROW_SEED`), trimmed and appended, once: the run keeps about the strand
+    count it asked for (``regrown_strands``)."""
     from pipeline.fit.cover import cover_visible
     from pipeline.fit.trim import trim_to_mask
 
@@ -544,6 +551,13 @@ def cover_photo(strands: Strands, fitted, inputs, grid: HairGrid, device, seed: 
     if trim:
         out, info = trim_to_mask(out, inputs)
         fitted.counts.update(info)
+        if grower is not None and info["dropped_strands"] > 0:
+            extra = grow(fitted.orientation, fitted.occupancy, grid, grower=grower, n_strands=info["dropped_strands"],
+                         seed=seed + REGROW_SEED, device=device, weights=weights, **fit_limits(fitted))
+            extra, _ = trim_to_mask(extra, inputs)
+            out = Strands(np.concatenate([out.points, extra.points]),
+                          np.concatenate([out.offsets[:-1], out.offsets[-1] + extra.offsets]).astype(np.int64))
+            fitted.counts["regrown_strands"] = extra.num_strands
     return out
 
 
