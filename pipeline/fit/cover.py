@@ -52,19 +52,23 @@ MIN_TRACE_VOXELS = 4.0
 INSET_STEPS = 2
 
 
-def uncovered_columns(strands: Strands, occupancy: torch.Tensor, inputs, cols, grid: HairGrid
-                      ) -> Tuple[np.ndarray, np.ndarray]:
-    """((H, W) bool uncovered hair columns, (H, W) int front voxel of the visible hair)."""
-    from kernels.photo_fit import visible_span
+def covered_columns(strands: Strands, inputs, grid: HairGrid) -> np.ndarray:
+    """(H, W) bool columns some strand shows in (its front silhouette, parts behind the
+    bust hidden). The silhouette of a union of strands is the union of theirs."""
     from pipeline.metrics.image import strand_silhouette
 
     sil = strand_silhouette(strands, inputs.bust_depth_256, grid.at_scale(1))
     n = grid.W
     f = sil.shape[0] // n if sil.shape[0] >= n else 1
-    covered = sil.reshape(n, f, n, f).any(axis=(1, 3)) if f > 1 else sil
+    return sil.reshape(n, f, n, f).any(axis=(1, 3)) if f > 1 else sil
+
+
+def visible_front(occupancy: torch.Tensor, cols) -> np.ndarray:
+    """(H, W) int front voxel of each column's visible hair (-1: none)."""
+    from kernels.photo_fit import visible_span
+
     front, _ = visible_span(occupancy, torch.from_numpy(cols.zlim).to(occupancy.device))
-    front = front.cpu().numpy()
-    return cols.hair & (front >= 0) & ~covered, front
+    return front.cpu().numpy()
 
 
 def cover_visible(strands: Strands, occupancy: torch.Tensor, orientation: torch.Tensor, inputs, cols,
@@ -80,35 +84,39 @@ def cover_visible(strands: Strands, occupancy: torch.Tensor, orientation: torch.
     if strands.num_strands == 0:
         return strands, info
     budget = int(MAX_FRACTION * strands.num_strands)
+    front = visible_front(occupancy, cols)
+    covered = covered_columns(strands, inputs, grid)
     out = strands
     for r in range(ROUNDS):
         if info["branches"] >= budget:
             break
-        out, ri = _cover_round(out, occupancy, orientation, inputs, cols, grid, grow_occupancy=grow_occupancy,
+        unc = cols.hair & (front >= 0) & ~covered
+        if r == 0:
+            info["uncovered_columns"] = int(unc.sum())
+        n0 = out.num_strands
+        out, ri = _cover_round(out, orientation, unc, front, grid, grow_occupancy=grow_occupancy,
                                reach_m=reach_m, device=device, seed=(seed, r), stride=STRIDE if r == 0 else 1,
                                cap=budget - info["branches"])
-        if r == 0:
-            info["uncovered_columns"] = ri["uncovered_columns"]
         info["branch_seeds"] += ri["branch_seeds"]
         info["branches"] += ri["branches"]
         if ri["branches"] == 0:
             break
+        a = out.offsets[n0]  # only the new branches can cover more
+        covered |= covered_columns(Strands(out.points[a:], out.offsets[n0:] - a), inputs, grid)
     return out, info
 
 
-def _cover_round(strands: Strands, occupancy, orientation, inputs, cols, grid: HairGrid, *, grow_occupancy,
-                 reach_m: float, device, seed, stride: int, cap: int) -> Tuple[Strands, Dict]:
-    """One round of :func:`cover_visible`: seeds on every ``stride``-th uncovered column, at
-    most ``cap`` of them."""
+def _cover_round(strands: Strands, orientation, unc: np.ndarray, front: np.ndarray, grid: HairGrid, *,
+                 grow_occupancy, reach_m: float, device, seed, stride: int, cap: int) -> Tuple[Strands, Dict]:
+    """One round of :func:`cover_visible`: seeds on every ``stride``-th of the uncovered
+    columns ``unc`` (at their ``front`` voxel), at most ``cap`` of them."""
     from scipy.spatial import cKDTree
 
     from kernels.trace import trace_strands
     from pipeline.data.bust import push_outside
     from pipeline.groom.grow import COLLISION_OFFSET_M, grow_from_roots
 
-    info = {"uncovered_columns": 0, "branch_seeds": 0, "branches": 0}
-    unc, front = uncovered_columns(strands, occupancy, inputs, cols, grid)
-    info["uncovered_columns"] = int(unc.sum())
+    info = {"branch_seeds": 0, "branches": 0}
     yy, xx = np.nonzero(unc & (np.arange(grid.H)[:, None] % stride == 0) & (np.arange(grid.W)[None] % stride == 0))
     if len(yy) > cap:
         pick = np.sort(np.random.default_rng(seed).choice(len(yy), cap, replace=False))
@@ -116,7 +124,7 @@ def _cover_round(strands: Strands, occupancy, orientation, inputs, cols, grid: H
     info["branch_seeds"] = int(len(yy))
     if len(yy) == 0:
         return strands, info
-    dev = occupancy.device
+    dev = orientation.device
     v = np.stack([xx + 0.5, yy + 0.5, front[yy, xx] + 0.5], axis=1)
     seeds = torch.from_numpy(grid.voxel_to_world(v).astype(np.float32)).to(dev)
     pts, offs, _ = trace_strands(orientation, grow_occupancy, seeds, grid, max_steps=400, return_tensors=True)
