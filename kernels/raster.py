@@ -20,6 +20,7 @@ front of the grid toward -z.
 """
 from __future__ import annotations
 
+import os
 from typing import NamedTuple, Tuple
 
 import numpy as np
@@ -28,7 +29,7 @@ import warp as wp
 
 from .field import grid_args, world_to_voxel
 from .grid import HairGrid
-from .interop import as_tensor, to_warp, warp_device
+from .interop import as_tensor, run_threads, to_warp, warp_device
 
 _BIG_SEG = wp.constant(2147483647)
 #: cap on samples per segment (a segment spanning the whole 1024 image needs 2049)
@@ -78,18 +79,29 @@ def _covers(q: wp.vec3, ix: int, iy: int, r: float):
     return own or (cx * cx + cy * cy <= r * r)
 
 
+@wp.func
+def _outside_band(a: wp.vec3, b: wp.vec3, r: float, y0: int, y1: int):
+    """The segment a-b splats no pixel row of [y0, y1) (a conservative test: its samples
+    lie between a and b, and a splat reaches at most r + 1 rows from its sample)."""
+    lo = wp.min(a[1], b[1]) - r - 2.0
+    hi = wp.max(a[1], b[1]) + r + 2.0
+    return lo >= float(y1) or hi < float(y0)
+
+
 @wp.kernel
 def _depth_pass(pix: wp.array(dtype=wp.vec3), sid: wp.array(dtype=wp.int32), r: float, N: int,
-                depth: wp.array2d(dtype=float)):
+                y0: int, y1: int, depth: wp.array2d(dtype=float)):
     k = wp.tid()
     if sid[k] != sid[k + 1]:
         return
     a = pix[k]
     b = pix[k + 1]
+    if _outside_band(a, b, r, y0, y1):
+        return
     n = _n_samples(a, b)
     for j in range(n):
         q = _sample(a, b, j, n)
-        for iy in range(wp.max(_span_lo(q[1], r), 0), wp.min(_span_hi(q[1], r), N - 1) + 1):
+        for iy in range(wp.max(_span_lo(q[1], r), y0), wp.min(_span_hi(q[1], r), y1 - 1) + 1):
             for ix in range(wp.max(_span_lo(q[0], r), 0), wp.min(_span_hi(q[0], r), N - 1) + 1):
                 if _covers(q, ix, iy, r):
                     wp.atomic_min(depth, iy, ix, q[2])
@@ -97,16 +109,18 @@ def _depth_pass(pix: wp.array(dtype=wp.vec3), sid: wp.array(dtype=wp.int32), r: 
 
 @wp.kernel
 def _segment_pass(pix: wp.array(dtype=wp.vec3), sid: wp.array(dtype=wp.int32), r: float, N: int,
-                  far: float, depth: wp.array2d(dtype=float), seg: wp.array2d(dtype=wp.int32)):
+                  y0: int, y1: int, far: float, depth: wp.array2d(dtype=float), seg: wp.array2d(dtype=wp.int32)):
     k = wp.tid()
     if sid[k] != sid[k + 1]:
         return
     a = pix[k]
     b = pix[k + 1]
+    if _outside_band(a, b, r, y0, y1):
+        return
     n = _n_samples(a, b)
     for j in range(n):
         q = _sample(a, b, j, n)
-        for iy in range(wp.max(_span_lo(q[1], r), 0), wp.min(_span_hi(q[1], r), N - 1) + 1):
+        for iy in range(wp.max(_span_lo(q[1], r), y0), wp.min(_span_hi(q[1], r), y1 - 1) + 1):
             for ix in range(wp.max(_span_lo(q[0], r), 0), wp.min(_span_hi(q[0], r), N - 1) + 1):
                 if q[2] < far and _covers(q, ix, iy, r) and depth[iy, ix] == q[2]:
                     wp.atomic_min(seg, iy, ix, k)
@@ -231,6 +245,21 @@ def _check_size(grid: HairGrid, size) -> int:
 DEFAULT_LIGHT = (0.35, 0.6, 1.0)
 
 
+def _row_bands(N: int, dev: str):
+    """Pixel row bands ``[(y0, y1), ...]`` of the splat passes: one on CUDA, on CPU one per
+    core (at most :data:`CPU_BANDS`), launched on threads (:func:`kernels.interop.run_threads`).
+    Every launch visits all segments and writes only its own rows, so no pixel is written by
+    two threads (Warp's CPU atomics are plain read-modify-writes) and the z-buffer is the
+    single launch's, bit for bit (a minimum does not depend on the order of its updates)."""
+    n = 1 if dev != "cpu" else max(1, min(CPU_BANDS, os.cpu_count() or 1, N // 64))
+    cut = [N * k // n for k in range(n + 1)]
+    return list(zip(cut[:-1], cut[1:]))
+
+
+#: most row bands (threads) of a CPU rasterization
+CPU_BANDS = 4
+
+
 def rasterize_strands(points, offsets, grid: HairGrid, size: int, *, width_px: float = 1.0,
                       light_dir=DEFAULT_LIGHT, ambient: float = 0.25,
                       k_diffuse: float = 0.55, k_specular: float = 0.35,
@@ -286,9 +315,14 @@ def rasterize_strands(points, offsets, grid: HairGrid, size: int, *, width_px: f
     w_pix, w_sid = to_warp(pix, wp.vec3), to_warp(sid)
     w_depth, w_seg = to_warp(depth), to_warp(seg)
     if P >= 2:
-        wp.launch(_depth_pass, dim=P - 1, inputs=[w_pix, w_sid, r, N], outputs=[w_depth], device=dev)
-        wp.launch(_segment_pass, dim=P - 1, inputs=[w_pix, w_sid, r, N, float(grid.D), w_depth], outputs=[w_seg],
-                  device=dev)
+        bands = _row_bands(N, dev)
+
+        def splat(kernel, args, out):
+            run_threads([lambda y0=y0, y1=y1: wp.launch(kernel, dim=P - 1, inputs=[w_pix, w_sid, r, N, y0, y1, *args],
+                                                        outputs=[out], device=dev) for y0, y1 in bands])
+
+        splat(_depth_pass, [], w_depth)  # every band's depths are final before any segment pass reads them
+        splat(_segment_pass, [float(grid.D), w_depth], w_seg)
     wp.launch(_attribute_pass, dim=(N, N), inputs=[to_warp(pts, wp.vec3), w_sid, N, w_seg],
               outputs=[to_warp(strand_id), to_warp(dir2d, wp.vec2), to_warp(tangent, wp.vec3)],
               device=dev)

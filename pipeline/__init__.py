@@ -12,6 +12,16 @@ The public face: ``pipeline.run(image, ...)`` (the main job), ``pipeline.preproc
 ``save_strands``.
 """
 import importlib
+import os
+
+#: OpenMP worker threads (torch's intra-op pool, MKL) sleep when a parallel region ends
+#: instead of spinning for the next one. A job runs thousands of small regions (the growth
+#: loop's per-step ops); with spinning workers, every other process on the machine (and
+#: this one's own Warp and numpy work) loses the cores they spin on, and a region waits for
+#: a worker the scheduler took away: on a 2-core machine with two other busy processes the
+#: whole job took 3x longer. Only a default (an ``OMP_WAIT_POLICY`` of the caller wins) and
+#: only when ``pipeline`` is imported before torch (``hdhair``, ``python -m pipeline.cli``).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 #: public name -> the module that defines it, imported on first use (PEP 562), so that
 #: ``import pipeline.cli.app`` (``hdhair --help``) does not pull in torch and Warp

@@ -203,3 +203,24 @@ def test_bad_input():
         rasterize_strands(pts, off, G, 256, width_px=0)
     empty = rasterize_strands(np.zeros((0, 3), np.float32), np.zeros(1, np.int64), G, 256)
     assert not empty.mask.any() and (empty.strand_id == -1).all()
+
+
+@pytest.mark.parametrize("width_px", [1.0, 2.5])
+def test_row_bands_match_one_launch(monkeypatch, width_px):
+    """The CPU splat passes run as row bands on threads; every output equals the single
+    launch's bit for bit (a procedural long style, with an occluder)."""
+    import kernels.raster as raster
+    from pipeline.data.bust import bust_depth_map
+    from pipeline.data.synth import generate
+
+    s = generate("long_wavy", seed=3, n_strands=1500, points_per_strand=40)
+    occluder = bust_depth_map(256, G)[0]
+    out = {}
+    for bands in (1, 4):
+        monkeypatch.setattr(raster, "CPU_BANDS", bands)
+        monkeypatch.setattr(raster.os, "cpu_count", lambda: 4)
+        assert len(raster._row_bands(256, "cpu")) == bands
+        out[bands] = rasterize_strands(s.points, s.offsets, G, 256, width_px=width_px, occluder_depth=occluder)
+    assert out[1].mask.sum() > 5000
+    for name in out[1]._fields:
+        assert torch.equal(getattr(out[1], name), getattr(out[4], name)), name
