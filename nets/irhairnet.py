@@ -491,11 +491,16 @@ def _query_pruned(model: IRHairNet, passes, grid: HairGrid, chunk: int, dev, fin
     blocks = active_blocks(hull, PRUNE_STRIDE)
     probe = block_samples(blocks, PRUNE_STRIDE, (d, h, w))
     block_prob = torch.zeros(blocks_shape((d, h, w), PRUNE_STRIDE), dtype=torch.float32, device=dev)
-    block_prob[blocks != 0] = occ_at(probe)
+    probe_prob = occ_at(probe)
+    block_prob[blocks != 0] = probe_prob
     band = refine_band(block_prob, hull, PRUNE_STRIDE, PRUNE_BAND_THRESHOLD, PRUNE_RADIUS)
     idx = torch.nonzero(band)
-    occ_v = occ_at(idx)
-    occ = torch.zeros((d, h, w), dtype=torch.float32, device=dev)
+    occ = torch.full((d, h, w), -1.0, dtype=torch.float32, device=dev)
+    occ[probe[:, 0], probe[:, 1], probe[:, 2]] = probe_prob  # band voxels that were probes: decoded already
+    occ_v = occ[idx[:, 0], idx[:, 1], idx[:, 2]]
+    todo = torch.nonzero(occ_v < 0)[:, 0]
+    occ_v[todo] = occ_at(idx[todo])
+    occ.zero_()
     ori = torch.zeros((d, h, w, 3), dtype=torch.float32, device=dev)
     occ[idx[:, 0], idx[:, 1], idx[:, 2]] = occ_v
     if mask_orientation:

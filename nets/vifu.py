@@ -213,14 +213,26 @@ class CoarseUNet(nn.Module):
         latent can be evaluated at single voxels (:meth:`forward_lazy`)."""
         return self.vifu and self.levels - 1 >= self.conv3d_levels and self.levels > 1
 
-    def forward_lazy(self, x: torch.Tensor) -> "LazyLatent":
-        """The latent volume of :meth:`forward`, not materialised: every level but the last
-        is run; the last (the largest volume) is evaluated per voxel by
-        :meth:`LazyLatent.at`."""
+    def lazy_levels(self, device=None) -> int:
+        """How many of the last levels :meth:`forward_lazy` evaluates per voxel on
+        ``device``: on CPU every level after the last 3x3x3 convolution (the full config's
+        two largest volumes, 48x64x64 and 96x128x128), on CUDA only the last (computing the
+        others densely is cheaper there than finding the voxels they are needed at)."""
+        every = self.levels - max(self.conv3d_levels, 1)
+        return every if torch.device(device or "cpu").type == "cpu" else min(1, every)
+
+    def forward_lazy(self, x: torch.Tensor, lazy_levels: Optional[int] = None) -> "LazyLatent":
+        """The latent volume of :meth:`forward`, not materialised: the levels before the
+        last ``lazy_levels`` (default :meth:`lazy_levels` for ``x``'s device) are run densely;
+        the lazy ones (the largest volumes) are evaluated per voxel, each only at the voxels
+        the next one reads, when :meth:`LazyLatent.at` asks."""
         if not self.supports_lazy:
             raise ValueError("this coarse module cannot evaluate its latent lazily "
                              "(no toVoxel last level, or a 3x3x3 convolution at the last level)")
-        return LazyLatent(self, *self._levels(x, self.levels - 1))
+        n = self.lazy_levels(x.device) if lazy_levels is None else int(lazy_levels)
+        if not 1 <= n <= self.levels - max(self.conv3d_levels, 1):
+            raise ValueError(f"lazy_levels must be in [1, {self.levels - max(self.conv3d_levels, 1)}], got {n}")
+        return LazyLatent(self, *self._levels(x, self.levels - n))
 
     def _levels(self, x: torch.Tensor, stop: int):
         if x.dim() != 4 or x.shape[-1] != self.image_size or x.shape[-2] != self.image_size:
@@ -245,17 +257,83 @@ class CoarseUNet(nn.Module):
 class LazyLatent:
     """The latent of :class:`CoarseUNet` at single voxels of its last level (shape
     :attr:`shape` ``(D, H, W)``): ``at(idx (N, 3) int64 (iz, iy, ix)) -> (N, C)``, equal to
-    ``forward(x)[0, :, iz, iy, ix]``. Holds the last level's 2-D term and the coarser
-    level's volume (1/8 of the voxels), never the full latent."""
+    ``forward(x)[0, :, iz, iy, ix]`` (up to float rounding). Built from the encoder
+    features and the last dense level's volume ``v``; every later level is a per-voxel
+    toVoxel evaluated lazily: a level's voxels are computed the first time the next level's
+    trilinear upsampling reads them (the 8 voxel centres around each query), kept, and passed
+    through the next level's 1x1x1 ``ups`` convolution. Never holds a full latent."""
 
     def __init__(self, net: CoarseUNet, feats, v):
-        i = net.levels - 1
-        self.bridge = net.bridges[i]
-        f2d = feats[0]
-        self.a2d = F.linear(f2d.permute(0, 2, 3, 1), self.bridge.w2d.weight, self.bridge.w2d.bias)
-        self.up_src = net.ups[i - 1](v)
-        self.shape = (net.base_depth * 2 ** i, f2d.shape[-2], f2d.shape[-1])
-        self.channels = self.bridge.cout
+        first = next((i for i in range(1, net.levels) if net.base_depth * 2 ** (i - 1) == v.shape[2]), None)
+        if first is None:
+            raise ValueError(f"no level follows a volume of depth {v.shape[2]}")
+        self._levels = []
+        for i in range(first, net.levels):
+            bridge = net.bridges[i]
+            f2d = feats[net.levels - 1 - i]
+            a2d = F.linear(f2d.permute(0, 2, 3, 1), bridge.w2d.weight, bridge.w2d.bias)
+            # the first lazy level's coarser input (after ups, before the x2 upsampling) is dense
+            src = net.ups[i - 1](v) if i == first else None
+            self._levels.append(_LazyLevel(bridge, a2d, net.base_depth * 2 ** i, src, net.ups[i - 1].out_channels,
+                                           None if i == net.levels - 1 else net.ups[i]))
+        self.shape = self._levels[-1].shape
+        self.channels = self._levels[-1].bridge.cout
 
     def at(self, idx: torch.Tensor) -> torch.Tensor:
-        return self.bridge.at_voxels(self.a2d, self.up_src, idx, self.shape[0])
+        return self._at(len(self._levels) - 1, idx)
+
+    def _at(self, k: int, idx: torch.Tensor) -> torch.Tensor:
+        lev = self._levels[k]
+        if k > 0:  # fill the coarser level's voxels this level's upsampling reads
+            need = lev.missing(idx)
+            if need is not None:
+                lev.store(need, self._levels[k - 1].ups_out(self._at(k - 1, need)))
+        return lev.bridge.at_voxels(lev.a2d, lev.src, idx, lev.depth)
+
+
+class _LazyLevel:
+    """One lazily evaluated level of :class:`LazyLatent`: its bridge, the 2-D term ``a2d``
+    (1, H, W, h1) of its first layer, its depth, and ``src`` (1, C, depth/2, H/2, W/2), the
+    coarser level after ``ups`` (before the x2 upsampling): dense for the first lazy level,
+    else filled voxel by voxel (``done`` marks the filled ones). ``ups`` is the next level's
+    1x1x1 convolution (None for the last level)."""
+
+    def __init__(self, bridge: ToVoxel, a2d: torch.Tensor, depth: int, src: Optional[torch.Tensor],
+                 src_channels: int, ups):
+        self.bridge, self.a2d, self.depth, self.ups = bridge, a2d, depth, ups
+        self.shape = (depth, a2d.shape[1], a2d.shape[2])
+        self.coarse = (depth // 2, a2d.shape[1] // 2, a2d.shape[2] // 2)
+        self.src, self.done = src, None
+        if src is None:
+            self.src = a2d.new_zeros((1, src_channels) + self.coarse)
+            self.done = torch.zeros(self.coarse[0] * self.coarse[1] * self.coarse[2], dtype=torch.bool,
+                                    device=a2d.device)
+
+    def ups_out(self, vals: torch.Tensor) -> torch.Tensor:
+        """The next level's ``ups`` (a 1x1x1 convolution) of this level's values (N, C) -> (N, C')."""
+        w = self.ups.weight
+        return F.linear(vals, w.view(w.shape[0], -1), self.ups.bias)
+
+    def missing(self, idx: torch.Tensor) -> Optional[torch.Tensor]:
+        """The coarser voxels (M, 3) that the trilinear upsampling at ``idx`` reads and that
+        are not filled yet (None when all are): per axis the two coarse centres around
+        ``(i + 0.5) / 2 - 0.5``, clamped to the volume (``grid_sample``'s border padding)."""
+        d, h, w = self.coarse
+        lo = torch.clamp(torch.div(idx - 1, 2, rounding_mode="floor"), min=0)
+        hi = torch.minimum(lo + 1, torch.tensor([d - 1, h - 1, w - 1], device=idx.device))
+        z = torch.stack([lo[:, 0], hi[:, 0]], 1)[:, :, None, None]
+        y = torch.stack([lo[:, 1], hi[:, 1]], 1)[:, None, :, None]
+        x = torch.stack([lo[:, 2], hi[:, 2]], 1)[:, None, None, :]
+        need = torch.zeros_like(self.done)
+        need[((z * h + y) * w + x).reshape(-1)] = True
+        sel = torch.nonzero(need & ~self.done)[:, 0]
+        if sel.numel() == 0:
+            return None
+        return torch.stack([sel // (h * w), (sel // w) % h, sel % w], -1)
+
+    def store(self, idx: torch.Tensor, vals: torch.Tensor) -> None:
+        """Fill the coarser voxels ``idx`` (M, 3) with ``vals`` (M, C)."""
+        _, h, w = self.coarse
+        flat = (idx[:, 0] * h + idx[:, 1]) * w + idx[:, 2]
+        self.src.view(self.src.shape[1], -1)[:, flat] = vals.t().to(self.src.dtype)
+        self.done[flat] = True

@@ -133,3 +133,24 @@ def test_image_orientation_l1_counts_visible_points_only():
     assert vis < 0.02
     n_back = len(back) / s.num_points
     assert every == pytest.approx(2.0 * n_back, rel=0.1)  # (0,1) vs (1,0): L1 = 2
+
+
+def test_front_render_is_kept_per_strand_content():
+    """The metrics share one front render of the same strands (kept by content): a kept
+    render equals a fresh one, and strands that differ in one coordinate render afresh."""
+    import pipeline.metrics.image as mi
+    from kernels.raster import rasterize_strands
+    from pipeline.data.synth import generate
+
+    g = HairGrid.default()
+    s = generate("bob", seed=1, n_strands=800, points_per_strand=30)
+    mi._last_render.clear()
+    a = mi.front_render(s, g, 256)
+    assert mi.front_render(Strands(s.points.copy(), s.offsets.copy()), g, 256) is a
+    fresh = rasterize_strands(*s.to_torch("cpu"), g, 256)
+    for name in fresh._fields:
+        assert torch.equal(getattr(a, name), getattr(fresh, name)), name
+    moved = s.points.copy()
+    moved[5, 0] += 1e-3
+    assert mi.front_render(Strands(moved, s.offsets.copy()), g, 256) is not a
+    assert mi.front_render(s, g, 128) is not a

@@ -47,18 +47,25 @@ def model_and_inputs():
     return m, ins, cols, vm
 
 
-def test_lazy_latent_equals_the_dense_latent(model_and_inputs):
+@pytest.mark.parametrize("levels", [1, 2])
+def test_lazy_latent_equals_the_dense_latent(model_and_inputs, levels):
+    """The last level, or the last two (the CPU default: the coarser one evaluated only at
+    the voxels the last one's upsampling reads), per voxel against the dense latent."""
     m = model_and_inputs[0]
     ins = model_and_inputs[1]
     x = ins["coarse"]
+    assert m.coarse.lazy_levels("cpu") == 2 and m.coarse.lazy_levels("cuda") == 1
     with torch.no_grad():
         dense = m.coarse(x)[0]
-        lazy = m.coarse.forward_lazy(x)
+        lazy = m.coarse.forward_lazy(x, lazy_levels=levels)
         idx = torch.stack([torch.randint(0, n, (500,), generator=torch.Generator().manual_seed(k))
                            for k, n in enumerate(G1.shape)], -1)
         idx[:3] = torch.tensor([[0, 0, 0], [95, 127, 127], [0, 127, 64]])  # faces: the border padding
-        got = lazy.at(idx)
+        got = torch.cat([lazy.at(idx[:250]), lazy.at(idx[250:])])  # the second call reuses filled voxels
     torch.testing.assert_close(got, dense[:, idx[:, 0], idx[:, 1], idx[:, 2]].t(), atol=2e-5, rtol=1e-4)
+    if levels == 2:  # the coarser level was filled only where needed
+        done = lazy._levels[1].done
+        assert 0 < int(done.sum()) < done.numel()
 
 
 @pytest.mark.parametrize("flip", [False, True])

@@ -5,6 +5,7 @@ All images are RGB uint8 written as PNG through :func:`save_png` (atomic).
 """
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 from typing import Dict, Optional, Sequence
 
@@ -42,7 +43,23 @@ def _yaw_matrix(deg: float, center: np.ndarray) -> np.ndarray:
 
 
 def _bust_render(yaw: float, grid: HairGrid, size: int):
-    """(depth (N,N), mask, shade (N,N)) of the reference bust turned by ``yaw`` degrees."""
+    """(depth (N,N), mask, shade (N,N)) of the reference bust turned by ``yaw`` degrees,
+    read-only numpy arrays; made once per yaw, grid and size (the bust never changes)."""
+    key = (float(yaw), grid.scale, tuple(grid.shape), float(grid.voxel_size), int(size))
+    with _bust_lock:
+        if key not in _bust_renders:
+            out = _render_bust(yaw, grid, size)
+            for a in out:
+                a.setflags(write=False)
+            _bust_renders[key] = out
+        return _bust_renders[key]
+
+
+_bust_renders: Dict[tuple, tuple] = {}
+_bust_lock = threading.Lock()
+
+
+def _render_bust(yaw: float, grid: HairGrid, size: int):
     import warp as wp
 
     from kernels.interop import init

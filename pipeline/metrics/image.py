@@ -10,12 +10,45 @@
 """
 from __future__ import annotations
 
+import hashlib
+import threading
 from typing import Tuple
 
 import numpy as np
 
 from kernels.grid import HairGrid
 from kernels.strands import Strands
+
+_render_lock = threading.Lock()
+_last_render: dict = {}  # key -> StrandRender of the last front render (one entry)
+
+
+def front_render(strands: Strands, grid: HairGrid, size: int, device="cpu"):
+    """:func:`kernels.raster.rasterize_strands` of ``strands`` at its defaults (a 1-px
+    splat, no occluder) as a ``StrandRender`` on CPU. The last one is kept, keyed by the
+    strands' bytes, grid, size and device: a run's report scores the same strands with
+    several metrics (orientation L1, angle error, the fit's measures), each of which used
+    to render them again. The z-buffer is deterministic, so a kept render is the one a new
+    call would make. Treat it as read-only."""
+    from kernels.raster import rasterize_strands
+
+    h = hashlib.blake2b(digest_size=16)
+    for a in (strands.points, strands.offsets):
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(memoryview(a).cast("B"))
+    key = (h.hexdigest(), grid.scale, tuple(grid.shape), float(grid.voxel_size), int(size), str(device))
+    with _render_lock:
+        hit = _last_render.get(key)
+    if hit is not None:
+        return hit
+    p, o = strands.to_torch(device)
+    r = rasterize_strands(p, o, grid, size)
+    r = type(r)(*(t.cpu() for t in r))
+    with _render_lock:
+        _last_render.clear()
+        _last_render[key] = r
+    return r
 
 
 def _check_map(theta: np.ndarray, mask: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -57,10 +90,7 @@ def image_orientation_l1(strands: Strands, theta: np.ndarray, mask: np.ndarray,
     ok = (norm > 1e-6) & (ix >= 0) & (ix < n) & (iy >= 0) & (iy < n)
     ok[ok] &= mask[iy[ok], ix[ok]]
     if visible_only and ok.any():
-        from kernels.raster import rasterize_strands
-
-        p, o = strands.to_torch("cpu")
-        front = rasterize_strands(p, o, grid, n).depth.cpu().numpy().astype(np.float64)
+        front = front_render(strands, grid, n).depth.numpy().astype(np.float64)
         ok[ok] &= q[ok, 2] <= front[iy[ok], ix[ok]] + visible_voxels
     if not ok.any():
         return float("nan")
@@ -87,16 +117,13 @@ def angle_between_maps(theta_a: np.ndarray, theta_b: np.ndarray, mask: np.ndarra
 def image_angle_error(strands: Strands, theta: np.ndarray, mask: np.ndarray,
                       grid: HairGrid = HairGrid.default(), device="cpu") -> float:
     """HairSale-style angular error (degrees) of the strands' front-view render vs the map."""
-    from kernels.raster import rasterize_strands
-
     theta, mask = _check_map(theta, mask)
     n = theta.shape[0]
     if strands.num_points == 0:
         return float("nan")
-    p, o = strands.to_torch(device)
-    r = rasterize_strands(p, o, grid, n)
-    d2 = r.dir2d.detach().cpu().numpy().astype(np.float64)
-    rmask = r.mask.detach().cpu().numpy().astype(bool) & mask
+    r = front_render(strands, grid, n, device)
+    d2 = r.dir2d.numpy().astype(np.float64)
+    rmask = r.mask.numpy().astype(bool) & mask
     rtheta = np.arctan2(d2[..., 1], d2[..., 0]) % np.pi
     return angle_between_maps(rtheta, theta, rmask)
 
