@@ -118,6 +118,33 @@ def test_field_into_the_head_never_enters_it(grower, device):
     assert np.median(np.linalg.norm(tip - C, axis=1)) < R + 0.01
 
 
+def test_net_growth_without_compaction_grows_the_same_strands():
+    """GrowingNet's loop without the per-step gather of the growing strands (the CUDA
+    default: all strands every step, the stopped ones masked, no host synchronisation in
+    the loop) gives the compacting loop's strands bit for bit, on a swirling field where
+    strands stop at many different steps."""
+    from nets.growingnet import load_growingnet
+    from pipeline.groom.grow import _grow_net
+    from pipeline.job.run import GROWTH_REACH_M, WEIGHTS_DIR
+
+    def swirl(c):
+        q = c - C
+        v = np.cross(q, [0.0, 1.0, 0.0]) * 8 + np.array([0.0, -1.0, 0.0]) + 3 * np.sin(40 * q[:, [1, 2, 0]])
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+    ori, occ = fields(swirl)
+    shell = sphere_sdf(GRID.voxel_centers().reshape(-1, 3)) < 0.05  # a 5 cm layer: strands leave it
+    occ = occ * torch.from_numpy(shell.reshape(GRID.shape).astype(np.uint8))
+    roots, normals = cap_roots(n=60, polar=(10.0, 85.0), seed=2)
+    net = load_growingnet(WEIGHTS_DIR / "growingnet.pt", "cpu")
+    out = [_grow_net(net, ori, occ, GRID, roots, normals, sphere_collider("cpu"), 2 * GROWTH_REACH_M, 0.03,
+                     compact=c) for c in (True, False)]
+    counts = out[0][1].numpy()
+    assert len(np.unique(counts)) > 10 and counts.max() > 20  # strands of many lengths
+    for a, b in zip(*out):
+        assert torch.equal(a, b)
+
+
 def test_example_portrait_is_groom_ready():
     """End to end on the shipped portrait at the default 10,000 strands: every root on the
     scalp and (almost) no point inside the head, checked with the bust's plain numpy SDF."""

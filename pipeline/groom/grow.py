@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 import torch
@@ -106,11 +107,24 @@ def grow_from_roots(orientation, occupancy, grid: HairGrid, roots, normals, *, g
     return _csr(pts, counts, entered), entered.cpu().numpy()
 
 
+#: growth steps between the CUDA loop's checks whether any strand still grows (its only
+#: host synchronisation)
+CHECK_EVERY_CUDA = 8
+
+
 def _grow_net(net, orientation, occupancy, grid: HairGrid, roots, normals, collider, reach_m: float,
-              max_gap: float):
+              max_gap: float, compact: Optional[bool] = None):
+    """GrowingNet's rooted growth loop -> ``(points (N,3), counts (K,), entered (K,))``.
+
+    ``compact`` (default: on CPU): every step works on the strands still growing only (the
+    live set is gathered, a host synchronisation per step); without it (the CUDA default)
+    every step runs on all strands with the stopped ones masked, both decoders are
+    evaluated everywhere, and the loop checks for an end every :data:`CHECK_EVERY_CUDA`
+    steps only, so nothing inside the loop waits for the device. Both give the same strands."""
     from kernels.field import sample_field
 
     dev = net.encoder.convs[0].weight.device
+    compact = dev.type == "cpu" if compact is None else bool(compact)
     ori = orientation.to(dev, torch.float32).contiguous()
     occ = (occupancy.to(dev) != 0).reshape(-1)
     D, H, W = grid.shape
@@ -138,46 +152,78 @@ def _grow_net(net, orientation, occupancy, grid: HairGrid, roots, normals, colli
     entered = torch.zeros(K, dtype=torch.bool, device=dev)
     started = torch.zeros(K, dtype=torch.bool, device=dev)  # has taken a field step
     outside = torch.zeros(K, dtype=torch.long, device=dev)
-    live = torch.arange(K, device=dev)
-    with torch.no_grad():
+
+    def step_rule(p, pv, ent, st, out_count, d, d_back):
+        """One step of the strands at ``p`` (heading ``pv``, entered/started flags, steps
+        outside): ``d`` the forward decoder's displacement, ``d_back()`` the inverse one's
+        (rows ``back`` or all). -> (q, du, ins, has, go)."""
+        back = st & ((d * pv).sum(1) < 0)
+        d = d_back(d, back)
+        f = sample_field(ori, p, grid)
+        has = f.norm(dim=1) >= MIN_FIELD
+        dist, g = collider.query(p)
+        g = torch.nn.functional.normalize(g, dim=1)
+        g = torch.where(g.norm(dim=1, keepdim=True) > 0, g, pv)
+        d = torch.where(has[:, None], d, step * g)
+        du = torch.nn.functional.normalize(d, dim=1)
+        stop = (ent & ~has) | (st & has & ((du * pv).sum(1) < cos_stop))
+        near = dist < COLLISION_OFFSET_M + step
+        dn = (d * g).sum(1, keepdim=True)
+        slide = near[:, None] & (dn < 0)
+        d = torch.where(slide, d - dn * g, d)
+        q = collider.push(p + d, COLLISION_OFFSET_M, iters=8)
+        ins = inside(q)
+        out_now = ~ins
+        stop = stop | (ent & out_now) | (~ent & out_now & (out_count + 1 > bridge))
+        return q, du, ins, has, ~stop, out_now
+
+    with torch.inference_mode():
         lat_z, lat = net.encode_field(ori)
         tf, wf, tb, wb = net._tables(lat_z, lat)
-        for t in range(1, steps + 1):
-            if live.numel() == 0:
-                break
-            p, pv, ent = pos[live], prev[live], entered[live]
-            xv = grid.world_to_voxel(p)
-            d = net._decode(xv, tf, wf, net.G, lat) * flip * s
-            back = started[live] & ((d * pv).sum(1) < 0)
-            if bool(back.any()):
-                bi = torch.nonzero(back).reshape(-1)
-                d[bi] = net._decode(xv[bi], tb, wb, net.G_inv, lat) * flip * s
-            f = sample_field(ori, p, grid)
-            has = f.norm(dim=1) >= MIN_FIELD
-            dist, g = collider.query(p)
-            g = torch.nn.functional.normalize(g, dim=1)
-            g = torch.where(g.norm(dim=1, keepdim=True) > 0, g, pv)
-            d = torch.where(has[:, None], d, step * g)
-            du = torch.nn.functional.normalize(d, dim=1)
-            stop = (ent & ~has) | (started[live] & has & ((du * pv).sum(1) < cos_stop))
-            near = dist < COLLISION_OFFSET_M + step
-            dn = (d * g).sum(1, keepdim=True)
-            slide = near[:, None] & (dn < 0)
-            d = torch.where(slide, d - dn * g, d)
-            q = collider.push(p + d, COLLISION_OFFSET_M, iters=8)
-            ins = inside(q)
-            out_now = ~ins
-            stop = stop | (ent & out_now) | (~ent & out_now & (outside[live] + 1 > bridge))
-            go = ~stop
-            gi = live[go]
-            outside[gi] += (~ent[go] & out_now[go]).long()
-            entered[gi] |= ins[go]
-            started[gi] |= has[go]
-            buf[t, gi] = q[go]
-            count[gi] += 1
-            prev[gi] = du[go]  # the heading before the collision response
-            pos[gi] = q[go]
-            live = gi
+        if compact:
+            live = torch.arange(K, device=dev)
+            for t in range(1, steps + 1):
+                if live.numel() == 0:
+                    break
+                p, pv, ent = pos[live], prev[live], entered[live]
+                xv = grid.world_to_voxel(p)
+
+                def d_back(d, back, xv=xv):
+                    if bool(back.any()):
+                        bi = torch.nonzero(back).reshape(-1)
+                        d[bi] = net._decode(xv[bi], tb, wb, net.G_inv, lat) * flip * s
+                    return d
+
+                d = net._decode(xv, tf, wf, net.G, lat) * flip * s
+                q, du, ins, has, go, out_now = step_rule(p, pv, ent, started[live], outside[live], d, d_back)
+                gi = live[go]
+                outside[gi] += (~ent[go] & out_now[go]).long()
+                entered[gi] |= ins[go]
+                started[gi] |= has[go]
+                buf[t, gi] = q[go]
+                count[gi] += 1
+                prev[gi] = du[go]  # the heading before the collision response
+                pos[gi] = q[go]
+                live = gi
+        else:
+            alive = torch.ones(K, dtype=torch.bool, device=dev)
+            for t in range(1, steps + 1):
+                if (t - 1) % CHECK_EVERY_CUDA == 0 and t > 1 and not bool(alive.any()):
+                    break
+                xv = grid.world_to_voxel(pos)
+                d = net._decode(xv, tf, wf, net.G, lat) * flip * s
+                db = net._decode(xv, tb, wb, net.G_inv, lat) * flip * s
+                q, du, ins, has, go, out_now = step_rule(
+                    pos, prev, entered, started, outside, d, lambda d, back: torch.where(back[:, None], db, d))
+                go = go & alive
+                outside += (go & ~entered & out_now).long()
+                entered |= go & ins
+                started |= go & has
+                buf[t] = q  # read only up to each strand's count
+                count += go.long()
+                prev = torch.where(go[:, None], du, prev)
+                pos = torch.where(go[:, None], q, pos)
+                alive = go
     order = torch.arange(steps + 1, device=dev)[None, :] < count[:, None]
     pts = buf.permute(1, 0, 2)[order]
     return pts, count, entered
