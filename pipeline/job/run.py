@@ -630,29 +630,41 @@ def write_outputs(result: RunResult, out_dir: Path, formats: Sequence[str], prev
         stage = new_staging(out_dir)
         written = {}
         try:
-            for f in formats:
-                p = stage / f"strands.{f}"
-                save_strands(result.strands, p, **(result.groom.options() if result.groom is not None else {}))
-                written[f"strands.{f}"] = p
-            p = stage / "fields.npz"
-            np.savez_compressed(p, occupancy=result.occupancy.cpu().numpy(),
-                                orientation=result.orientation.cpu().numpy().astype(np.float16))
-            written["fields.npz"] = p
-            if getattr(result.inputs, "mask_photo", None) is not None:
-                p = stage / "mask.png"
-                write_mask_png(result.inputs.mask_photo, p)
-                written["mask.png"] = p
-            from pipeline.photo.debug_sheet import debug_sheet
+            def exports():
+                out = {}
+                for f in formats:
+                    p = stage / f"strands.{f}"
+                    save_strands(result.strands, p, **(result.groom.options() if result.groom is not None else {}))
+                    out[f"strands.{f}"] = p
+                p = stage / "fields.npz"
+                np.savez_compressed(p, occupancy=result.occupancy.cpu().numpy(),
+                                    orientation=result.orientation.cpu().numpy().astype(np.float16))
+                out["fields.npz"] = p
+                if getattr(result.inputs, "mask_photo", None) is not None:
+                    p = stage / "mask.png"
+                    write_mask_png(result.inputs.mask_photo, p)
+                    out["mask.png"] = p
+                from pipeline.photo.debug_sheet import debug_sheet
 
-            written["preprocess.png"] = Path(debug_sheet(result.inputs, stage / "preprocess.png"))
-            if previews:
+                out["preprocess.png"] = Path(debug_sheet(result.inputs, stage / "preprocess.png"))
+                return out
+
+            def pictures():
                 from pipeline.job.preview import write_previews
 
-                for name, p in write_previews(result, stage).items():
-                    written[name] = p
+                return write_previews(result, stage)
+
+            def viewer():
                 from pipeline.viewer.page import write_run_viewer
 
-                written["viewer.html"] = write_run_viewer(result, stage / "viewer.html")
+                return {"viewer.html": write_run_viewer(result, stage / "viewer.html")}
+
+            # independent files, written on threads (the renders, zlib, PNG encoding and
+            # most numpy work release the GIL); the names keep the one-thread order
+            from kernels.interop import run_threads
+
+            for part in run_threads([exports] + ([pictures, viewer] if previews else [])):
+                written.update(part)
             if report is not None:
                 _write_json(stage / "report.json", report())
                 written["report"] = stage / "report.json"
