@@ -49,6 +49,7 @@ if str(ROOT) not in sys.path:
 
 T_START = time.perf_counter()
 
+import pipeline  # noqa: E402,F401  (before torch, as in the CLI: its OpenMP wait policy applies)
 from bench.common import comma_list, cpu_model  # noqa: E402
 
 STAGES = ("preprocess", "irhairnet", "grow_net", "grow_trace", "groom", "metrics", "write")
@@ -317,7 +318,7 @@ def main(argv=None) -> int:
     dev_name = torch.cuda.get_device_name(0) if a.device == "cuda" else cpu_model()
     res = {"bench": "run", "device": a.device, "device_name": dev_name, "platform": platform.platform(),
            "cpu_count": os.cpu_count(), "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
-           "repeats": a.repeats, "load_start": loadavg(),
+           "repeats": a.repeats, "load_start": loadavg(), "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
            "paths": {"fast": "pruned decoder (coarse to fine in the visual hull), models cached per process",
                      "dense": "every hull voxel decoded, networks read for every run (the earlier path)"}}
     if not a.no_timing:

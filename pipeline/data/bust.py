@@ -478,6 +478,18 @@ def _asset() -> Dict[str, np.ndarray]:
 
 
 @functools.lru_cache(maxsize=1)
+def bust_arrays() -> Tuple[np.ndarray, np.ndarray]:
+    """The bust mesh's ``(vertices (V,3) float64, faces (F,3) int64)``, read-only: the
+    arrays of :func:`reference_bust` without building a ``trimesh.Trimesh`` (importing
+    trimesh costs a fresh process about half a second; the job's renders need only these)."""
+    a = _asset()
+    v, f = a["vertices"].astype(np.float64), a["faces"].astype(np.int64)
+    v.setflags(write=False)
+    f.setflags(write=False)
+    return v, f
+
+
+@functools.lru_cache(maxsize=1)
 def reference_bust():
     """The bust mesh (``trimesh.Trimesh``, world metres, outward normals, watertight).
 
@@ -583,9 +595,9 @@ def _warp_mesh(device: str):
     from kernels.interop import init
 
     init()
-    m = reference_bust()
-    pts = wp.array(np.asarray(m.vertices, np.float32), dtype=wp.vec3, device=device)
-    idx = wp.array(np.asarray(m.faces, np.int32).reshape(-1), dtype=wp.int32, device=device)
+    v, f = bust_arrays()
+    pts = wp.array(np.asarray(v, np.float32), dtype=wp.vec3, device=device)
+    idx = wp.array(np.asarray(f, np.int32).reshape(-1), dtype=wp.int32, device=device)
     return wp.Mesh(points=pts, indices=idx)
 
 

@@ -176,5 +176,5 @@ def bust_sdf_grid(spacing: float = 0.005) -> SdfGrid:
     """The reference bust's :class:`SdfGrid` (built once per process, ~1 s)."""
     from pipeline.data import bust
 
-    v = np.asarray(bust.reference_bust().vertices)
+    v = bust.bust_arrays()[0]
     return SdfGrid(bust.bust_sdf, v.min(axis=0), v.max(axis=0), spacing=spacing)

@@ -40,9 +40,7 @@ class RootingError(ValueError):
 def scalp_mesh() -> Tuple[np.ndarray, np.ndarray]:
     """The bust mesh's scalp patch: ``(vertices (V,3) float32, faces (F,3) int64)``, the
     triangles :func:`pipeline.data.bust.scalp_face_mask` keeps. Cached: do not mutate."""
-    m = bust.reference_bust()
-    v = np.asarray(m.vertices, np.float64)
-    f = np.asarray(m.faces, np.int64)
+    v, f = bust.bust_arrays()
     f = f[bust.scalp_face_mask(v, f)]
     used, inv = np.unique(f.reshape(-1), return_inverse=True)
     return v[used].astype(np.float32), inv.reshape(-1, 3).astype(np.int64)

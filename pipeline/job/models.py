@@ -41,3 +41,23 @@ def clear() -> None:
     """Forget every cached model (the next run loads its networks again: a cold start)."""
     with _LOCK:
         _CACHE.clear()
+
+
+
+def prefetch(steps) -> threading.Thread:
+    """Run ``steps`` (callables) one after the other on a background thread, started now:
+    the run's one-time loads (networks through :func:`cached_model`, the bust's prior,
+    collider and renders, modules of later stages), overlapped with preprocessing and
+    ``join()``ed before they are needed. A step that fails is skipped: the run meets (and
+    reports) the same problem itself. In a warm process every step finds its result made."""
+
+    def job():
+        for step in steps:
+            try:
+                step()
+            except Exception:  # noqa: BLE001 - reported by the run when it gets there
+                pass
+
+    t = threading.Thread(target=job, name="hdhair-prefetch", daemon=True)
+    t.start()
+    return t

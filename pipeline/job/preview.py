@@ -64,14 +64,14 @@ def _render_bust(yaw: float, grid: HairGrid, size: int):
 
     from kernels.interop import init
     from kernels.raster import render_mesh_depth
-    from pipeline.data.bust import head_center, reference_bust
+    from pipeline.data.bust import bust_arrays, head_center
 
     init()
-    mesh = reference_bust()
+    verts, faces = bust_arrays()
     m = _yaw_matrix(yaw, np.asarray(head_center(), np.float64))
-    v = (np.asarray(mesh.vertices, np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
+    v = (np.asarray(verts, np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
     wmesh = wp.Mesh(points=wp.array(v, dtype=wp.vec3, device="cpu"),
-                    indices=wp.array(np.asarray(mesh.faces, np.int32).reshape(-1), dtype=wp.int32, device="cpu"))
+                    indices=wp.array(np.asarray(faces, np.int32).reshape(-1), dtype=wp.int32, device="cpu"))
     depth, mask, normal = render_mesh_depth(wmesh, grid, size)
     n = normal.cpu().numpy() if isinstance(normal, torch.Tensor) else np.asarray(normal)
     light = np.array([0.35, 0.45, 0.82])

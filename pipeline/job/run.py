@@ -450,11 +450,13 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
     timer = _Timer(progress)
     if image is None:
         image = EXAMPLE_IMAGE
+    warm = _prefetch(dev, grid, grower, weights, previews and out_dir is not None)
     with timer.stage("preprocess"):
         inputs = preprocess(image, mask=mask, **preprocess_opts)
     if inputs_ready is not None:
         inputs_ready(inputs)
     with timer.stage("irhairnet"):
+        warm.join()
         occ, ori = predict(inputs, grid, dev, weights, flip_average=flip_average, dense=dense)
     fitted = None
     if fit:
@@ -498,6 +500,39 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
     report["timings_s"] = dict(timer.timings)
     result.report = strict_report(report)
     return result
+
+
+def _prefetch(device, grid: HairGrid, grower: str, weights, previews: bool):
+    """The one-time loads of a cold process, on a thread beside preprocessing
+    (:func:`pipeline.job.models.prefetch`): networks, bust prior, collider, scalp, preview
+    bust renders, the later stages' modules."""
+    import importlib
+
+    from pipeline.job.models import prefetch
+
+    def nets():
+        from nets.growingnet import load_growingnet
+        from nets.irhairnet import load_irhairnet
+
+        cached_model(load_irhairnet, _weights_path(weights, "irhairnet.pt"), device)
+        if grower == "net":
+            cached_model(load_growingnet, _weights_path(weights, "growingnet.pt"), device)
+
+    def bust():
+        from pipeline.groom.grow import bust_collider
+        from pipeline.groom.scalp import scalp_mesh
+
+        bust_prior(grid)
+        bust_collider(device)
+        scalp_mesh()
+        if previews:
+            from pipeline.job.preview import VIEWS, _bust_render
+
+            for _name, yaw in VIEWS:
+                _bust_render(yaw, HairGrid.default(), 512)
+
+    mods = ("scipy.spatial", "pipeline.curl", "pipeline.fit.cover", "pipeline.viewer.page", "pipeline.io.formats")
+    return prefetch([nets, bust] + [lambda m=m: importlib.import_module(m) for m in mods])
 
 
 def fit_to_photo(occupancy, orientation, inputs, grid: HairGrid):

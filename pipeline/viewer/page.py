@@ -165,12 +165,11 @@ def preview_strands(strands: Strands, max_points: int):
 
 @functools.lru_cache(maxsize=1)
 def _bust_mesh():
-    from pipeline.data.bust import reference_bust
+    from pipeline.data.bust import bust_arrays
 
     from .mesh import cluster_decimate
 
-    m = reference_bust()
-    return cluster_decimate(m.vertices, m.faces, BUST_CELL_M)
+    return cluster_decimate(*bust_arrays(), BUST_CELL_M)
 
 
 def _image_uri(img: np.ndarray, kind: str) -> str:
