@@ -533,7 +533,8 @@ def predict_fields(model: IRHairNet, inputs: Dict[str, torch.Tensor], grid: Hair
     full resolution only the voxels near blocks that may hold hair (:data:`PRUNE_RADIUS`,
     :data:`PRUNE_BAND_THRESHOLD`), the occupancy decoders everywhere there and the
     orientation decoders only where the voxel is occupied; at HairGrid x1 the latent's
-    last (largest) level is evaluated at those voxels only (:class:`nets.vifu.LazyLatent`).
+    last (largest) level is evaluated at those voxels only, on CPU also the level before it
+    at the voxels the last one's upsampling reads (:class:`nets.vifu.LazyLatent`).
     Voxels outside the band are empty (probability 0); every decoded voxel has the dense
     path's values. With ``mask_orientation=False`` the orientation is decoded at the band.
 
