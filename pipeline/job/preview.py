@@ -5,6 +5,7 @@ All images are RGB uint8 written as PNG through :func:`save_png` (atomic).
 """
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 from typing import Dict, Optional, Sequence
 
@@ -42,19 +43,35 @@ def _yaw_matrix(deg: float, center: np.ndarray) -> np.ndarray:
 
 
 def _bust_render(yaw: float, grid: HairGrid, size: int):
-    """(depth (N,N), mask, shade (N,N)) of the reference bust turned by ``yaw`` degrees."""
+    """(depth (N,N), mask, shade (N,N)) of the reference bust turned by ``yaw`` degrees,
+    read-only numpy arrays; made once per yaw, grid and size (the bust never changes)."""
+    key = (float(yaw), grid.scale, tuple(grid.shape), float(grid.voxel_size), int(size))
+    with _bust_lock:
+        if key not in _bust_renders:
+            out = _render_bust(yaw, grid, size)
+            for a in out:
+                a.setflags(write=False)
+            _bust_renders[key] = out
+        return _bust_renders[key]
+
+
+_bust_renders: Dict[tuple, tuple] = {}
+_bust_lock = threading.Lock()
+
+
+def _render_bust(yaw: float, grid: HairGrid, size: int):
     import warp as wp
 
     from kernels.interop import init
     from kernels.raster import render_mesh_depth
-    from pipeline.data.bust import head_center, reference_bust
+    from pipeline.data.bust import bust_arrays, head_center
 
     init()
-    mesh = reference_bust()
+    verts, faces = bust_arrays()
     m = _yaw_matrix(yaw, np.asarray(head_center(), np.float64))
-    v = (np.asarray(mesh.vertices, np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
+    v = (np.asarray(verts, np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
     wmesh = wp.Mesh(points=wp.array(v, dtype=wp.vec3, device="cpu"),
-                    indices=wp.array(np.asarray(mesh.faces, np.int32).reshape(-1), dtype=wp.int32, device="cpu"))
+                    indices=wp.array(np.asarray(faces, np.int32).reshape(-1), dtype=wp.int32, device="cpu"))
     depth, mask, normal = render_mesh_depth(wmesh, grid, size)
     n = normal.cpu().numpy() if isinstance(normal, torch.Tensor) else np.asarray(normal)
     light = np.array([0.35, 0.45, 0.82])

@@ -463,11 +463,13 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
     timer = _Timer(progress)
     if image is None:
         image = EXAMPLE_IMAGE
+    warm = _prefetch(dev, grid, grower, weights, previews and out_dir is not None)
     with timer.stage("preprocess"):
         inputs = preprocess(image, mask=mask, **preprocess_opts)
     if inputs_ready is not None:
         inputs_ready(inputs)
     with timer.stage("irhairnet"):
+        warm.join()
         occ, ori = predict(inputs, grid, dev, weights, flip_average=flip_average, dense=dense)
     fitted = None
     if fit:
@@ -510,6 +512,39 @@ def run(image=None, *, mask=None, grower: str = "net", out_dir=None,
     report["timings_s"] = dict(timer.timings)
     result.report = strict_report(report)
     return result
+
+
+def _prefetch(device, grid: HairGrid, grower: str, weights, previews: bool):
+    """The one-time loads of a cold process, on a thread beside preprocessing
+    (:func:`pipeline.job.models.prefetch`): networks, bust prior, collider, scalp, preview
+    bust renders, the later stages' modules."""
+    import importlib
+
+    from pipeline.job.models import prefetch
+
+    def nets():
+        from nets.growingnet import load_growingnet
+        from nets.irhairnet import load_irhairnet
+
+        cached_model(load_irhairnet, _weights_path(weights, "irhairnet.pt"), device)
+        if grower == "net":
+            cached_model(load_growingnet, _weights_path(weights, "growingnet.pt"), device)
+
+    def bust():
+        from pipeline.groom.grow import bust_collider
+        from pipeline.groom.scalp import scalp_mesh
+
+        bust_prior(grid)
+        bust_collider(device)
+        scalp_mesh()
+        if previews:
+            from pipeline.job.preview import VIEWS, _bust_render
+
+            for _name, yaw in VIEWS:
+                _bust_render(yaw, HairGrid.default(), 512)
+
+    mods = ("scipy.spatial", "pipeline.curl", "pipeline.fit.cover", "pipeline.viewer.page", "pipeline.io.formats")
+    return prefetch([nets, bust] + [lambda m=m: importlib.import_module(m) for m in mods])
 
 
 def fit_to_photo(occupancy, orientation, inputs, grid: HairGrid, **stages):
@@ -666,29 +701,41 @@ def write_outputs(result: RunResult, out_dir: Path, formats: Sequence[str], prev
         stage = new_staging(out_dir)
         written = {}
         try:
-            for f in formats:
-                p = stage / f"strands.{f}"
-                save_strands(result.strands, p, **(result.groom.options() if result.groom is not None else {}))
-                written[f"strands.{f}"] = p
-            p = stage / "fields.npz"
-            np.savez_compressed(p, occupancy=result.occupancy.cpu().numpy(),
-                                orientation=result.orientation.cpu().numpy().astype(np.float16))
-            written["fields.npz"] = p
-            if getattr(result.inputs, "mask_photo", None) is not None:
-                p = stage / "mask.png"
-                write_mask_png(result.inputs.mask_photo, p)
-                written["mask.png"] = p
-            from pipeline.photo.debug_sheet import debug_sheet
+            def exports():
+                out = {}
+                for f in formats:
+                    p = stage / f"strands.{f}"
+                    save_strands(result.strands, p, **(result.groom.options() if result.groom is not None else {}))
+                    out[f"strands.{f}"] = p
+                p = stage / "fields.npz"
+                np.savez_compressed(p, occupancy=result.occupancy.cpu().numpy(),
+                                    orientation=result.orientation.cpu().numpy().astype(np.float16))
+                out["fields.npz"] = p
+                if getattr(result.inputs, "mask_photo", None) is not None:
+                    p = stage / "mask.png"
+                    write_mask_png(result.inputs.mask_photo, p)
+                    out["mask.png"] = p
+                from pipeline.photo.debug_sheet import debug_sheet
 
-            written["preprocess.png"] = Path(debug_sheet(result.inputs, stage / "preprocess.png"))
-            if previews:
+                out["preprocess.png"] = Path(debug_sheet(result.inputs, stage / "preprocess.png"))
+                return out
+
+            def pictures():
                 from pipeline.job.preview import write_previews
 
-                for name, p in write_previews(result, stage).items():
-                    written[name] = p
+                return write_previews(result, stage)
+
+            def viewer():
                 from pipeline.viewer.page import write_run_viewer
 
-                written["viewer.html"] = write_run_viewer(result, stage / "viewer.html")
+                return {"viewer.html": write_run_viewer(result, stage / "viewer.html")}
+
+            # independent files, written on threads (the renders, zlib, PNG encoding and
+            # most numpy work release the GIL); the names keep the one-thread order
+            from kernels.interop import run_threads
+
+            for part in run_threads([exports] + ([pictures, viewer] if previews else [])):
+                written.update(part)
             if report is not None:
                 _write_json(stage / "report.json", report())
                 written["report"] = stage / "report.json"
