@@ -106,18 +106,29 @@ def _truth_period(prm):
     return None, 0.0
 
 
-def bench_synth(styles, count, seed0, strands, gt_strands, grower, device, on_row=None, fields="net") -> list:
+def _scores(s, gs, h_gt, device) -> dict:
+    from pipeline.curl.apply import arc_chord_ratio, curvature_histogram, histogram_distance
+    from pipeline.metrics.strands import BENCH_STEP_M, StrandSamples, strand_f_score
+
+    f = strand_f_score(StrandSamples.of(s, BENCH_STEP_M), gs, 0.004, 40.0, device=device)
+    ac = arc_chord_ratio(s)
+    return {"hist_distance": histogram_distance(curvature_histogram(s), h_gt), "f_4mm_40deg": f["f"],
+            "arc_chord_median": float(np.median(ac)) if ac.size else None, "num_points": s.num_points}
+
+
+def bench_synth(styles, count, seed0, strands, gt_strands, grower, device, on_row=None, fields="net",
+                baseline=None) -> list:
     import dataclasses
     import types
 
     from pipeline.curl import apply_curl
-    from pipeline.curl.apply import arc_chord_ratio, curvature_histogram, histogram_distance
+    from pipeline.curl.apply import arc_chord_ratio, curvature_histogram
     from pipeline.curl.estimate import estimate_curl
     from pipeline.data.dataset import build_sample
     from pipeline.data.synth import generate, sample_params
     from pipeline.data.synth_render import photo_render
     from pipeline.job.run import grow, predict
-    from pipeline.metrics.strands import BENCH_STEP_M, StrandSamples, strand_f_score
+    from pipeline.metrics.strands import BENCH_STEP_M, StrandSamples
     from pipeline.photo.orientation import orientation_map
     from pipeline.photo.preprocess import luminance_map
 
@@ -163,11 +174,15 @@ def bench_synth(styles, count, seed0, strands, gt_strands, grower, device, on_ro
             if row["truth_period_m"] and est.curly:
                 row["period_rel_error"] = abs(w.period_m / row["truth_period_m"] - 1)
             for name, s in (("before", before), ("after", after)):
-                f = strand_f_score(StrandSamples.of(s, BENCH_STEP_M), gs, 0.004, 40.0, device=device)
-                ac = arc_chord_ratio(s)
-                row[name] = {"hist_distance": histogram_distance(curvature_histogram(s), h_gt),
-                             "f_4mm_40deg": f["f"], "arc_chord_median": float(np.median(ac)) if ac.size else None,
-                             "num_points": s.num_points}
+                row[name] = _scores(s, gs, h_gt, device)
+            if baseline is not None:  # the same grown strands curled by the baseline model's estimate
+                eb = estimate_curl(th, cf, m512, luminance=luminance_map(rgb, m512), model=baseline)
+                ab, rb = apply_curl(before, None, "auto", seed=i, grid=grid, estimate=eb)
+                row["baseline"] = {"estimate": eb.to_dict(), "curl_applied": bool(rb.get("applied")),
+                                   "estimated_period_m": eb.whole.period_m if eb.curly else None,
+                                   **_scores(ab, gs, h_gt, device)}
+                if row["truth_period_m"] and eb.curly:
+                    row["baseline"]["period_rel_error"] = abs(eb.whole.period_m / row["truth_period_m"] - 1)
             acg = arc_chord_ratio(gt)
             row["gt_arc_chord_median"] = float(np.median(acg)) if acg.size else None
             rows.append(row)
@@ -186,6 +201,17 @@ def summarize_synth(rows) -> dict:
         errs = [r["period_rel_error"] for r in rs if r.get("period_rel_error") is not None]
         hb = [r["before"]["hist_distance"] for r in rs]
         ha = [r["after"]["hist_distance"] for r in rs]
+        base = [r["baseline"] for r in rs if "baseline" in r]
+        if base:
+            be = [b["period_rel_error"] for b in base if b.get("period_rel_error") is not None]
+            out[f"{style} (baseline model)"] = {
+                "n": len(base), "curl_applied": sum(b["curl_applied"] for b in base),
+                "period_within_25pct": sum(e <= 0.25 for e in be),
+                "period_rel_error_median": float(np.median(be)) if be else None,
+                "hist_distance_before": float(np.mean(hb)),
+                "hist_distance_after": float(np.mean([b["hist_distance"] for b in base])),
+                "f_before": float(np.mean([r["before"]["f_4mm_40deg"] for r in rs])),
+                "f_after": float(np.mean([b["f_4mm_40deg"] for b in base]))}
         out[style] = {"n": len(rs), "curl_applied": sum(r["curl_applied"] for r in rs),
                       "period_within_25pct": sum(e <= 0.25 for e in errs), "period_rel_error_median":
                       float(np.median(errs)) if errs else None,
@@ -294,6 +320,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--photo-count", type=int, default=3, help="photos with a face per class")
     ap.add_argument("--photo-skip", type=int, default=0, help="skip the first N photos with a face per class")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--baseline-model", default=None,
+                    help="synth: also curl the same grown strands by this curl model file's estimate "
+                         "(an earlier pipeline/assets/curl_model.json), side by side")
     ap.add_argument("--fields", default="net", choices=("net", "gt"),
                     help="synth: grow in IRHairNet's fields (net, the job's) or in the ground truth voxelized "
                          "(gt: no network time, the curl stage on well-grown paths)")
@@ -324,8 +353,13 @@ def main(argv=None) -> dict:
             res["synth"] = {"complete": complete, "samples": rows, "summary": summarize_synth(rows)}
             write()
 
+        from pipeline.curl.estimate import CurlModel
+
+        base = CurlModel.load(a.baseline_model) if a.baseline_model else None
+        if base is not None and set(base.info.get("seeds", [])) & set(range(a.seed, a.seed + a.count)):
+            ap.error("--baseline-model was fitted on some of the benchmark's seeds")
         synth_rows(bench_synth(a.styles, a.count, a.seed, a.strands, a.gt_strands, a.grower, dev, synth_rows,
-                               a.fields), complete=True)
+                               a.fields, base), complete=True)
     if "photos" in a.parts:
         folder = a.photos or os.path.join(os.environ.get("HDHAIR_SHARED_DATA", str(ROOT.parent / "shared" / "data")),
                                           "hairseg", "figaro1k", "test")

@@ -6,7 +6,9 @@ at equal arc spacing along the part ``[0, use[s]]`` of the path (metres, clamped
 length) into a new CSR with offsets ``out_offsets`` (host-computed from ``n_out``).
 
 - :func:`curl_paths` (a helix about the path): at path arc ``t`` with unit tangent ``T``
-  and a parallel-transported normal ``N`` (seeded by ``ref[s]`` projected off the first
+  (blended linearly along each segment between its vertices' tangents, the means of the
+  adjacent segments' directions, so the frame turns without jumps) and a
+  parallel-transported normal ``N`` (seeded by ``ref[s]`` projected off the first
   tangent, ``T x +x`` where that vanishes), ``B = T x N``,
 
       x(t) = p(t) + r(t) (cos phi N + sin phi B),
@@ -74,6 +76,21 @@ def _tangent(points: wp.array(dtype=wp.vec3), a: int, b: int, k: int):
     return d / wp.length(d)
 
 
+@wp.func
+def _vertex_tangent(points: wp.array(dtype=wp.vec3), a: int, b: int, i: int):
+    """Unit tangent at vertex i of points[a:b]: the mean of its two segments' tangents (the
+    end segments' at the ends)."""
+    if i <= 0:
+        return _tangent(points, a, b, 0)
+    if i >= b - a - 1:
+        return _tangent(points, a, b, b - a - 2)
+    t1 = _tangent(points, a, b, i)
+    v = _tangent(points, a, b, i - 1) + t1
+    if wp.length(v) < 1.0e-6:
+        return t1
+    return v / wp.length(v)
+
+
 @wp.kernel
 def _curl_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(dtype=wp.int64),
                  out_offsets: wp.array(dtype=wp.int64), use: wp.array(dtype=float),
@@ -110,7 +127,12 @@ def _curl_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(dtype=wp.int
         if a1 > a0:
             f = wp.clamp((t - a0) / (a1 - a0), 0.0, 1.0)
         p = points[a + k] + f * (points[a + k + 1] - points[a + k])
-        tn = _tangent(points, a, b, k)
+        # the tangent blended between the segment's two vertex tangents: the frame turns
+        # smoothly at the path's vertices (a jump there would kink the helix by r times it)
+        tn = (1.0 - f) * _vertex_tangent(points, a, b, k) + f * _vertex_tangent(points, a, b, k + 1)
+        if wp.length(tn) < 1.0e-6:
+            tn = _tangent(points, a, b, k)
+        tn = tn / wp.length(tn)
         nrm = nrm - wp.dot(nrm, tn) * tn
         if wp.length(nrm) < 1.0e-6:
             nrm = _seed_normal(tn, ref[s])

@@ -1,6 +1,6 @@
 """Fit the photo curl model (``pipeline/assets/curl_model.json``) on photo-like renders.
 
-    python scripts/fit_curl_model.py --cache DIR [--seeds 1001-1008] [--photos FIGARO_TRAIN --per-class 12]
+    python scripts/fit_curl_model.py --cache DIR [--seeds 1001-1024] [--photos FIGARO_TRAIN --per-class 12]
         [--out pipeline/assets/curl_model.json]
 
 For every training seed and style of :data:`CURLY` + :data:`STRAIGHT`: the generator's
@@ -151,29 +151,65 @@ def _ridge(X, y, lam=1.0):
     return w[:-1], float(w[-1])
 
 
-def fit(rows, lam_logit=1.0, lam_ridge=3.0, photo_rows=()) -> CurlModel:
-    """rows: [(features, curly, period, radius)] of renders; photo_rows: [(features,
-    Figaro class)] -> CurlModel (module docstring)."""
+def _softmax_fit(X, k, K, lam=1.0):
+    """Multinomial logistic regression (L2 ``lam`` on the weights) -> (F, K) weights, (K,) biases."""
+    from scipy.optimize import minimize
+
+    n, F = X.shape
+    Y = np.eye(K)[k]
+
+    def f(v):
+        W, b = v[:F * K].reshape(F, K), v[F * K:]
+        a = X @ W + b
+        a = a - a.max(1, keepdims=True)
+        lse = np.log(np.exp(a).sum(1, keepdims=True))
+        P = np.exp(a - lse)
+        loss = -(Y * (a - lse)).sum() + 0.5 * lam * (W ** 2).sum()
+        G = P - Y
+        return loss, np.concatenate([(X.T @ G + lam * W).ravel(), G.sum(0)])
+
+    r = minimize(f, np.zeros(F * K + K), jac=True, method="L-BFGS-B", options={"maxiter": 2000})
+    return r.x[:F * K].reshape(F, K), r.x[F * K:]
+
+
+def fit(rows, lam_logit=1.0, lam_ridge=30.0, photo_rows=(), lam_family=1.0, extra_braids=()) -> CurlModel:
+    """rows: [(features, curly, period, radius, family)] of renders (``family`` the style
+    name); photo_rows: [(features, Figaro class)]; extra_braids: feature rows of braids
+    renders (positives of the braid detector) -> CurlModel (module docstring)."""
     F = np.array([r[0] for r in rows])
     y = np.array([float(r[1]) for r in rows])
     P = np.array([r[0] for r in photo_rows]).reshape(-1, F.shape[1])
     pc = np.array([r[1] for r in photo_rows], np.int64)
-    allF = np.concatenate([F, P])
+    B = np.array(list(extra_braids)).reshape(-1, F.shape[1])
+    allF = np.concatenate([F, P, B])
     mean, scale = allF.mean(0), allF.std(0) + 1e-9
     X = (F - mean) / scale
     XP = (P - mean) / scale
     use = np.isin(pc, (0, 2, 3))
     lw, lb = _logistic(np.concatenate([X, XP[use]]), np.concatenate([y, (pc[use] >= 2).astype(float)]), lam_logit)
+    XB = (B - mean) / scale
     det = {}
     for name, cls in (("braid", 4), ("locks", 5)):
         if (pc == cls).any():
-            det[name] = _logistic(np.concatenate([X, XP]), np.concatenate([np.zeros(len(X)), (pc == cls).astype(float)]),
+            extra = XB if name == "braid" else XB[:0]
+            det[name] = _logistic(np.concatenate([X, XP, extra]),
+                                  np.concatenate([np.zeros(len(X)), (pc == cls).astype(float), np.ones(len(extra))]),
                                   lam_logit)
     c = y > 0.5
-    pw, pb = _ridge(X[c], np.log([r[2] for r, k in zip(rows, c) if k]), lam_ridge)
-    rw, rb = _ridge(X[c], np.log([r[3] / r[2] for r, k in zip(rows, c) if k]), lam_ridge)
+    fams = [f for f in CURLY if any(r[4] == f for r in rows)]
+    k = np.array([fams.index(r[4]) for r, on in zip(rows, c) if on])
+    logP = np.log([r[2] for r, on in zip(rows, c) if on])
+    logR = np.log([r[3] / r[2] for r, on in zip(rows, c) if on])
+    fw, fb = _softmax_fit(X[c], k, len(fams), lam_family)
+    mu_p = np.array([logP[k == j].mean() for j in range(len(fams))])
+    mu_r = np.array([logR[k == j].mean() for j in range(len(fams))])
+    # within-family residuals (targets centred on their family's mean), heavily regularised
+    pw, pb = _ridge(X[c], logP - mu_p[k], lam_ridge)
+    rw, rb = _ridge(X[c], logR - mu_r[k], lam_ridge)
     return CurlModel(mean=mean.tolist(), scale=scale.tolist(), logit_w=lw.tolist(), logit_b=lb,
                      period_w=pw.tolist(), period_b=pb, ratio_w=rw.tolist(), ratio_b=rb,
+                     family_names=fams, family_w=fw.tolist(), family_b=fb.tolist(),
+                     family_log_period=mu_p.tolist(), family_log_ratio=mu_r.tolist(),
                      braid_w=det["braid"][0].tolist() if "braid" in det else None,
                      braid_b=det["braid"][1] if "braid" in det else 0.0,
                      locks_w=det["locks"][0].tolist() if "locks" in det else None,
@@ -191,19 +227,21 @@ def _seeds(text: str):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cache", required=True, help="render cache folder")
-    ap.add_argument("--seeds", type=_seeds, default=_seeds("1001-1008"))
+    ap.add_argument("--seeds", type=_seeds, default=_seeds("1001-1024"))
     ap.add_argument("--out", default=str(ROOT / "pipeline" / "assets" / "curl_model.json"))
     ap.add_argument("--photos", default=None, help="Figaro1k training folder (optional)")
     ap.add_argument("--per-class", type=int, default=12, help="photos per Figaro class")
     a = ap.parse_args(argv)
-    rows, names = [], []
+    rows, braid_rows = [], []
     for seed in a.seeds:
-        for style in CURLY + STRAIGHT:
+        for style in CURLY + STRAIGHT + ("braids",):
             d = render(style, seed, pathlib.Path(a.cache))
             curly, per, rad = truth(d["params"])
             for f in sample_rows(d):
-                rows.append((f, curly, per, rad))
-                names.append(f"{style}_{seed}")
+                if style == "braids":
+                    braid_rows.append(f)
+                else:
+                    rows.append((f, curly, per, rad, style))
             print(f"{style} {seed}", flush=True)
     photo_rows = []
     if a.photos:
@@ -215,7 +253,7 @@ def main(argv=None):
             if n >= 6:
                 photo_rows.append((f, c))
             print(f"photo {p.name} class {c}", flush=True)
-    m = fit(rows, photo_rows=photo_rows)
+    m = fit(rows, photo_rows=photo_rows, extra_braids=braid_rows)
     # training fit, reported in the model file
     pred = [m.predict(r[0]) for r in rows]
     acc = np.mean([(p["p_curl"] >= m.threshold) == r[1] for p, r in zip(pred, rows)])
@@ -223,7 +261,8 @@ def main(argv=None):
     m.info = {"seeds": a.seeds, "styles_curly": list(CURLY), "styles_straight": list(STRAIGHT), "rows": len(rows),
               "train_accuracy": float(acc), "train_period_rel_error_median": float(np.median(err)),
               "train_period_within_25pct": float(np.mean(np.array(err) <= 0.25)),
-              "photos": len(photo_rows), "photo_classes": sorted({int(c) for _, c in photo_rows})}
+              "photos": len(photo_rows), "photo_classes": sorted({int(c) for _, c in photo_rows}),
+              "braid_render_rows": len(braid_rows)}
     m.save(a.out)
     print(json.dumps(m.info, indent=1))
 

@@ -32,10 +32,16 @@ def curl_ref(path, n, use, r0, P, ph, s0, ref, ramp, growth):
     t, k, p, _ = _walk(path, L, n)
     T = np.diff(path, axis=0)
     T /= np.linalg.norm(T, axis=1, keepdims=True)
+    V = np.concatenate([T[:1], T[:-1] + T[1:], T[-1:]])  # vertex tangents
+    V /= np.linalg.norm(V, axis=1, keepdims=True)
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    arc = np.concatenate([[0], np.cumsum(seg)])
     nrm = _seed(T[0], ref)
     out = []
     for j in range(n):
-        tn = T[k[j]]
+        f = np.clip((t[j] - arc[k[j]]) / seg[k[j]], 0, 1)
+        tn = (1 - f) * V[k[j]] + f * V[k[j] + 1]
+        tn /= np.linalg.norm(tn)
         nrm = nrm - (nrm @ tn) * tn
         nrm /= np.linalg.norm(nrm)
         b = np.cross(tn, nrm)

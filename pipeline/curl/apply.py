@@ -40,6 +40,8 @@ PERIOD_JITTER = 0.08
 RADIUS_JITTER = 0.15
 STRAND_PHASE_JITTER = 0.4
 COLLISION_OFFSET_M = 0.001
+#: points closer to the skin than this (the SDF grid's distance) are pushed and checked exactly
+NEAR_SKIN_M = 0.004
 #: a curl tighter than this radius (m) is not applied
 MIN_RADIUS_M = 0.0005
 LENGTH_MODES = ("keep", "path")
@@ -71,21 +73,30 @@ def clump_params(group_id, radius, period, seed: int) -> CurlParams:
     return CurlParams(r.astype(np.float32), P.astype(np.float32), (ph[g] + sj).astype(np.float32))
 
 
+def _grid_distance(collider, p: np.ndarray) -> np.ndarray:
+    """(N,) the SDF grid's distance of points (N, 3) (capped at :data:`NEAR_SKIN_M`), in two
+    halves on two threads on CPU (a Warp CPU launch runs on its calling thread)."""
+    from kernels.interop import run_threads
+
+    t = torch.from_numpy(p)
+    cuts = [0, len(p) // 2, len(p)] if collider.device.type == "cpu" and len(p) >= 4096 else [0, len(p)]
+    parts = run_threads([lambda a=a, b=b: collider.query(t[a:b], cutoff=NEAR_SKIN_M)[0]
+                         for a, b in zip(cuts[:-1], cuts[1:])], max_workers=2)
+    return torch.cat(parts).cpu().numpy()
+
+
 def _bust_push(points: np.ndarray, keep_root: np.ndarray, collider) -> np.ndarray:
     from pipeline.data.bust import bust_sdf, push_outside
 
-    p = np.ascontiguousarray(points, np.float32)
+    p = np.ascontiguousarray(points, np.float32).copy()
     move = ~keep_root
     idx = np.nonzero(move)[0]
     if collider is not None and move.any():
-        q = collider.push(torch.from_numpy(p), COLLISION_OFFSET_M).cpu().numpy()
-        q[keep_root] = p[keep_root]
-        p = q
-        # the exact SDF only near the skin (a Lipschitz test on the grid)
-        dg, _ = collider.query(torch.from_numpy(p), cutoff=0.004)
-        idx = np.nonzero(move & (dg.cpu().numpy() < 0.004))[0]
-    else:
-        p = p.copy()
+        # only points near the skin move (a Lipschitz test on the grid): push those, and
+        # check them with the exact SDF
+        idx = np.nonzero(move & (_grid_distance(collider, p) < NEAR_SKIN_M))[0]
+        if idx.size:
+            p[idx] = collider.push(torch.from_numpy(p[idx]), COLLISION_OFFSET_M).cpu().numpy()
     if idx.size:
         d = np.asarray(bust_sdf(p[idx].astype(np.float64)))
         bad = idx[d < 0]
@@ -144,14 +155,41 @@ def curl_strands(strands: Strands, params: CurlParams, *, length: str = "keep", 
     return _merge(strands, on, curled)
 
 
+#: where some strand's longest step exceeds its mean step by this factor, the strands are
+#: resampled before smoothing
+UNIFORM_STEP_RATIO = 1.5
+
+
 def _smooth(strands: Strands, period: np.ndarray) -> Strands:
-    """The smooth paths the curl winds about: each strand resampled at :data:`PATH_STEP_M`
-    and box-filtered over one curl period of arc (:func:`kernels.curl.smooth_paths`), so
-    waviness the growth already followed at the curl's scale is not curled twice."""
+    """The smooth paths the curl winds about: each strand box-filtered over one curl
+    period of arc (:func:`kernels.curl.smooth_paths`), so waviness the growth already
+    followed at the curl's scale is not curled twice. Grown strands have one step per
+    strand (the growers' fixed step): the window is counted in that strand's mean steps;
+    where some strand's longest step is over :data:`UNIFORM_STEP_RATIO` times its mean,
+    all are first resampled at :data:`PATH_STEP_M`."""
     from kernels.curl import smooth_paths
 
-    rs = strands.resample(step=PATH_STEP_M, smooth=False)
-    half = np.maximum(np.round(0.5 * np.asarray(period, np.float64) / PATH_STEP_M), 0).astype(np.int32)
+    seg = strands.segment_lengths()
+    c = strands.counts
+    multi = c >= 2
+    step = np.full(strands.num_strands, PATH_STEP_M)
+    if seg.size and multi.any():
+        seg = seg.copy()
+        ends = strands.offsets[1:-1] - 1
+        seg[ends[(ends >= 0) & (ends < seg.size)]] = np.nan  # the joins between strands
+        seg = np.append(seg, np.nan)
+        starts = strands.offsets[:-1][multi]
+        hi = np.fmax.reduceat(seg, starts)
+        mean = strands.lengths()[multi] / (c[multi] - 1)
+        if np.all(hi <= UNIFORM_STEP_RATIO * np.maximum(mean, 1e-12)):
+            step[multi] = np.maximum(mean, 1e-6)
+            rs = strands
+        else:
+            rs = strands.resample(step=PATH_STEP_M, smooth=False)
+            step[:] = PATH_STEP_M
+    else:
+        rs = strands
+    half = np.maximum(np.round(0.5 * np.asarray(period, np.float64) / step), 0).astype(np.int32)
     return rs.with_points(smooth_paths(rs.points, rs.offsets, half).numpy())
 
 

@@ -42,9 +42,12 @@ MIN_PATCH_COVER = 0.6
 LAGS_PX = (2, 3, 4, 6, 8, 11, 16, 22)
 N_REGIONS = 2
 MIN_PATCHES = 6
+#: mask shape in the aligned 512 frame (fractions of the frame): top and bottom row,
+#: width, area, and the share of the hair below the frame's middle row (long hair)
+SHAPE_NAMES = ("mask_top", "mask_bottom", "mask_width", "mask_area", "mask_below_mid")
 FEATURE_NAMES = tuple([f"along_{d}" for d in LAGS_PX] + [f"across_{d}" for d in LAGS_PX]
                       + [f"lum_along_{d}" for d in LAGS_PX] + [f"lum_across_{d}" for d in LAGS_PX]
-                      + ["dev6_deg", "dev12_deg", "conf_mean"])
+                      + ["dev6_deg", "dev12_deg", "conf_mean"] + list(SHAPE_NAMES))
 
 
 class CurlEstimateError(ValueError):
@@ -122,10 +125,22 @@ def patch_features(theta, conf, mask, corners, lum=None) -> np.ndarray:
     return np.concatenate(out, 1), cp.sum(axis=(1, 2))
 
 
+def shape_features(mask) -> np.ndarray:
+    """(len(SHAPE_NAMES),) the whole mask's shape (:data:`SHAPE_NAMES`) in the aligned frame."""
+    m = np.asarray(mask, bool)
+    N = m.shape[0]
+    rows, cols = np.nonzero(m.any(axis=1))[0], np.nonzero(m.any(axis=0))[0]
+    if rows.size == 0:
+        return np.zeros(len(SHAPE_NAMES))
+    area = float(m.sum())
+    return np.array([rows[0] / N, (rows[-1] + 1) / N, (cols[-1] + 1 - cols[0]) / N, area / N ** 2,
+                     float(m[N // 2:].sum()) / area])
+
+
 def texture_features(theta, conf, mask, rows: Optional[slice] = None, cache: Optional[dict] = None, lum=None):
     """Feature vector (len(FEATURE_NAMES),) of the patches whose centre row lies in
-    ``rows`` (all when None) -> ``(features, n_patches)``; ``cache`` reuses the per-patch
-    work between calls on the same maps."""
+    ``rows`` (all when None), with the whole mask's shape -> ``(features, n_patches)``;
+    ``cache`` reuses the per-patch work between calls on the same maps."""
     cache = {} if cache is None else cache
     if "corners" not in cache:
         cache["corners"] = patch_grid(mask)
@@ -149,7 +164,9 @@ def texture_features(theta, conf, mask, rows: Optional[slice] = None, cache: Opt
         m = mask.astype(bool)
     dev = [np.degrees(np.median(cache[k][m])) if m.any() else 0.0 for k in ("dev6", "dev12")]
     cm = float(np.mean(conf[m])) if m.any() else 0.0
-    return np.concatenate([corr, dev, [cm]]), n
+    if "shape" not in cache:
+        cache["shape"] = shape_features(mask)
+    return np.concatenate([corr, dev, [cm], cache["shape"]]), n
 
 
 @dataclass
@@ -168,6 +185,14 @@ class CurlModel:
     braid_b: float = 0.0
     locks_w: Optional[List[float]] = None
     locks_b: float = 0.0
+    #: the curl family classifier (softmax, (F, K) weights and (K,) biases) and each
+    #: family's mean log period / log(radius / period): the period is the posterior mean
+    #: of the family means plus the within-family ridge (period_w / ratio_w)
+    family_names: Optional[List[str]] = None
+    family_w: Optional[List[List[float]]] = None
+    family_b: Optional[List[float]] = None
+    family_log_period: Optional[List[float]] = None
+    family_log_ratio: Optional[List[float]] = None
     threshold: float = 0.5
     period_range_m: List[float] = field(default_factory=lambda: [0.005, 0.15])
     ratio_range: List[float] = field(default_factory=lambda: [0.03, 0.6])
@@ -175,15 +200,27 @@ class CurlModel:
     info: Dict = field(default_factory=dict)
 
     def _x(self, f):
-        f = np.asarray(f, np.float64)
+        # a model fitted on a prefix of FEATURE_NAMES (an earlier model file) reads that prefix
+        f = np.asarray(f, np.float64)[..., :len(self.mean)]
         return (f - np.asarray(self.mean)) / np.asarray(self.scale)
 
     def predict(self, f) -> Dict[str, float]:
         x = self._x(f)
         p = 1.0 / (1.0 + np.exp(-(x @ np.asarray(self.logit_w) + self.logit_b)))
-        per = float(np.clip(np.exp(x @ np.asarray(self.period_w) + self.period_b), *self.period_range_m))
-        ratio = float(np.clip(np.exp(x @ np.asarray(self.ratio_w) + self.ratio_b), *self.ratio_range))
-        out = {"p_curl": float(p), "period_m": per, "radius_m": per * ratio, "p_braid": 0.0, "p_locks": 0.0}
+        lp = x @ np.asarray(self.period_w) + self.period_b
+        lr = x @ np.asarray(self.ratio_w) + self.ratio_b
+        fam = {}
+        if self.family_w is not None:
+            a = x @ np.asarray(self.family_w) + np.asarray(self.family_b)
+            q = np.exp(a - a.max())
+            q /= q.sum()
+            lp = lp + float(q @ np.asarray(self.family_log_period))
+            lr = lr + float(q @ np.asarray(self.family_log_ratio))
+            fam = {n: float(v) for n, v in zip(self.family_names, q)}
+        per = float(np.clip(np.exp(lp), *self.period_range_m))
+        ratio = float(np.clip(np.exp(lr), *self.ratio_range))
+        out = {"p_curl": float(p), "period_m": per, "radius_m": per * ratio, "p_braid": 0.0, "p_locks": 0.0,
+               "family": fam}
         for k in ("braid", "locks"):
             w = getattr(self, f"{k}_w")
             if w is not None:
@@ -199,7 +236,8 @@ class CurlModel:
         if not p.is_file():
             raise CurlEstimateError(f"curl model not found: {p} (fit one with scripts/fit_curl_model.py)")
         d = json.loads(p.read_text())
-        if tuple(d.get("features", ())) != FEATURE_NAMES:
+        names = tuple(d.get("features", ()))
+        if not names or names != FEATURE_NAMES[:len(names)] or len(d.get("mean", ())) != len(names):
             raise CurlEstimateError(f"{p}: fitted on other features than this code computes; refit it")
         return cls(**d)
 
