@@ -11,11 +11,12 @@ length) into a new CSR with offsets ``out_offsets`` (host-computed from ``n_out`
   parallel-transported normal ``N`` (seeded by ``ref[s]`` projected off the first
   tangent, ``T x +x`` where that vanishes), ``B = T x N``,
 
-      x(t) = p(t) + r(t) (cos phi N + sin phi B),
+      x(t) = p(t) + r(t) (cos phi N + e sin phi B),
       r(t) = radius[s] * smoothstep((t - straight[s]) / ramp) * (1 + growth * t / L_use),
       phi  = 2 pi (t - straight[s]) / period[s] + phase[s],
 
-  so the first ``straight[s]`` metres stay on the path (the root stays where it is).
+  so the first ``straight[s]`` metres stay on the path (the root stays where it is);
+  ``e = ellipticity[s]``: 1 a helix (curls), 0 a planar wave (waves).
 - :func:`smooth_paths`: a moving average along each polyline (window shrinking to the
   ends), the smooth path the curl is wound about.
 - :func:`braid_paths` (three-strand braids, the generator's braid geometry of
@@ -95,8 +96,8 @@ def _vertex_tangent(points: wp.array(dtype=wp.vec3), a: int, b: int, i: int):
 def _curl_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(dtype=wp.int64),
                  out_offsets: wp.array(dtype=wp.int64), use: wp.array(dtype=float),
                  radius: wp.array(dtype=float), period: wp.array(dtype=float), phase: wp.array(dtype=float),
-                 straight: wp.array(dtype=float), ref: wp.array(dtype=wp.vec3), ramp: float, growth: float,
-                 first: int, out: wp.array(dtype=wp.vec3)):
+                 straight: wp.array(dtype=float), ellip: wp.array(dtype=float), ref: wp.array(dtype=wp.vec3),
+                 ramp: float, growth: float, first: int, out: wp.array(dtype=wp.vec3)):
     s = wp.tid() + first
     a = int(offsets[s])
     b = int(offsets[s + 1])
@@ -141,7 +142,7 @@ def _curl_kernel(points: wp.array(dtype=wp.vec3), offsets: wp.array(dtype=wp.int
         u = t - straight[s]
         r = radius[s] * _smoothstep(u / wp.max(ramp, 1.0e-6)) * (1.0 + growth * t / wp.max(L, 1.0e-9))
         phi = _TWO_PI * u / wp.max(period[s], 1.0e-6) + phase[s]
-        out[oa + j] = p + r * (wp.cos(phi) * nrm + wp.sin(phi) * bin)
+        out[oa + j] = p + r * (wp.cos(phi) * nrm + ellip[s] * wp.sin(phi) * bin)
 
 
 @wp.kernel
@@ -274,20 +275,23 @@ def _out_offsets(n_out, S, dev):
 
 
 def curl_paths(points, offsets, n_out, use, radius, period, phase, straight, ref, ramp: float = 0.01,
-               growth: float = 0.0, device=None):
+               growth: float = 0.0, device=None, ellipticity=1.0):
     """Helix about every path (formula in the module docstring) ->
     ``(points (sum n_out, 3) float32, offsets (S+1,) int64)`` tensors on ``device``
     (default: the points'). ``n_out`` (S,) output points per strand, ``use`` (S,) metres
     of path to cover, ``radius``/``period``/``phase``/``straight`` scalars or (S,)
     (metres, radians), ``ref`` (S, 3) first-normal hints, ``ramp`` metres over which the
-    radius grows in after ``straight``, ``growth`` relative radius growth to the tip."""
+    radius grows in after ``straight``, ``growth`` relative radius growth to the tip,
+    ``ellipticity`` scalar or (S,) in [0, 1] the ``B`` term's weight (1 a helix, 0 a
+    planar wave ``r cos phi N``)."""
     dev = torch.device(device) if device is not None else (
         points.device if isinstance(points, torch.Tensor) else torch.device("cpu"))
     p, o = _csr(points, offsets, dev)
     S = o.numel() - 1
     oo = _out_offsets(n_out, S, dev)
     args = [_per_strand(v, S, dev, k) for k, v in
-            (("use", use), ("radius", radius), ("period", period), ("phase", phase), ("straight", straight))]
+            (("use", use), ("radius", radius), ("period", period), ("phase", phase), ("straight", straight),
+             ("ellipticity", ellipticity))]
     if bool((args[2] <= 0).any()):
         raise ValueError("period must be > 0")
     r = as_tensor(ref, device=dev, dtype=torch.float32).reshape(-1, 3).contiguous()
@@ -358,8 +362,15 @@ def smooth_paths(points, offsets, half, device=None) -> torch.Tensor:
     return out
 
 
-def helix_length_factor(radius, period) -> np.ndarray:
+def helix_length_factor(radius, period, ellipticity=1.0) -> np.ndarray:
     """Arc length of a helix of ``radius`` and ``period`` per metre of its axis:
-    ``sqrt(1 + (2 pi r / P)^2)`` (numpy, elementwise)."""
-    r = np.asarray(radius, np.float64)
-    return np.sqrt(1.0 + (2 * np.pi * r / np.asarray(period, np.float64)) ** 2)
+    ``sqrt(1 + (2 pi r / P)^2)`` (numpy, elementwise); with ``ellipticity`` e < 1 (the
+    ``B`` term's weight of :func:`curl_paths`) the mean over a turn of
+    ``sqrt(1 + (2 pi r / P)^2 (sin^2 phi + e^2 cos^2 phi))`` (16-point rule)."""
+    k = 2 * np.pi * np.asarray(radius, np.float64) / np.asarray(period, np.float64)
+    e = np.asarray(ellipticity, np.float64)
+    if np.all(e == 1.0):
+        return np.sqrt(1.0 + k ** 2) * np.ones_like(e)
+    phi = (np.arange(16) + 0.5) * (2 * np.pi / 16)
+    s2 = np.sin(phi) ** 2 + e[..., None] ** 2 * np.cos(phi) ** 2
+    return np.sqrt(1.0 + k[..., None] ** 2 * s2).mean(-1)

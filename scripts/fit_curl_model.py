@@ -9,9 +9,13 @@ hairstyle (10,000 strands), its photo-like render at 512 px
 512 (:func:`pipeline.photo.orientation.orientation_map`, refinement radius 3 px), cached
 as ``DIR/STYLE_SEED.npz``. Features (:func:`pipeline.curl.estimate.texture_features`) of
 the whole mask and of each row band; targets: curly (the curl families) vs straight, the
-period (``curl_period``; ``wave_period`` for long_wavy) and ``radius / period`` (mean
-helix radius ``curl_radius (1 + curl_growth / 2)``; ``wave_amplitude``). Logistic
-regression (IRLS, L2) and two ridge regressions on standardised features.
+family, the period (``curl_period``; ``wave_period`` for long_wavy) and ``radius /
+period`` (mean helix radius ``curl_radius (1 + curl_growth / 2)``; ``wave_amplitude``).
+Logistic regression (IRLS, L2; curl vs straight), a softmax
+over the four curl families (L-BFGS, L2) with each family's mean log period and log
+ratio, and two ridge regressions of the within-family residuals, on standardised
+features. The braids renders of the same seeds are the braid detector's positives,
+beside the braids photos.
 
 ``--photos``: Figaro1k *training* photos (``fig_NNNNN.jpg`` + ``_hair.png``; class
 ``(n - 1) // 150``: 0 straight, 1 wavy, 2 curly, 3 kinky, 4 braids, 5 dreadlocks),

@@ -27,7 +27,7 @@ def _walk(path, L, n):
     return t, k, path[k] + f[:, None] * (path[k + 1] - path[k]), arc[-1]
 
 
-def curl_ref(path, n, use, r0, P, ph, s0, ref, ramp, growth):
+def curl_ref(path, n, use, r0, P, ph, s0, ref, ramp, growth, e=1.0):
     L = min(use, np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
     t, k, p, _ = _walk(path, L, n)
     T = np.diff(path, axis=0)
@@ -48,7 +48,7 @@ def curl_ref(path, n, use, r0, P, ph, s0, ref, ramp, growth):
         u = t[j] - s0
         r = r0 * _smooth(u / ramp) * (1 + growth * t[j] / L)
         phi = 2 * np.pi * u / P + ph
-        out.append(p[j] + r * (np.cos(phi) * nrm + np.sin(phi) * b))
+        out.append(p[j] + r * (np.cos(phi) * nrm + e * np.sin(phi) * b))
     return np.array(out)
 
 
@@ -73,12 +73,14 @@ def test_curl_matches_numpy_reference():
     ph = rng.uniform(0, 6, S).astype(np.float32)
     s0 = rng.uniform(0, 0.02, S).astype(np.float32)
     ref = rng.normal(size=(S, 3)).astype(np.float32)
-    out, oo = curl_paths(P, O, n_out, use, r, per, ph, s0, ref, ramp=0.01, growth=0.3)
+    e = rng.uniform(0, 1, S).astype(np.float32)
+    e[0] = 1.0
+    out, oo = curl_paths(P, O, n_out, use, r, per, ph, s0, ref, ramp=0.01, growth=0.3, ellipticity=e)
     out = out.numpy()
     assert oo.numpy().tolist() == np.concatenate([[0], np.cumsum(n_out)]).tolist()
     for s in range(S):
         want = curl_ref(P[O[s]:O[s + 1]].astype(np.float64), n_out[s], use[s], r[s], per[s], ph[s], s0[s],
-                        ref[s].astype(np.float64), 0.01, 0.3)
+                        ref[s].astype(np.float64), 0.01, 0.3, float(e[s]))
         np.testing.assert_allclose(out[oo[s]:oo[s + 1]], want, atol=2e-5)
 
 
@@ -93,6 +95,22 @@ def test_curl_on_a_line_is_a_helix_of_the_given_radius_and_period():
     assert abs(abs(turns) - 0.3 / 0.02) < 0.05
     L = np.linalg.norm(np.diff(out[1:], axis=0), axis=1).sum()  # point 0: r = 0 (the ramp)
     assert abs(L / (0.3 * 2999 / 3000) - helix_length_factor(0.005, 0.02)) < 2e-3
+
+
+def test_curl_on_a_line_with_ellipticity_zero_is_a_planar_wave():
+    path = np.stack([np.zeros(50), -np.linspace(0, 0.3, 50), np.zeros(50)], 1).astype(np.float32)
+    out, _ = curl_paths(path, [0, 50], [3001], [0.3], [0.01], [0.05], [0.0], [0.0], [[1, 0, 0]], ramp=1e-6,
+                        ellipticity=0.0)
+    out = out.numpy()
+    assert np.abs(out[:, 2]).max() < 1e-6  # in the plane of the first normal (x)
+    np.testing.assert_allclose(np.abs(out[:, 0]).max(), 0.01, atol=1e-5)
+    L = np.linalg.norm(np.diff(out[1:], axis=0), axis=1).sum()
+    # the planar wave's length factor: the exact elliptic integral by fine quadrature
+    phi = np.linspace(0, 2 * np.pi, 20001)[:-1]
+    exact = np.sqrt(1 + (2 * np.pi * 0.01 / 0.05) ** 2 * np.sin(phi) ** 2).mean()
+    assert abs(L / (0.3 * 2999 / 3000) - exact) < 3e-3
+    assert abs(helix_length_factor(0.01, 0.05, 0.0) - exact) < 1e-3
+    assert helix_length_factor(0.01, 0.05, 0.0) < helix_length_factor(0.01, 0.05, 0.5) < helix_length_factor(0.01, 0.05)
 
 
 def test_curl_rejects_bad_input():

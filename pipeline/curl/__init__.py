@@ -127,12 +127,13 @@ def apply_curl(strands: Strands, inputs, spec="auto", seed: int = 0, grid=None,
         reg = est.region_of_rows(rows)
         r = np.array([g.radius_m if g.curly else 0.0 for g in est.regions])[reg]
         P = np.array([g.period_m if g.curly else 1.0 for g in est.regions])[reg]
+        e = np.array([g.ellipticity for g in est.regions])[reg]
     else:
-        r, P = mode
+        (r, P), e = mode, 1.0
     guide, group = guides_and_clumps(strands, seed=seed)
     if clumps is not None:
         clumps.update(guide=guide, group_id=group)
-    params = clump_params(group, r, P, seed)
+    params = clump_params(group, r, P, seed, ellipticity=e)
     before = arc_chord_ratio(strands)
     out = curl_strands(strands, params)
     after = arc_chord_ratio(out)
@@ -140,6 +141,7 @@ def apply_curl(strands: Strands, inputs, spec="auto", seed: int = 0, grid=None,
     rep.update({"applied": True, "kind": "curl", "strands_curled": int(np.count_nonzero(on)),
                 "radius_mm_median": float(1000 * np.median(params.radius[on])) if on.any() else 0.0,
                 "period_mm_median": float(1000 * np.median(params.period[on])) if on.any() else 0.0,
+                "ellipticity_median": float(np.median(params.ellipticity[on])) if on.any() else 1.0,
                 "straight_root_mm": 1000 * STRAIGHT_M, "radius_growth_to_tip": GROWTH, "lengths": "kept",
                 "arc_chord_median_before": float(np.median(before)) if before.size else None,
                 "arc_chord_median_after": float(np.median(after)) if after.size else None,

@@ -3,8 +3,9 @@
 Per clump (the groom's clump ids, :func:`pipeline.groom.structure.guides_and_clumps`):
 a period ``P_c = P exp(N(0, PERIOD_JITTER))``, radius ``r_c = r exp(N(0, RADIUS_JITTER))``
 and phase ``U(0, 2 pi)`` drawn from ``seed`` (clumps curl together); each strand adds a
-small phase jitter. ``P`` / ``r`` are the estimate of the photo region the strand's
-lower half falls in (:class:`pipeline.curl.estimate.CurlEstimate`), or fixed values.
+small phase jitter. ``P`` / ``r`` / ellipticity (1 a helix, 0 a planar wave) are the
+estimate of the photo region the strand's lower half falls in
+(:class:`pipeline.curl.estimate.CurlEstimate`), or fixed values (a helix).
 
 Smooth path: each strand resampled at :data:`PATH_STEP_M` and box-filtered over one curl
 period of arc (:func:`kernels.curl.smooth_paths`; roots and tips stay), so waves the growth
@@ -23,6 +24,7 @@ exact SDF still finds inside are moved out by :func:`pipeline.data.bust.push_out
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 import torch
@@ -49,17 +51,22 @@ LENGTH_MODES = ("keep", "path")
 
 @dataclass
 class CurlParams:
-    """Per-strand curl: radius, period, phase (S,) float32 (metres, radians)."""
+    """Per-strand curl: radius, period, phase (S,) float32 (metres, radians) and
+    ellipticity (S,) float32 (1 a helix, 0 a planar wave; :func:`kernels.curl.curl_paths`)."""
 
     radius: np.ndarray
     period: np.ndarray
     phase: np.ndarray
+    ellipticity: Optional[np.ndarray] = None
+
+    def ellip(self) -> np.ndarray:
+        return np.ones_like(self.radius) if self.ellipticity is None else self.ellipticity
 
 
-def clump_params(group_id, radius, period, seed: int) -> CurlParams:
+def clump_params(group_id, radius, period, seed: int, ellipticity=1.0) -> CurlParams:
     """Per-strand curl of strands in clumps ``group_id`` (S,) with base ``radius`` /
-    ``period`` (scalars or (S,) per strand, e.g. by region): per-clump jitter and phase
-    (module docstring), deterministic for ``seed``."""
+    ``period`` / ``ellipticity`` (scalars or (S,) per strand, e.g. by region): per-clump
+    jitter and phase (module docstring), deterministic for ``seed``."""
     g = np.asarray(group_id, np.int64).reshape(-1)
     S = len(g)
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xC0C1])
@@ -70,7 +77,9 @@ def clump_params(group_id, radius, period, seed: int) -> CurlParams:
     sj = rng.normal(0, STRAND_PHASE_JITTER, S)
     r = np.broadcast_to(np.asarray(radius, np.float64), (S,)) * rj[g]
     P = np.broadcast_to(np.asarray(period, np.float64), (S,)) * pj[g]
-    return CurlParams(r.astype(np.float32), P.astype(np.float32), (ph[g] + sj).astype(np.float32))
+    e = np.clip(np.broadcast_to(np.asarray(ellipticity, np.float64), (S,)), 0.0, 1.0)
+    return CurlParams(r.astype(np.float32), P.astype(np.float32), (ph[g] + sj).astype(np.float32),
+                      e.astype(np.float32))
 
 
 def _grid_distance(collider, p: np.ndarray) -> np.ndarray:
@@ -114,8 +123,8 @@ def curl_strands(strands: Strands, params: CurlParams, *, length: str = "keep", 
     if length not in LENGTH_MODES:
         raise ValueError(f"length must be one of {LENGTH_MODES}, got {length!r}")
     S = strands.num_strands
-    for name in ("radius", "period", "phase"):
-        v = getattr(params, name)
+    for name in ("radius", "period", "phase", "ellipticity"):
+        v = getattr(params, name) if name != "ellipticity" else params.ellip()
         if np.shape(v) != (S,) or not np.all(np.isfinite(v)):
             raise ValueError(f"curl {name} must be ({S},) finite values, got shape {np.shape(v)}")
     if S == 0:
@@ -126,12 +135,12 @@ def curl_strands(strands: Strands, params: CurlParams, *, length: str = "keep", 
     on = (params.radius >= MIN_RADIUS_M) & (L > straight_m) & (strands.counts >= 2)
     if not on.any():
         return strands
-    r, P, ph = params.radius[on], params.period[on], params.phase[on]
+    r, P, ph, e = params.radius[on], params.period[on], params.phase[on], params.ellip()[on]
     sub = _smooth(strands.subset(np.nonzero(on)[0]), P)
     Ls = sub.lengths().astype(np.float64)
     # the helix length factor averaged along the strand (the radius grows by GROWTH to the tip)
     u = np.linspace(0.0, 1.0, 9)[None, :]
-    f = helix_length_factor(r[:, None] * (1.0 + GROWTH * u), P[:, None]).mean(1)
+    f = helix_length_factor(r[:, None] * (1.0 + GROWTH * u), P[:, None], e[:, None]).mean(1)
     # "keep": the strand's own (grown) length; the helix uses at most the smooth path's length
     use = Ls if length == "path" else np.minimum(Ls, straight_m + (L[on] - straight_m) / f)
     arc_out = straight_m + (use - straight_m) * f  # about the new arc length
@@ -141,7 +150,7 @@ def curl_strands(strands: Strands, params: CurlParams, *, length: str = "keep", 
     dev = torch.device(device) if device is not None else torch.device("cpu")
     pts, off = curl_paths(torch.from_numpy(sub.points).to(dev), torch.from_numpy(sub.offsets).to(dev), n_out,
                           use.astype(np.float32), r, P, ph, np.float32(straight_m), ref, ramp=RAMP_M,
-                          growth=GROWTH, device=dev)
+                          growth=GROWTH, device=dev, ellipticity=e)
     pts, off = pts.cpu().numpy(), off.cpu().numpy()
     if collide:
         root = np.zeros(len(pts), bool)

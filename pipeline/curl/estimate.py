@@ -41,6 +41,8 @@ PATCH_STRIDE = 16
 MIN_PATCH_COVER = 0.6
 LAGS_PX = (2, 3, 4, 6, 8, 11, 16, 22)
 N_REGIONS = 2
+#: the style family whose curl is a planar wave (the generator's ``wave_*`` parameters)
+WAVE_FAMILY = "long_wavy"
 MIN_PATCHES = 6
 #: mask shape in the aligned 512 frame (fractions of the frame): top and bottom row,
 #: width, area, and the share of the hair below the frame's middle row (long hair)
@@ -257,7 +259,8 @@ def default_model() -> CurlModel:
 @dataclass
 class RegionCurl:
     """One region's estimate: image rows ``[row0, row1)`` of the 512 frame, whether it
-    curls, period and radius (metres), the model's curl probability and patch count."""
+    curls, period and radius (metres), the model's curl probability, patch count and the
+    curl's ellipticity."""
 
     row0: int
     row1: int
@@ -266,6 +269,8 @@ class RegionCurl:
     radius_m: float
     p_curl: float
     patches: int
+    #: 1 a helix (curls), 0 a planar wave: 1 - the posterior of the wave family
+    ellipticity: float = 1.0
 
 
 @dataclass
@@ -330,14 +335,16 @@ def estimate_curl(theta, confidence, mask, model: Optional[CurlModel] = None,
     def region(rows, r0, r1, fallback=None):
         f, n = texture_features(theta, conf, mask, rows, cache, lum=luminance)
         if n < MIN_PATCHES and fallback is not None:
-            return RegionCurl(r0, r1, fallback.curly, fallback.period_m, fallback.radius_m, fallback.p_curl, n)
+            return RegionCurl(r0, r1, fallback.curly, fallback.period_m, fallback.radius_m, fallback.p_curl, n,
+                              fallback.ellipticity)
         if n == 0:
             return RegionCurl(r0, r1, False, 0.0, 0.0, 0.0, 0)
         pr = model.predict(f)
         if rows is None:
             det.update(p_braid=pr["p_braid"], p_locks=pr["p_locks"])
         curly = pr["p_curl"] >= model.threshold
-        return RegionCurl(r0, r1, bool(curly), pr["period_m"], pr["radius_m"], pr["p_curl"], n)
+        ellip = 1.0 - pr["family"].get(WAVE_FAMILY, 0.0)
+        return RegionCurl(r0, r1, bool(curly), pr["period_m"], pr["radius_m"], pr["p_curl"], n, float(ellip))
 
     rows = np.nonzero(mask.any(axis=1))[0]
     if rows.size == 0:
