@@ -11,7 +11,8 @@ as ``DIR/STYLE_SEED.npz``. Features (:func:`pipeline.curl.estimate.texture_featu
 the whole mask and of each row band; targets: curly (the curl families) vs straight, the
 family, the period (``curl_period``; ``wave_period`` for long_wavy) and ``radius /
 period`` (mean helix radius ``curl_radius (1 + curl_growth / 2)``; ``wave_amplitude``).
-Logistic regression (IRLS, L2; curl vs straight), a softmax
+Two logistic regressions (IRLS, L2; curl vs straight: on all features, on the texture
+features alone, which must agree on the whole mask), a softmax
 over the four curl families (L-BFGS, L2) with each family's mean log period and log
 ratio, and two ridge regressions of the within-family residuals, on standardised
 features. The braids renders of the same seeds are the braid detector's positives,
@@ -39,7 +40,7 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from pipeline.curl.estimate import N_REGIONS, CurlModel, texture_features  # noqa: E402
+from pipeline.curl.estimate import FEATURE_NAMES, N_REGIONS, SHAPE_NAMES, CurlModel, texture_features  # noqa: E402
 
 CURLY = ("curly", "coily", "long_curly", "long_wavy")
 STRAIGHT = ("long_straight", "bob", "shoulder")
@@ -191,6 +192,12 @@ def fit(rows, lam_logit=1.0, lam_ridge=30.0, photo_rows=(), lam_family=1.0, extr
     XP = (P - mean) / scale
     use = np.isin(pc, (0, 2, 3))
     lw, lb = _logistic(np.concatenate([X, XP[use]]), np.concatenate([y, (pc[use] >= 2).astype(float)]), lam_logit)
+    # the same score on the texture alone (photos' masks are unlike the renders'): the
+    # photo curls only where this one agrees on the whole mask
+    tex = len(FEATURE_NAMES) - len(SHAPE_NAMES)
+    tw, tb = _logistic(np.concatenate([X, XP[use]])[:, :tex], np.concatenate([y, (pc[use] >= 2).astype(float)]),
+                       lam_logit)
+    tw = np.concatenate([tw, np.zeros(len(SHAPE_NAMES))])
     XB = (B - mean) / scale
     det = {}
     for name, cls in (("braid", 4), ("locks", 5)):
@@ -212,6 +219,7 @@ def fit(rows, lam_logit=1.0, lam_ridge=30.0, photo_rows=(), lam_family=1.0, extr
     rw, rb = _ridge(X[c], logR - mu_r[k], lam_ridge)
     return CurlModel(mean=mean.tolist(), scale=scale.tolist(), logit_w=lw.tolist(), logit_b=lb,
                      period_w=pw.tolist(), period_b=pb, ratio_w=rw.tolist(), ratio_b=rb,
+                     texture_logit_w=tw.tolist(), texture_logit_b=tb,
                      family_names=fams, family_w=fw.tolist(), family_b=fb.tolist(),
                      family_log_period=mu_p.tolist(), family_log_ratio=mu_r.tolist(),
                      braid_w=det["braid"][0].tolist() if "braid" in det else None,

@@ -15,10 +15,15 @@ from its 6 and 12 px smoothed field, are the region's features.
 
 Model (:class:`CurlModel`, a JSON file ``pipeline/assets/curl_model.json`` fitted by
 ``scripts/fit_curl_model.py`` on photo-like renders of the generator's training seeds and
-Figaro1k training photos): a logistic score ``p_curl`` (curly vs straight), two ridge
-regressions, ``log period`` and ``log(radius / period)`` (renders only: the only data
-with a known period), and two logistic detectors ``p_braid`` / ``p_locks`` (braids /
-dreadlocks photos vs the rest), on the standardised features. A region curls when
+Figaro1k training photos), on the standardised features: a curl score ``p_curl`` (curly
+vs straight, logistic; the photo curls only where a second logistic score on the texture
+alone agrees on the whole mask, as photos' masks are unlike the renders'); a softmax over the four curl families
+(curly, coily, long_curly, long_wavy) whose posterior weighs each family's mean log period
+and log(radius / period), plus two ridge regressions of the within-family residuals
+(renders only: the only data with a known period); the curl's ellipticity ``1 - P(wave
+family)`` (a planar wave for long_wavy); and two logistic detectors ``p_braid`` /
+``p_locks`` (braids renders and photos / dreadlocks photos vs the rest). Mask shape
+features (:data:`SHAPE_NAMES`) are what tells long and short families apart. A region curls when
 ``p_curl >= threshold``; :attr:`CurlEstimate.kind` says braids / locks where a detector
 says so.
 
@@ -190,6 +195,10 @@ class CurlModel:
     #: the curl family classifier (softmax, (F, K) weights and (K,) biases) and each
     #: family's mean log period / log(radius / period): the period is the posterior mean
     #: of the family means plus the within-family ridge (period_w / ratio_w)
+    #: the curl score on the texture features alone (zero weights on the mask's shape):
+    #: the photo curls only where this score of the whole mask says so too
+    texture_logit_w: Optional[List[float]] = None
+    texture_logit_b: float = 0.0
     family_names: Optional[List[str]] = None
     family_w: Optional[List[List[float]]] = None
     family_b: Optional[List[float]] = None
@@ -209,6 +218,9 @@ class CurlModel:
     def predict(self, f) -> Dict[str, float]:
         x = self._x(f)
         p = 1.0 / (1.0 + np.exp(-(x @ np.asarray(self.logit_w) + self.logit_b)))
+        pt = 1.0
+        if self.texture_logit_w is not None:
+            pt = 1.0 / (1.0 + np.exp(-(x @ np.asarray(self.texture_logit_w) + self.texture_logit_b)))
         lp = x @ np.asarray(self.period_w) + self.period_b
         lr = x @ np.asarray(self.ratio_w) + self.ratio_b
         fam = {}
@@ -221,7 +233,7 @@ class CurlModel:
             fam = {n: float(v) for n, v in zip(self.family_names, q)}
         per = float(np.clip(np.exp(lp), *self.period_range_m))
         ratio = float(np.clip(np.exp(lr), *self.ratio_range))
-        out = {"p_curl": float(p), "period_m": per, "radius_m": per * ratio, "p_braid": 0.0, "p_locks": 0.0,
+        out = {"p_curl": float(p), "p_curl_texture": float(pt), "period_m": per, "radius_m": per * ratio, "p_braid": 0.0, "p_locks": 0.0,
                "family": fam}
         for k in ("braid", "locks"):
             w = getattr(self, f"{k}_w")
@@ -341,7 +353,7 @@ def estimate_curl(theta, confidence, mask, model: Optional[CurlModel] = None,
             return RegionCurl(r0, r1, False, 0.0, 0.0, 0.0, 0)
         pr = model.predict(f)
         if rows is None:
-            det.update(p_braid=pr["p_braid"], p_locks=pr["p_locks"])
+            det.update(p_braid=pr["p_braid"], p_locks=pr["p_locks"], p_texture=pr["p_curl_texture"])
         curly = pr["p_curl"] >= model.threshold
         ellip = 1.0 - pr["family"].get(WAVE_FAMILY, 0.0)
         return RegionCurl(r0, r1, bool(curly), pr["period_m"], pr["radius_m"], pr["p_curl"], n, float(ellip))
@@ -356,6 +368,8 @@ def estimate_curl(theta, confidence, mask, model: Optional[CurlModel] = None,
     edges[0], edges[-1] = 0, 512
     regs = [region(slice(int(a), int(b)), int(a), int(b), whole) for a, b in zip(edges[:-1], edges[1:])]
     s = N / 512.0
+    gate = det.get("p_texture", 1.0) >= model.threshold
     for g in [whole] + regs:
         g.row0, g.row1 = int(round(g.row0 * s)), int(round(g.row1 * s))
+        g.curly = bool(g.curly and gate)
     return CurlEstimate(whole, regs, N, det.get("p_braid", 0.0), det.get("p_locks", 0.0))
