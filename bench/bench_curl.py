@@ -2,7 +2,7 @@
 
     python bench/bench_curl.py --json OUT [--sheet JPG] [--parts cost,synth,photos]
         [--count 4] [--seed 9000] [--strands 10000] [--gt-strands 10000] [--grower trace]
-        [--photos DIR] [--photo-count 3] [--device cpu]
+        [--photos DIR] [--photo-count 3] [--device cpu] [--fields net|gt] [--baseline-model JSON]
 
 Parts (``--parts``):
 
@@ -23,7 +23,10 @@ Parts (``--parts``):
   sample: the estimated and true period (``curl_period``; ``wave_period`` for long_wavy;
   braids: ``braid_period``), the curvature-histogram distance to the ground truth
   (:func:`pipeline.curl.apply.histogram_distance`, earth mover's, in 20 1/m bins) and
-  F@4mm/40deg (:mod:`pipeline.metrics.strands`) before and after.
+  F@4mm/40deg (:mod:`pipeline.metrics.strands`) before and after. ``--baseline-model``: the
+  same grown strands also curled by that (earlier) curl model file's estimate, side by side.
+  ``--fields net`` is the job's set-up; ``gt`` grows in the ground truth voxelized, whose
+  paths already follow curls wider than a voxel (not what the job's fields carry).
 - ``photos``: Figaro1k test photos (``--photos``, default ``$HDHAIR_SHARED_DATA/hairseg/figaro1k/test``)
   with a detected face, ``--photo-count`` per class of straight, curly, kinky, braids,
   dreadlocks: the job with ``curl="none"`` and the curl stage applied to the same strands;
