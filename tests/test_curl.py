@@ -181,12 +181,13 @@ def render_maps(style, seed):
     rgb, r = photo_render(s.points, s.offsets, HairGrid.default(), 512, seed=seed)
     m = r.mask.cpu().numpy()
     th, cf = orientation_map(rgb, m, refine_sigma=3.0)
-    return {"theta": th, "conf": cf, "mask": m, "lum": luminance_map(rgb, m), "period": prm.curl_period}
+    period = prm.wave_period if style == "long_wavy" else prm.curl_period
+    return {"theta": th, "conf": cf, "mask": m, "lum": luminance_map(rgb, m), "period": period}
 
 
 @pytest.fixture(scope="module")
 def renders():
-    return {st: render_maps(st, 9100) for st in ("coily", "long_curly", "long_straight")}
+    return {st: render_maps(st, 9100) for st in ("coily", "long_curly", "long_wavy", "long_straight")}
 
 
 def test_curl_estimate_on_rendered_curls(renders):
@@ -194,12 +195,16 @@ def test_curl_estimate_on_rendered_curls(renders):
 
     est = {st: estimate_curl(d["theta"], d["conf"], d["mask"], luminance=d["lum"]) for st, d in renders.items()}
     truth = {st: d["period"] for st, d in renders.items()}
-    assert est["coily"].kind == "curly" and est["long_curly"].kind == "curly"
-    # the tight coils come out tighter than the long spirals, each within a factor 2 of the truth
-    assert est["coily"].whole.period_m < est["long_curly"].whole.period_m
-    for st in ("coily", "long_curly"):
-        assert 0.5 < est[st].whole.period_m / truth[st] < 2.0, (st, est[st].whole.period_m, truth[st])
+    assert all(est[st].kind == "curly" for st in ("coily", "long_curly", "long_wavy"))
+    # the tight coils come out tighter than the long spirals, each within 25 % of the truth;
+    # the waves of this seed are one of the benchmark's misses (95 mm for 68 mm): within 1.5x
+    assert est["coily"].whole.period_m < est["long_curly"].whole.period_m < est["long_wavy"].whole.period_m
+    for st, tol in (("coily", 1.25), ("long_curly", 1.25), ("long_wavy", 1.5)):
+        assert 1 / tol <= est[st].whole.period_m / truth[st] <= tol, (st, est[st].whole.period_m, truth[st])
         assert 0 < est[st].whole.radius_m < est[st].whole.period_m
+    # curls are helices, waves planar
+    assert est["coily"].whole.ellipticity > 0.9 and est["long_curly"].whole.ellipticity > 0.9
+    assert est["long_wavy"].whole.ellipticity < 0.5
     # straight hair: no curl from "auto"
     assert est["long_straight"].kind == "straight"
     s = generate("long_straight", 9100, n_strands=50)
