@@ -15,10 +15,15 @@ from its 6 and 12 px smoothed field, are the region's features.
 
 Model (:class:`CurlModel`, a JSON file ``pipeline/assets/curl_model.json`` fitted by
 ``scripts/fit_curl_model.py`` on photo-like renders of the generator's training seeds and
-Figaro1k training photos): a logistic score ``p_curl`` (curly vs straight), two ridge
-regressions, ``log period`` and ``log(radius / period)`` (renders only: the only data
-with a known period), and two logistic detectors ``p_braid`` / ``p_locks`` (braids /
-dreadlocks photos vs the rest), on the standardised features. A region curls when
+Figaro1k training photos), on the standardised features: a curl score ``p_curl`` (curly
+vs straight, logistic; the photo curls only where a second logistic score on the texture
+alone agrees on the whole mask, as photos' masks are unlike the renders'); a softmax over the four curl families
+(curly, coily, long_curly, long_wavy) whose posterior weighs each family's mean log period
+and log(radius / period), plus two ridge regressions of the within-family residuals
+(renders only: the only data with a known period); the curl's ellipticity ``1 - P(wave
+family)`` (a planar wave for long_wavy); and two logistic detectors ``p_braid`` /
+``p_locks`` (braids renders and photos / dreadlocks photos vs the rest). Mask shape
+features (:data:`SHAPE_NAMES`) are what tells long and short families apart. A region curls when
 ``p_curl >= threshold``; :attr:`CurlEstimate.kind` says braids / locks where a detector
 says so.
 
@@ -41,10 +46,15 @@ PATCH_STRIDE = 16
 MIN_PATCH_COVER = 0.6
 LAGS_PX = (2, 3, 4, 6, 8, 11, 16, 22)
 N_REGIONS = 2
+#: the style family whose curl is a planar wave (the generator's ``wave_*`` parameters)
+WAVE_FAMILY = "long_wavy"
 MIN_PATCHES = 6
+#: mask shape in the aligned 512 frame (fractions of the frame): top and bottom row,
+#: width, area, and the share of the hair below the frame's middle row (long hair)
+SHAPE_NAMES = ("mask_top", "mask_bottom", "mask_width", "mask_area", "mask_below_mid")
 FEATURE_NAMES = tuple([f"along_{d}" for d in LAGS_PX] + [f"across_{d}" for d in LAGS_PX]
                       + [f"lum_along_{d}" for d in LAGS_PX] + [f"lum_across_{d}" for d in LAGS_PX]
-                      + ["dev6_deg", "dev12_deg", "conf_mean"])
+                      + ["dev6_deg", "dev12_deg", "conf_mean"] + list(SHAPE_NAMES))
 
 
 class CurlEstimateError(ValueError):
@@ -122,10 +132,22 @@ def patch_features(theta, conf, mask, corners, lum=None) -> np.ndarray:
     return np.concatenate(out, 1), cp.sum(axis=(1, 2))
 
 
+def shape_features(mask) -> np.ndarray:
+    """(len(SHAPE_NAMES),) the whole mask's shape (:data:`SHAPE_NAMES`) in the aligned frame."""
+    m = np.asarray(mask, bool)
+    N = m.shape[0]
+    rows, cols = np.nonzero(m.any(axis=1))[0], np.nonzero(m.any(axis=0))[0]
+    if rows.size == 0:
+        return np.zeros(len(SHAPE_NAMES))
+    area = float(m.sum())
+    return np.array([rows[0] / N, (rows[-1] + 1) / N, (cols[-1] + 1 - cols[0]) / N, area / N ** 2,
+                     float(m[N // 2:].sum()) / area])
+
+
 def texture_features(theta, conf, mask, rows: Optional[slice] = None, cache: Optional[dict] = None, lum=None):
     """Feature vector (len(FEATURE_NAMES),) of the patches whose centre row lies in
-    ``rows`` (all when None) -> ``(features, n_patches)``; ``cache`` reuses the per-patch
-    work between calls on the same maps."""
+    ``rows`` (all when None), with the whole mask's shape -> ``(features, n_patches)``;
+    ``cache`` reuses the per-patch work between calls on the same maps."""
     cache = {} if cache is None else cache
     if "corners" not in cache:
         cache["corners"] = patch_grid(mask)
@@ -149,7 +171,9 @@ def texture_features(theta, conf, mask, rows: Optional[slice] = None, cache: Opt
         m = mask.astype(bool)
     dev = [np.degrees(np.median(cache[k][m])) if m.any() else 0.0 for k in ("dev6", "dev12")]
     cm = float(np.mean(conf[m])) if m.any() else 0.0
-    return np.concatenate([corr, dev, [cm]]), n
+    if "shape" not in cache:
+        cache["shape"] = shape_features(mask)
+    return np.concatenate([corr, dev, [cm], cache["shape"]]), n
 
 
 @dataclass
@@ -168,6 +192,18 @@ class CurlModel:
     braid_b: float = 0.0
     locks_w: Optional[List[float]] = None
     locks_b: float = 0.0
+    #: the curl family classifier (softmax, (F, K) weights and (K,) biases) and each
+    #: family's mean log period / log(radius / period): the period is the posterior mean
+    #: of the family means plus the within-family ridge (period_w / ratio_w)
+    #: the curl score on the texture features alone (zero weights on the mask's shape):
+    #: the photo curls only where this score of the whole mask says so too
+    texture_logit_w: Optional[List[float]] = None
+    texture_logit_b: float = 0.0
+    family_names: Optional[List[str]] = None
+    family_w: Optional[List[List[float]]] = None
+    family_b: Optional[List[float]] = None
+    family_log_period: Optional[List[float]] = None
+    family_log_ratio: Optional[List[float]] = None
     threshold: float = 0.5
     period_range_m: List[float] = field(default_factory=lambda: [0.005, 0.15])
     ratio_range: List[float] = field(default_factory=lambda: [0.03, 0.6])
@@ -175,15 +211,30 @@ class CurlModel:
     info: Dict = field(default_factory=dict)
 
     def _x(self, f):
-        f = np.asarray(f, np.float64)
+        # a model fitted on a prefix of FEATURE_NAMES (an earlier model file) reads that prefix
+        f = np.asarray(f, np.float64)[..., :len(self.mean)]
         return (f - np.asarray(self.mean)) / np.asarray(self.scale)
 
     def predict(self, f) -> Dict[str, float]:
         x = self._x(f)
         p = 1.0 / (1.0 + np.exp(-(x @ np.asarray(self.logit_w) + self.logit_b)))
-        per = float(np.clip(np.exp(x @ np.asarray(self.period_w) + self.period_b), *self.period_range_m))
-        ratio = float(np.clip(np.exp(x @ np.asarray(self.ratio_w) + self.ratio_b), *self.ratio_range))
-        out = {"p_curl": float(p), "period_m": per, "radius_m": per * ratio, "p_braid": 0.0, "p_locks": 0.0}
+        pt = 1.0
+        if self.texture_logit_w is not None:
+            pt = 1.0 / (1.0 + np.exp(-(x @ np.asarray(self.texture_logit_w) + self.texture_logit_b)))
+        lp = x @ np.asarray(self.period_w) + self.period_b
+        lr = x @ np.asarray(self.ratio_w) + self.ratio_b
+        fam = {}
+        if self.family_w is not None:
+            a = x @ np.asarray(self.family_w) + np.asarray(self.family_b)
+            q = np.exp(a - a.max())
+            q /= q.sum()
+            lp = lp + float(q @ np.asarray(self.family_log_period))
+            lr = lr + float(q @ np.asarray(self.family_log_ratio))
+            fam = {n: float(v) for n, v in zip(self.family_names, q)}
+        per = float(np.clip(np.exp(lp), *self.period_range_m))
+        ratio = float(np.clip(np.exp(lr), *self.ratio_range))
+        out = {"p_curl": float(p), "p_curl_texture": float(pt), "period_m": per, "radius_m": per * ratio, "p_braid": 0.0, "p_locks": 0.0,
+               "family": fam}
         for k in ("braid", "locks"):
             w = getattr(self, f"{k}_w")
             if w is not None:
@@ -199,7 +250,8 @@ class CurlModel:
         if not p.is_file():
             raise CurlEstimateError(f"curl model not found: {p} (fit one with scripts/fit_curl_model.py)")
         d = json.loads(p.read_text())
-        if tuple(d.get("features", ())) != FEATURE_NAMES:
+        names = tuple(d.get("features", ()))
+        if not names or names != FEATURE_NAMES[:len(names)] or len(d.get("mean", ())) != len(names):
             raise CurlEstimateError(f"{p}: fitted on other features than this code computes; refit it")
         return cls(**d)
 
@@ -219,7 +271,8 @@ def default_model() -> CurlModel:
 @dataclass
 class RegionCurl:
     """One region's estimate: image rows ``[row0, row1)`` of the 512 frame, whether it
-    curls, period and radius (metres), the model's curl probability and patch count."""
+    curls, period and radius (metres), the model's curl probability, patch count and the
+    curl's ellipticity."""
 
     row0: int
     row1: int
@@ -228,6 +281,8 @@ class RegionCurl:
     radius_m: float
     p_curl: float
     patches: int
+    #: 1 a helix (curls), 0 a planar wave: 1 - the posterior of the wave family
+    ellipticity: float = 1.0
 
 
 @dataclass
@@ -292,14 +347,16 @@ def estimate_curl(theta, confidence, mask, model: Optional[CurlModel] = None,
     def region(rows, r0, r1, fallback=None):
         f, n = texture_features(theta, conf, mask, rows, cache, lum=luminance)
         if n < MIN_PATCHES and fallback is not None:
-            return RegionCurl(r0, r1, fallback.curly, fallback.period_m, fallback.radius_m, fallback.p_curl, n)
+            return RegionCurl(r0, r1, fallback.curly, fallback.period_m, fallback.radius_m, fallback.p_curl, n,
+                              fallback.ellipticity)
         if n == 0:
             return RegionCurl(r0, r1, False, 0.0, 0.0, 0.0, 0)
         pr = model.predict(f)
         if rows is None:
-            det.update(p_braid=pr["p_braid"], p_locks=pr["p_locks"])
+            det.update(p_braid=pr["p_braid"], p_locks=pr["p_locks"], p_texture=pr["p_curl_texture"])
         curly = pr["p_curl"] >= model.threshold
-        return RegionCurl(r0, r1, bool(curly), pr["period_m"], pr["radius_m"], pr["p_curl"], n)
+        ellip = 1.0 - pr["family"].get(WAVE_FAMILY, 0.0)
+        return RegionCurl(r0, r1, bool(curly), pr["period_m"], pr["radius_m"], pr["p_curl"], n, float(ellip))
 
     rows = np.nonzero(mask.any(axis=1))[0]
     if rows.size == 0:
@@ -311,6 +368,8 @@ def estimate_curl(theta, confidence, mask, model: Optional[CurlModel] = None,
     edges[0], edges[-1] = 0, 512
     regs = [region(slice(int(a), int(b)), int(a), int(b), whole) for a, b in zip(edges[:-1], edges[1:])]
     s = N / 512.0
+    gate = det.get("p_texture", 1.0) >= model.threshold
     for g in [whole] + regs:
         g.row0, g.row1 = int(round(g.row0 * s)), int(round(g.row1 * s))
+        g.curly = bool(g.curly and gate)
     return CurlEstimate(whole, regs, N, det.get("p_braid", 0.0), det.get("p_locks", 0.0))
