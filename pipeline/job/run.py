@@ -585,7 +585,7 @@ def cover_photo(strands: Strands, fitted, inputs, grid: HairGrid, device, seed: 
         fitted.counts.update(info)
     if trim:
         out, info = trim_to_mask(out, inputs)
-        fitted.counts.update(info)
+        fitted.counts.update(info, regrown_strands=0)
         if grower is not None and info["dropped_strands"] > 0:
             extra = grow(fitted.orientation, fitted.occupancy, grid, grower=grower, n_strands=info["dropped_strands"],
                          seed=seed + REGROW_SEED, device=device, weights=weights, **fit_limits(fitted))
