@@ -524,6 +524,13 @@ def test_tip_keep_matches_reference(device):
         ref.append(k)
     np.testing.assert_array_equal(keep, ref)
     assert (keep < st.counts).sum() > 30  # the case cuts many strands
+    # the same rule per point, with a tolerance (the rooting's)
+    from kernels.photo_trim import on_skin
+
+    pts = torch.from_numpy(st.points).to(device)
+    for tol in (0.0, 1.0):
+        got = on_skin(pts, torch.from_numpy(skin).to(device), torch.from_numpy(depth).to(device), tol=tol)
+        np.testing.assert_array_equal(got.cpu().numpy(), ref_on_skin(st.points, skin, depth, tol))
 
 
 def test_trim_to_mask_cuts_only_tips_on_visible_skin(bust_maps):

@@ -28,6 +28,9 @@ class SkinRoots:
     """The photo's skin as the rooting sees it; call it on (N, 3) world points -> (N,) bool,
     True where a point would be a root on visible skin.
 
+    The rule is the tip trim's (:func:`kernels.photo_trim.on_skin`), with a tolerance of
+    :data:`VISIBLE_TOL_VOXELS`.
+
     Attributes:
         mask: (S, S) bool hair mask in the grid's image frame.
         depth: (S, S) float32 bust front depth there, voxel units of the x1 grid (vz).
@@ -42,13 +45,7 @@ class SkinRoots:
         return cls(np.asarray(inputs.mask_256, bool), np.asarray(inputs.bust_depth_256, np.float32))
 
     def __call__(self, points) -> np.ndarray:
-        p = np.asarray(points, np.float64).reshape(-1, 3)
-        s = self.mask.shape[0]
-        q = HairGrid.default().world_to_pixel(p, s)
-        px, py = np.floor(q[:, 0]).astype(np.int64), np.floor(q[:, 1]).astype(np.int64)
-        inside = (px >= 0) & (px < s) & (py >= 0) & (py < s)
-        out = np.zeros(len(p), bool)
-        i = np.flatnonzero(inside)
-        seen = q[i, 2] <= self.depth[py[i], px[i]] + VISIBLE_TOL_VOXELS
-        out[i] = seen & ~self.mask[py[i], px[i]]
-        return out
+        from kernels.photo_trim import on_skin
+
+        p = np.asarray(points, np.float32).reshape(-1, 3)
+        return on_skin(p, ~self.mask, self.depth, HairGrid.default(), tol=VISIBLE_TOL_VOXELS).numpy()
